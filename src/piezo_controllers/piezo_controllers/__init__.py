@@ -1,0 +1,1 @@
+"""Trajectory, inverse-Dahl feedforward, adaptive dither and position PID for a piezo stage."""

@@ -1,0 +1,32 @@
+"""ament_python package piezo_controllers; also installable with pip."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'piezo_controllers'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/piezo_controllers']),
+        ('share/piezo_controllers', ['package.xml']),
+        ('share/piezo_controllers/launch', glob('launch/*')),
+        ('share/piezo_controllers/config', glob('config/*')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='Piezo stage suite maintainers',
+    maintainer_email='lab@example.org',
+    description='Trajectory, inverse-Dahl feedforward, adaptive dither and position PID for a piezo stage',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'trajectory_generator = piezo_controllers.trajectory_node:main',
+            'inverse_dahl_feedforward = piezo_controllers.feedforward_node:main',
+            'adaptive_dither_pid = piezo_controllers.adaptive_dither_node:main',
+            'piezo-lab = piezo_controllers.cli:main',
+        ],
+    },
+)

@@ -1,0 +1,1 @@
+"""Topic contract, parameter helpers and MCAP bag recorder for the piezo stage suite."""

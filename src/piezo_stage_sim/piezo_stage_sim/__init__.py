@@ -1,0 +1,1 @@
+"""Two-axis Dahl-hysteresis piezo stage model and simulator node."""
