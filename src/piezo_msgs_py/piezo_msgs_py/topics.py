@@ -1,0 +1,137 @@
+"""The topic contract of the piezo stage graph, defined once.
+
+Every node, the recorder, the analysis and the README table read this module. Names are
+relative, so ``--ros-args -r __ns:=/stage1`` moves a whole stage. Only standard messages
+(common_interfaces) are used; the units of every field are stated here.
+
+Per command period k (time t_k = k * Ts) the data flow is::
+
+    dahl_plant --state(t_k)--> adaptive_dither_pid --dither_amplitude, feedback_command(t_k)-->
+    trajectory_generator --reference(t_k)--> inverse_dahl_feedforward --command(t_k)--> dahl_plant
+
+and the plant holds ``command`` over [t_k, t_k + Ts) (zero-order hold). Message stamps carry
+t_k, so a consumer matches the inputs of one period by stamp.
+
+This module imports no rclpy; message classes are imported lazily by :func:`message_type`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import importlib
+
+AXES = ('x', 'y')
+"""Joint names, in this order, in every JointState / JointTrajectory of the graph."""
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic of the contract.
+
+    Attributes
+    ----------
+    name : relative topic name
+    type : ROS interface name, ``pkg/msg/Type``
+    qos : 'control' (reliable, keep last 10, volatile) or 'latched' (reliable, keep last 1,
+        transient local) or 'sensor' (best effort, keep last 10)
+    fields : field -> meaning with SI unit
+    publisher : node that publishes it
+    """
+
+    name: str
+    type: str
+    qos: str
+    fields: tuple[tuple[str, str], ...]
+    publisher: str
+
+
+STATE = Topic(
+    'state', 'sensor_msgs/msg/JointState', 'control',
+    (('header.stamp', 'plant time t_k of the sample [s]'),
+     ('name', "['x', 'y']"),
+     ('position', 'measured position x_m (sensor: coupling, noise, ADC) [m]'),
+     ('velocity', 'plant velocity dx/dt [m/s]'),
+     ('effort', 'hysteresis force F_h (diagnostic) [N]')),
+    'dahl_plant')
+COMMAND = Topic(
+    'command', 'sensor_msgs/msg/JointState', 'control',
+    (('header.stamp', 'period start t_k the command is for [s]'),
+     ('name', "['x', 'y']"),
+     ('effort', 'amplifier output voltage u held over [t_k, t_k + Ts) [V]')),
+    'inverse_dahl_feedforward')
+APPLIED_COMMAND = Topic(
+    'applied_command', 'sensor_msgs/msg/JointState', 'control',
+    (('header.stamp', 'period start t_k [s]'),
+     ('name', "['x', 'y']"),
+     ('effort', 'voltage actually applied after limits and DAC [V]')),
+    'dahl_plant')
+REFERENCE = Topic(
+    'reference', 'trajectory_msgs/msg/JointTrajectory', 'control',
+    (('header.stamp', 'period start t_k [s]'),
+     ('joint_names', "['x', 'y']"),
+     ('points[i].time_from_start', '0, Ts/2, Ts: the coming period, for averaging [s]'),
+     ('points[i].positions', 'reference r [m]'),
+     ('points[i].velocities', "reference r' [m/s]"),
+     ('points[i].accelerations', "reference r'' [m/s^2]")),
+    'trajectory_generator')
+FEEDBACK_COMMAND = Topic(
+    'feedback_command', 'sensor_msgs/msg/JointState', 'control',
+    (('header.stamp', 'period start t_k [s]'),
+     ('name', "['x', 'y']"),
+     ('effort', 'position PID voltage u_fb, added to the feedforward [V]')),
+    'adaptive_dither_pid')
+DITHER_AMPLITUDE = Topic(
+    'dither_amplitude', 'sensor_msgs/msg/JointState', 'control',
+    (('header.stamp', 'period start t_k [s]'),
+     ('name', "['x', 'y']"),
+     ('position', 'effective dither amplitude A_eff = A * dither_unit [m]'),
+     ('velocity', 'tracking error measure e_t (sliding RMS of r - x_m) [m]'),
+     ('effort', 'dimensionless dither level A, in [A_min, A_max]')),
+    'adaptive_dither_pid')
+CLOCK = Topic(
+    '/clock', 'rosgraph_msgs/msg/Clock', 'sensor',
+    (('clock', 'simulated time t_k, lockstep mode only [s]'),),
+    'dahl_plant')
+DIAGNOSTICS = Topic(
+    '/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'control',
+    (('status[].values', 'rate_hz, deadline_misses, clipped_commands, refused_inputs, '
+      'parameter_refusals, ...'),),
+    'every node')
+PARAMETER_EVENTS = Topic(
+    '/parameter_events', 'rcl_interfaces/msg/ParameterEvent', 'control',
+    (('changed_parameters', 'every accepted parameter change'),),
+    'every node (rclpy)')
+
+ALL_TOPICS = (STATE, COMMAND, APPLIED_COMMAND, REFERENCE, FEEDBACK_COMMAND, DITHER_AMPLITUDE,
+              CLOCK, DIAGNOSTICS, PARAMETER_EVENTS)
+
+
+def message_type(topic: Topic):
+    """Return the Python message class of ``topic`` (imports the message package)."""
+    pkg, _, cls = topic.type.split('/')
+    return getattr(importlib.import_module(f'{pkg}.msg'), cls)
+
+
+def qos_profile(topic: Topic, depth: int | None = None):
+    """Return the rclpy QoSProfile of ``topic`` (imports rclpy)."""
+    from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile,
+                           ReliabilityPolicy)
+    if topic.qos == 'sensor':
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth or 10,
+                          reliability=ReliabilityPolicy.BEST_EFFORT,
+                          durability=DurabilityPolicy.VOLATILE)
+    if topic.qos == 'latched':
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth or 1,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth or 10,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def markdown_table() -> str:
+    """Return the contract as a Markdown table (the README's topic table)."""
+    rows = ['| topic | type | QoS | publisher | fields (units) |', '|---|---|---|---|---|']
+    for t in ALL_TOPICS:
+        fields = '<br>'.join(f'`{f}`: {m}' for f, m in t.fields)
+        rows.append(f'| `{t.name}` | `{t.type}` | {t.qos} | {t.publisher} | {fields} |')
+    return '\n'.join(rows)
