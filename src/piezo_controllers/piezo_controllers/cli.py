@@ -1,0 +1,275 @@
+"""``piezo-lab``: run the seed's experiments, Table II and open-loop simulations.
+
+Units: positions in metres (reports in nm), voltages in volts, times in seconds.
+Bad arguments print one line ``piezo-lab: error: ...`` and exit with status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from pathlib import Path
+import sys
+import time
+
+import numpy as np
+
+CONTROLLER_HELP = ('pfc = inverse-Dahl feedforward only; dither = feedforward with the best '
+                   'constant dither (the minimum of the profile\'s sr-sweep, or '
+                   '--dither-amplitude); adaptive = the seed\'s PID-adapted dither (eqs 8-10); '
+                   'feedback = feedforward plus position PID (with --dither-amplitude if '
+                   'given)')
+
+
+class CliError(Exception):
+    """A user error: printed as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one clear line instead of usage + traceback
+        self.exit(2, f'piezo-lab: error: {message} (see --help)\n')
+
+
+def _say(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o))
+
+
+def _clean(o):
+    """Replace NaN by None so metrics.json is strict JSON."""
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    return o
+
+
+def write_json(path: Path, data) -> None:
+    """Write ``data`` as indented strict JSON."""
+    path.write_text(json.dumps(_clean(data), indent=2, default=_json_default) + '\n')
+
+
+def _out_dir(path: str) -> Path:
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CliError(f'cannot create output directory {out}: {exc.strerror}') from exc
+    return out
+
+
+def _runner(engine: str):
+    if engine == 'batch':
+        from .closed_loop import run_closed_loop
+        return run_closed_loop
+    raise CliError(f'engine {engine!r} is not available')
+
+
+def experiment_figures(name: str, metrics: dict, runs: dict, out: Path) -> list[str]:
+    """Write the PNG figures of one experiment; return their file names."""
+    from . import plotting as pl
+    s = metrics['settling_s']
+    figs = []
+    if name == 'sr-sweep':
+        figs.append(pl.sr_curve({metrics['profile']: metrics}, out / 'sr_curve.png'))
+    else:
+        figs.append(pl.tracking_error(runs, out / 'tracking_error.png', s))
+    if name == 'contour':
+        figs.append(pl.contour(runs, out / 'contour.png', s))
+    if name == 'multi':
+        figs.append(pl.input_output(runs, out / 'input_output.png'))
+    if name == 'hysteresis':
+        figs.append(pl.hysteresis_loops(runs, out / 'hysteresis.png'))
+    if metrics['controller'] == 'adaptive':
+        figs.append(pl.dither_level(runs, out / 'dither_level.png'))
+    return [f.name for f in figs]
+
+
+def cmd_experiment(args) -> int:
+    from .experiments import run_experiment
+    out = _out_dir(args.out)
+    t0 = time.perf_counter()
+    metrics, runs = run_experiment(args.experiment, args.profile, args.controller,
+                                   _runner(args.engine), args.engine, args.dither_amplitude,
+                                   args.settling, args.cycles, progress=_say)
+    metrics['wall_time_s'] = time.perf_counter() - t0
+    metrics['figures'] = experiment_figures(args.experiment, metrics, runs, out)
+    write_json(out / 'metrics.json', metrics)
+    print(f'{args.experiment} / {args.profile} / {args.controller}: RMS error '
+          f'{metrics["rms_error_nm"]:.3f} nm'
+          + (f', RMS contour error {metrics["rms_contour_error_nm"]:.3f} nm'
+             if 'rms_contour_error_nm' in metrics else '')
+          + (f', best dither {metrics["best_amplitude_m"]:.3g} m'
+             if 'best_amplitude_m' in metrics else '')
+          + f' -> {out / "metrics.json"}')
+    return 0
+
+
+def cmd_table2(args) -> int:
+    from .experiments import table2, table2_markdown
+    out = _out_dir(args.out)
+    table, _ = table2(args.profile, _runner(args.engine), args.engine, args.settling,
+                      progress=_say)
+    write_json(out / 'table2.json', table)
+    md = table2_markdown(table)
+    (out / 'table2.md').write_text(md)
+    print(md)
+    return 0
+
+
+def read_voltage_csv(path: Path) -> np.ndarray:
+    """Read ``t,u_x,u_y`` rows [s, V, V]; strictly increasing finite times."""
+    try:
+        with open(path, newline='') as fh:
+            rows = list(csv.reader(fh))
+    except OSError as exc:
+        raise CliError(f'cannot read {path}: {exc.strerror}') from exc
+    if not rows or [c.strip() for c in rows[0]][:3] != ['t', 'u_x', 'u_y']:
+        raise CliError(f'{path}: the first line must be the header t,u_x,u_y')
+    data = []
+    for i, row in enumerate(rows[1:], start=2):
+        if not row:
+            continue
+        try:
+            vals = [float(v) for v in row[:3]]
+        except ValueError as exc:
+            raise CliError(f'{path}:{i}: not a number ({exc})') from exc
+        if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+            raise CliError(f'{path}:{i}: need three finite values t,u_x,u_y')
+        data.append(vals)
+    arr = np.array(data, dtype=np.float64).reshape(-1, 3)
+    if len(arr) == 0:
+        raise CliError(f'{path}: no data rows')
+    if np.any(np.diff(arr[:, 0]) <= 0):
+        raise CliError(f'{path}: times must be strictly increasing')
+    return arr
+
+
+def simulate_open_loop(profile: str, data: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Hold each voltage row until the next time; return true and measured positions at the
+    input's times (x(t_i) before u_i is applied), and the stage's counters."""
+    from piezo_stage_sim.model import stage_profile
+    from piezo_stage_sim.stage import DahlStage
+    stage = DahlStage(stage_profile(profile))
+    t = data[:, 0]
+    true = np.zeros((len(t), 2))
+    meas = np.zeros((len(t), 2))
+    for i in range(len(t)):
+        true[i] = stage.state[:, 0]
+        meas[i] = stage.measure()
+        if i + 1 < len(t):
+            stage.advance(data[i, 1:3], t[i + 1] - t[i], t[i])
+    c = stage.counters
+    return true, meas, dict(dac_clips=c.dac_clips, adc_clips=c.adc_clips)
+
+
+def cmd_simulate(args) -> int:
+    out = _out_dir(args.out)
+    data = read_voltage_csv(Path(args.voltage))
+    if data[0, 0] < 0:
+        raise CliError('times must be >= 0 s')
+    true, meas, counters = simulate_open_loop(args.profile, data)
+    with open(out / 'response.csv', 'w', newline='') as fh:
+        w = csv.writer(fh)
+        w.writerow(['t', 'x', 'y', 'x_m', 'y_m'])
+        for row in np.column_stack([data[:, 0], true, meas]):
+            w.writerow([repr(float(v)) for v in row])
+    print(f'{len(data)} samples -> {out / "response.csv"} (clipped voltages: '
+          f'{counters["dac_clips"]})')
+    return 0
+
+
+def cmd_main(args) -> int:
+    from .report import main_job
+    return main_job(Path(args.out), args.profiles, _runner(args.engine), args.engine, _say)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
+    from .closed_loop import CONTROLLERS
+    from .experiments import EXPERIMENTS
+    from piezo_stage_sim.model import PROFILES
+
+    p = _Parser(prog='piezo-lab', description=__doc__,
+                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    sub = p.add_subparsers(dest='command', required=True, parser_class=_Parser)
+
+    def common(sp):
+        sp.add_argument('--profile', choices=PROFILES, default='paper',
+                        help='paper: ideal plant equal to the model; lab: mismatched plant, '
+                             'DAC, sensor noise, coupling, 0.02 N step disturbance at 2 s')
+        sp.add_argument('--engine', choices=('batch',), default='batch',
+                        help='batch: in-process simulation')
+        sp.add_argument('--settling', type=float, default=0.5,
+                        help='seconds left out of every metric at the start [s]')
+        sp.add_argument('--out', required=True, help='output directory')
+
+    e = sub.add_parser('experiment', help='run one of the seed\'s experiments',
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                       description='Run one experiment; writes OUT/metrics.json and PNGs.')
+    e.add_argument('experiment', choices=EXPERIMENTS,
+                   help='tracking: 110 um 1 Hz sine on x; multi: 90/110/130 um at '
+                        '0.25/0.5/1 Hz; contour: 110 um circle at 1 Hz; sr-sweep: tracking '
+                        'over 20 dither amplitudes 1e-12..1e-7 m; hysteresis: loops over '
+                        'the last of --cycles cycles')
+    e.add_argument('--controller', choices=CONTROLLERS, default='pfc', help=CONTROLLER_HELP)
+    e.add_argument('--dither-amplitude', type=float, default=None,
+                   help='constant dither amplitude A_eff [m] (dither, feedback)')
+    e.add_argument('--cycles', type=int, default=30,
+                   help='hysteresis: 1 Hz cycles simulated (the Dahl state needs tens of '
+                        'cycles from V = 0 to settle)')
+    common(e)
+    e.set_defaults(func=cmd_experiment)
+
+    t = sub.add_parser('table2', help='Table II from our own runs, beside the seed\'s',
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                       description='Writes OUT/table2.md and OUT/table2.json.')
+    common(t)
+    t.set_defaults(func=cmd_table2)
+
+    s = sub.add_parser('simulate', help='open-loop response to recorded voltages',
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                       description='IN.csv columns t,u_x,u_y [s, V, V], each voltage held '
+                                   'until the next t. Writes OUT/response.csv with t,x,y '
+                                   '[s, m, m] (true positions at the input times) and '
+                                   'x_m,y_m (the profile\'s sensor).')
+    s.add_argument('--profile', choices=PROFILES, default='paper', help='plant profile')
+    s.add_argument('--voltage', required=True, help='input CSV t,u_x,u_y')
+    s.add_argument('--out', required=True, help='output directory')
+    s.set_defaults(func=cmd_simulate)
+
+    m = sub.add_parser('main', help='the main job: every experiment, Table II, report',
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    m.add_argument('--out', default='results', help='output directory')
+    m.add_argument('--profiles', nargs='+', choices=PROFILES, default=list(PROFILES))
+    m.add_argument('--engine', choices=('batch',), default='batch')
+    m.set_defaults(func=cmd_main)
+    return p
+
+
+def main(argv=None) -> int:
+    """Entry point of ``piezo-lab``."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (CliError, ValueError, OSError) as exc:
+        print(f'piezo-lab: error: {exc}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print('piezo-lab: interrupted', file=sys.stderr)
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

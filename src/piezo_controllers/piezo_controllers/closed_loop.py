@@ -1,0 +1,174 @@
+"""One command period of the control stack, and the in-process (batch) closed loop.
+
+``ControlStack.step`` is exactly what the node graph computes in one period, split the
+same way (the nodes call the same objects in the same order), so a lockstep run of the
+graph and a batch run give the same numbers::
+
+    y_k              measured position at t_k                  (dahl_plant, topic state)
+    r(t_k + j Ts/2)  reference at the period's three nodes     (trajectory_generator)
+    A_k, u_fb,k      adaptive dither level, position PID        (adaptive_dither_pid)
+    u_k              inverse-Dahl feedforward of r + A_eff w    (inverse_dahl_feedforward)
+                     plus u_fb,k
+    plant            holds u_k over [t_k, t_k + Ts)             (dahl_plant)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from piezo_stage_sim.model import AxisParams, StageParams
+from piezo_stage_sim.stage import DahlStage
+
+from .adaptive_dither import AdaptiveDither, AdaptiveDitherParams
+from .dither import DitherGenerator, DitherParams
+from .feedforward import InverseDahlFeedforward
+from .pid import PidGains, PositionPid
+
+CONTROLLERS = ('pfc', 'dither', 'adaptive', 'feedback')
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """What runs in the controller nodes.
+
+    Attributes
+    ----------
+    name : 'pfc' (feedforward only), 'dither' (constant dither), 'adaptive' (eqs (8)-(10))
+        or 'feedback' (feedforward plus position PID, with ``dither_amplitude`` if > 0)
+    dither_amplitude : constant A_eff [m] for 'dither' and 'feedback'
+    dither : waveform, frequency, seed
+    adaptive : law of eqs (8)-(10) ('adaptive' only)
+    pid : position PID gains ('feedback' only)
+    model_x, model_y : the controller's model (the hats)
+    dahl_form : Dahl form of the inverse model
+    evaluation : 'mean' or 'start' (see feedforward)
+    """
+
+    name: str = 'pfc'
+    dither_amplitude: float = 0.0
+    dither: DitherParams = field(default_factory=DitherParams)
+    adaptive: AdaptiveDitherParams = field(default_factory=AdaptiveDitherParams)
+    pid: PidGains = field(default_factory=PidGains)
+    model_x: AxisParams = field(default_factory=AxisParams)
+    model_y: AxisParams = field(default_factory=AxisParams)
+    dahl_form: str = 'path'
+    evaluation: str = 'mean'
+
+    def __post_init__(self) -> None:
+        if self.name not in CONTROLLERS:
+            raise ValueError(f'unknown controller {self.name!r}; choose one of {CONTROLLERS}')
+        if not (np.isfinite(self.dither_amplitude) and self.dither_amplitude >= 0.0):
+            raise ValueError('dither_amplitude must be finite and >= 0 [m]')
+
+    @property
+    def adaptive_on(self) -> bool:
+        """True when eqs (8)-(10) set the dither amplitude."""
+        return self.name == 'adaptive'
+
+    @property
+    def feedback_on(self) -> bool:
+        """True when the position PID adds to the feedforward."""
+        return self.name == 'feedback'
+
+    def constant_amplitude(self) -> float:
+        """Dither amplitude A_eff [m] when not adaptive."""
+        return self.dither_amplitude if self.name in ('dither', 'feedback') else 0.0
+
+
+class ControlStack:
+    """The controllers of one stage: adaptive dither, position PID, feedforward."""
+
+    def __init__(self, config: ControllerConfig, period: float) -> None:
+        self.config = config
+        self.period = period
+        config.dither.validate(1.0 / period)
+        self.dither = DitherGenerator(config.dither)
+        self.adaptive = [AdaptiveDither(config.adaptive, period) for _ in range(2)]
+        self.pid = PositionPid(config.pid)
+        self.feedforward = InverseDahlFeedforward(config.model_x, config.model_y,
+                                                  config.dahl_form, config.evaluation)
+        self.nodes = np.array([0.0, 0.5, 1.0]) * period
+
+    def dither_amplitude(self, error: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Adaptive node's part: A (dimensionless) and A_eff [m] per axis for this period."""
+        if self.config.adaptive_on:
+            a = np.array([ad.step(float(e)) for ad, e in zip(self.adaptive, error)])
+            return a, a * self.config.adaptive.dither_unit
+        amp = self.config.constant_amplitude()
+        return np.zeros(2), np.full(2, amp)
+
+    def feedback(self, r0: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Adaptive node's position PID part: u_fb [V]."""
+        if not self.config.feedback_on:
+            return np.zeros(2)
+        return self.pid.step(r0, y, self.period)
+
+    def command(self, t: float, r, rd, rdd, a_eff: np.ndarray, u_fb: np.ndarray) -> np.ndarray:
+        """Feedforward node's part: u = u_ff(r + A_eff w) + u_fb [V]."""
+        w, wd, wdd = self.dither.evaluate(t + self.nodes)
+        u_ff = self.feedforward.step(r + np.outer(w, a_eff), rd + np.outer(wd, a_eff),
+                                     rdd + np.outer(wdd, a_eff))
+        return u_ff + u_fb
+
+
+@dataclass
+class RunResult:
+    """Time series of one closed-loop run, one row per command period k.
+
+    Attributes
+    ----------
+    t : (n,) period start times t_k [s]
+    r, rd : (n, 2) reference and its rate at t_k [m, m/s]
+    y : (n, 2) measured position at t_k [m]
+    x : (n, 2) true position at t_k [m]
+    u : (n, 2) voltage applied over [t_k, t_k + Ts) [V]
+    a : (n, 2) adaptive dither level A (0 when not adaptive)
+    a_eff : (n, 2) dither amplitude [m]
+    e_t : (n, 2) adaptive law's tracking error measure [m]
+    counters : the stage's clip and refusal counts
+    """
+
+    t: np.ndarray
+    r: np.ndarray
+    rd: np.ndarray
+    y: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    a: np.ndarray
+    a_eff: np.ndarray
+    e_t: np.ndarray
+    counters: dict
+
+
+def run_closed_loop(stage_params: StageParams, trajectory, controller: ControllerConfig,
+                    duration: float) -> RunResult:
+    """Run the stack on the simulated stage for ``duration`` seconds in-process."""
+    ts = stage_params.command_period
+    n = int(round(duration / ts))
+    stage = DahlStage(stage_params)
+    stack = ControlStack(controller, ts)
+    t = np.arange(n) * ts
+    out = {k: np.zeros((n, 2)) for k in ('r', 'rd', 'y', 'x', 'u', 'a', 'a_eff', 'e_t')}
+    r_all, rd_all, rdd_all = trajectory.evaluate(np.concatenate([t, t + ts / 2, t + ts]))
+    for k in range(n):
+        idx = [k, k + n, k + 2 * n]
+        r, rd, rdd = r_all[idx], rd_all[idx], rdd_all[idx]
+        y = stage.measure()
+        out['x'][k] = stage.state[:, 0]
+        a, a_eff = stack.dither_amplitude(r[0] - y)
+        u_fb = stack.feedback(r[0], y)
+        u = stack.command(t[k], r, rd, rdd, a_eff, u_fb)
+        out['u'][k] = stage.step(u)
+        out['r'][k], out['rd'][k], out['y'][k] = r[0], rd[0], y
+        out['a'][k], out['a_eff'][k] = a, a_eff
+        out['e_t'][k] = [ad.e_t for ad in stack.adaptive]
+    c = stage.counters
+    return RunResult(t=t, counters=dict(steps=c.steps, dac_clips=c.dac_clips,
+                                        adc_clips=c.adc_clips,
+                                        refused_commands=c.refused_commands), **out)
+
+
+def with_amplitude(config: ControllerConfig, amplitude: float) -> ControllerConfig:
+    """Return ``config`` with a constant dither amplitude [m]."""
+    return replace(config, dither_amplitude=amplitude)

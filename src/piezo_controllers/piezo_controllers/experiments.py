@@ -1,0 +1,264 @@
+"""The seed's experiments (spec section 7) and Table II, on any engine.
+
+An engine is a callable ``runner(stage_params, trajectory, controller, duration) ->
+RunResult``: :func:`piezo_controllers.closed_loop.run_closed_loop` in-process (``batch``),
+or the node graph. Metrics are computed from a RunResult only, so a run and the analysis of
+its recording share one path.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+import math
+from typing import Callable
+
+import numpy as np
+
+from piezo_stage_sim.model import stage_profile
+
+from . import metrics as mt
+from .closed_loop import ControllerConfig, RunResult, run_closed_loop
+from .trajectories import MultiSine, Sine, circle
+
+EXPERIMENTS = ('tracking', 'multi', 'contour', 'sr-sweep', 'hysteresis')
+RADIUS = 110e-6
+SWEEP_AMPLITUDES = tuple(np.logspace(-12, -7, 20))
+"""Constant dither amplitudes of ``sr-sweep`` [m]: 20 log-spaced points, 1 pm to 100 nm."""
+
+SEED_TABLE2 = {
+    'pfc': dict(label='undithered (pure feedforward)', rms_error_nm=37.22,
+                error_reduction_pct=0.0, rms_contour_error_nm=85.483),
+    'dither': dict(label='unadaptive best displacement dither', rms_error_nm=31.42,
+                   error_reduction_pct=15.788, rms_contour_error_nm=79.319),
+    'adaptive': dict(label='PID adaptive dither', rms_error_nm=29.546,
+                     error_reduction_pct=20.617, rms_contour_error_nm=70.964),
+}
+"""The seed paper's Table II, shown beside our figures, never used as a result."""
+
+Runner = Callable[..., RunResult]
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """Reference and length of one experiment."""
+
+    name: str
+    trajectory: object
+    duration: float
+    axes: str  # 'x' or 'xy': which axes the error metrics cover
+
+
+def experiment(name: str, hysteresis_cycles: int = 30) -> Experiment:
+    """Return the definition of experiment ``name`` (``sr-sweep`` runs ``tracking``)."""
+    if name in ('tracking', 'sr-sweep'):
+        return Experiment(name, Sine(), 4.0, 'x')
+    if name == 'multi':
+        traj = MultiSine()
+        return Experiment(name, traj, traj.duration, 'x')
+    if name == 'contour':
+        return Experiment(name, circle(RADIUS, 1.0), 4.0, 'xy')
+    if name == 'hysteresis':
+        return Experiment(name, Sine(), float(hysteresis_cycles), 'x')
+    raise ValueError(f'unknown experiment {name!r}; choose one of {EXPERIMENTS}')
+
+
+def controller_config(name: str, dither_amplitude: float | None = None,
+                      **overrides) -> ControllerConfig:
+    """Return the configuration of controller ``name`` (see ControllerConfig)."""
+    return ControllerConfig(name=name, dither_amplitude=dither_amplitude or 0.0, **overrides)
+
+
+def tracking_metrics(run: RunResult, axes: str, settling: float) -> dict:
+    """RMS and max of r - x_m [nm] after the settling window (x, or both axes combined)."""
+    m = mt.settled(run.t, settling)
+    e = (run.r - run.y)[m]
+    e = e[:, 0] if axes == 'x' else e
+    return dict(rms_error_nm=mt.nm(mt.rms(e)), max_error_nm=mt.nm(mt.max_abs(e)),
+                rms_error_x_nm=mt.nm(mt.rms(e if axes == 'x' else e[:, 0])))
+
+
+def contour_metrics(run: RunResult, settling: float, radius: float = RADIUS) -> dict:
+    """RMS and max contour error [nm] of the measured circle."""
+    m = mt.settled(run.t, settling)
+    ce = mt.contour_error_circle(run.y[m], radius)
+    return dict(rms_contour_error_nm=mt.nm(mt.rms(ce)),
+                max_contour_error_nm=mt.nm(mt.max_abs(ce)))
+
+
+def switch_metrics(run: RunResult, traj: MultiSine, half_window: float = 0.25) -> list:
+    """Error around each amplitude/frequency switch of ``multi``: +-half_window [s]."""
+    out = []
+    for ts in traj.switch_times()[1:]:
+        m = np.abs(run.t - ts) <= half_window
+        e = (run.r - run.y)[m, 0]
+        out.append(dict(t_switch_s=float(ts), rms_error_nm=mt.nm(mt.rms(e)),
+                        max_error_nm=mt.nm(mt.max_abs(e))))
+    return out
+
+
+def last_cycle(run: RunResult, frequency: float = 1.0) -> np.ndarray:
+    """Mask of the samples of the last whole reference cycle."""
+    period = 1.0 / frequency
+    t_end = run.t[-1] + (run.t[1] - run.t[0])
+    return run.t >= t_end - period - 1e-12
+
+
+def hysteresis_metrics(run: RunResult) -> dict:
+    """Loop areas over the last cycle: x_m against r [m^2] and against u [m V]."""
+    m = last_cycle(run)
+    return dict(loop_area=mt.loop_area(run.r[m, 0], run.y[m, 0]),
+                loop_area_u=mt.loop_area(run.u[m, 0], run.y[m, 0]))
+
+
+def dither_metrics(run: RunResult, settling: float) -> dict:
+    """Mean and range of the adaptive dither level A on x after the settling window."""
+    m = mt.settled(run.t, settling)
+    a = run.a[m, 0]
+    return dict(dither_level_mean=float(a.mean()), dither_level_min=float(a.min()),
+                dither_level_max=float(a.max()),
+                dither_amplitude_mean_m=float(run.a_eff[m, 0].mean()))
+
+
+def run_metrics(name: str, run: RunResult, settling: float) -> dict:
+    """All metrics of one run of experiment ``name`` (not ``sr-sweep``)."""
+    exp = experiment(name)
+    out = tracking_metrics(run, exp.axes, settling)
+    if name == 'contour':
+        out.update(contour_metrics(run, settling))
+    if name == 'multi':
+        out['switches'] = switch_metrics(run, exp.trajectory)
+    if name == 'hysteresis':
+        out.update(hysteresis_metrics(run))
+    out.update(dither_metrics(run, settling))
+    out['clips'] = run.counters
+    return out
+
+
+def sweep(profile: str, base: ControllerConfig, runner: Runner = run_closed_loop,
+          amplitudes=SWEEP_AMPLITUDES, settling: float = mt.DEFAULT_SETTLING_S,
+          progress: Callable[[str], None] | None = None) -> dict:
+    """The ``sr-sweep``: tracking with constant dither amplitudes; the undithered run too."""
+    exp = experiment('tracking')
+    plant = stage_profile(profile)
+    undithered = tracking_metrics(
+        runner(plant, exp.trajectory, replace(base, name='pfc'), exp.duration), 'x',
+        settling)['rms_error_nm']
+    points = []
+    for i, amp in enumerate(amplitudes):
+        cfg = replace(base, name='dither', dither_amplitude=float(amp))
+        run = runner(plant, exp.trajectory, cfg, exp.duration)
+        points.append(dict(amplitude_m=float(amp),
+                           rms_error_nm=tracking_metrics(run, 'x', settling)['rms_error_nm']))
+        if progress:
+            progress(f'sr-sweep {i + 1}/{len(amplitudes)}: A_eff = {amp:.3g} m, '
+                     f'RMS {points[-1]["rms_error_nm"]:.3f} nm')
+    return sweep_summary(points, undithered)
+
+
+def sweep_summary(points: list, undithered_nm: float) -> dict:
+    """Best amplitude of a sweep and whether the curve has a stochastic-resonance dip."""
+    errs = np.array([p['rms_error_nm'] for p in points])
+    i = int(np.argmin(errs))
+    return dict(sweep=points, best_amplitude_m=points[i]['amplitude_m'],
+                best_rms_error_nm=float(errs[i]), undithered_rms_error_nm=undithered_nm,
+                interior_minimum=bool(0 < i < len(points) - 1),
+                minimum_below_undithered=bool(errs[i] < undithered_nm))
+
+
+def run_experiment(name: str, profile: str, controller: str, runner: Runner = run_closed_loop,
+                   engine: str = 'batch', dither_amplitude: float | None = None,
+                   settling: float = mt.DEFAULT_SETTLING_S, hysteresis_cycles: int = 30,
+                   progress: Callable[[str], None] | None = None) -> tuple[dict, dict]:
+    """Run one experiment; return (metrics, runs) where runs maps a label to RunResult.
+
+    ``dither`` without ``dither_amplitude`` first runs the profile's ``sr-sweep`` and uses
+    its best amplitude. ``hysteresis`` also runs the undithered (pfc) stack for the percent
+    change of the loop area.
+    """
+    if name not in EXPERIMENTS:
+        raise ValueError(f'unknown experiment {name!r}; choose one of {EXPERIMENTS}')
+    if not (math.isfinite(settling) and settling >= 0.0):
+        raise ValueError('settling must be finite and >= 0 s')
+    base = controller_config(controller, dither_amplitude)
+    result = dict(experiment=name, profile=profile, controller=controller, engine=engine,
+                  settling_s=settling,
+                  error_definition=('r - x_m at each period start, x axis' if name != 'contour'
+                                    else 'r - x_m, both axes: RMS of the error vector norm'))
+    if name == 'sr-sweep':
+        s = sweep(profile, base, runner, settling=settling, progress=progress)
+        result.update(s)
+        result['rms_error_nm'] = s['best_rms_error_nm']
+        result['max_error_nm'] = float('nan')
+        return result, {}
+    if controller == 'dither' and dither_amplitude is None:
+        s = sweep(profile, base, runner, settling=settling, progress=progress)
+        base = replace(base, dither_amplitude=s['best_amplitude_m'])
+        result['best_amplitude_m'] = s['best_amplitude_m']
+    result['dither_amplitude_m'] = base.constant_amplitude()
+    exp = experiment(name, hysteresis_cycles)
+    plant = stage_profile(profile)
+    if progress:
+        progress(f'{name} / {profile} / {controller}: {exp.duration:g} s simulated')
+    run = runner(plant, exp.trajectory, base, exp.duration)
+    runs = {controller: run}
+    result.update(run_metrics(name, run, settling))
+    if name == 'hysteresis':
+        if controller == 'pfc':
+            base_run = run
+        else:
+            base_run = runner(plant, exp.trajectory, replace(base, name='pfc'), exp.duration)
+            runs['pfc'] = base_run
+        ref = hysteresis_metrics(base_run)
+        result['undithered_loop_area'] = ref['loop_area']
+        result['loop_area_change_pct'] = -mt.percent_reduction(ref['loop_area'],
+                                                               result['loop_area'])
+        result['loop_area_u_change_pct'] = -mt.percent_reduction(ref['loop_area_u'],
+                                                                 result['loop_area_u'])
+    return result, runs
+
+
+def table2(profile: str, runner: Runner = run_closed_loop, engine: str = 'batch',
+           settling: float = mt.DEFAULT_SETTLING_S,
+           progress: Callable[[str], None] | None = None) -> tuple[dict, dict]:
+    """Our Table II: tracking and contour RMS for pfc, best dither, adaptive (and feedback).
+
+    Returns (table, runs) with ``table['rows']`` one per controller.
+    """
+    s = sweep(profile, controller_config('pfc'), runner, settling=settling, progress=progress)
+    best = s['best_amplitude_m']
+    rows, runs = [], {}
+    for ctrl in ('pfc', 'dither', 'adaptive', 'feedback'):
+        amp = best if ctrl == 'dither' else None
+        tr, r1 = run_experiment('tracking', profile, ctrl, runner, engine, amp, settling,
+                                progress=progress)
+        co, r2 = run_experiment('contour', profile, ctrl, runner, engine, amp, settling,
+                                progress=progress)
+        runs[f'tracking/{ctrl}'] = r1[ctrl]
+        runs[f'contour/{ctrl}'] = r2[ctrl]
+        rows.append(dict(controller=ctrl, rms_error_nm=tr['rms_error_nm'],
+                         rms_contour_error_nm=co['rms_contour_error_nm'],
+                         dither_amplitude_m=tr['dither_amplitude_m'],
+                         seed=SEED_TABLE2.get(ctrl)))
+    base = rows[0]['rms_error_nm']
+    for row in rows:
+        row['error_reduction_pct'] = mt.percent_reduction(base, row['rms_error_nm'])
+    table = dict(profile=profile, engine=engine, settling_s=settling,
+                 best_amplitude_m=best, sweep=s, rows=rows)
+    return table, runs
+
+
+def table2_markdown(table: dict) -> str:
+    """Render Table II: our figures, with the seed's beside them, labelled."""
+    lines = [f'Table II, profile `{table["profile"]}`, engine `{table["engine"]}`, settling '
+             f'window {table["settling_s"]:g} s left out; best constant dither '
+             f'{table["best_amplitude_m"]:.3g} m.', '',
+             '| controller | RMS error (nm) | % error reduction | RMS contour error (nm) '
+             '| seed: RMS error (nm) | seed: % reduction | seed: RMS contour (nm) |',
+             '|---|---|---|---|---|---|---|']
+    for r in table['rows']:
+        s = r['seed'] or {}
+        seed = [f'{s[k]:g}' if k in s else '(not in seed)' for k in
+                ('rms_error_nm', 'error_reduction_pct', 'rms_contour_error_nm')]
+        lines.append(f'| {r["controller"]} | {r["rms_error_nm"]:.3f} | '
+                     f'{r["error_reduction_pct"]:.2f} | {r["rms_contour_error_nm"]:.3f} | '
+                     + ' | '.join(seed) + ' |')
+    return '\n'.join(lines) + '\n'

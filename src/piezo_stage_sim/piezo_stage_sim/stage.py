@@ -1,0 +1,149 @@
+"""The simulated two-axis stage: plant (eqs (1)-(3)), DAC, sensor and command hold.
+
+``DahlStage`` advances one command period at a time. Per period k::
+
+    y_k = stage.measure()        # sensor sample of x(t_k): coupling, noise, ADC
+    stage.step(u_k)              # DAC (clip, quantise), hold u_k over [t_k, t_k + Ts)
+
+Every clip (DAC range, ADC range) is counted in ``stage.counters``, never silent.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .dahl import hysteresis_force, rk4_stage
+from .model import StageParams
+
+
+@dataclass
+class StageCounters:
+    """Counts of what the stage changed or refused, reported in diagnostics."""
+
+    steps: int = 0
+    dac_clips: int = 0
+    adc_clips: int = 0
+    refused_commands: int = 0
+
+
+def quantize(value: np.ndarray, lo: float, hi: float, bits: int) -> tuple[np.ndarray, int]:
+    """Clip ``value`` to [lo, hi] and round to ``bits`` over that range.
+
+    Returns the quantised array and how many entries were clipped. ``bits = 0``: clip only.
+    """
+    clipped = np.clip(value, lo, hi)
+    n_clipped = int(np.count_nonzero(clipped != value))
+    if bits > 0:
+        lsb = (hi - lo) / (2.0 ** bits - 1.0)
+        clipped = lo + np.round((clipped - lo) / lsb) * lsb
+    return clipped, n_clipped
+
+
+class DahlStage:
+    """Two-axis Dahl stage advancing one command period per :meth:`step`.
+
+    Parameters
+    ----------
+    params : StageParams
+        Plant, DAC, sensor, coupling, disturbance and timing.
+    """
+
+    def __init__(self, params: StageParams) -> None:
+        self.params = params
+        self._axis = params.axis_matrix()
+        self._literal = params.dahl_form == 'literal'
+        self._n = params.substeps
+        self._dt = params.command_period / self._n
+        self._coupling = np.array([[1.0, params.e_xy], [params.e_yx, 1.0]])
+        self.counters = StageCounters()
+        self.reset()
+
+    def reset(self) -> None:
+        """Return to rest at x = 0 with the Dahl state V = 0, time 0, counters kept."""
+        self.state = np.zeros((2, 4))
+        self.k = 0
+        self.last_command = np.zeros(2)
+        seed = self.params.sensor.seed if self.params.sensor else 0
+        self._rng = np.random.default_rng(seed)
+
+    @property
+    def time(self) -> float:
+        """Current plant time t_k = k Ts [s]."""
+        return self.k * self.params.command_period
+
+    @property
+    def position(self) -> np.ndarray:
+        """True positions [x, y] [m] (before coupling and sensor)."""
+        return self.state[:, 0].copy()
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """True velocities [m/s]."""
+        return self.state[:, 1].copy()
+
+    def hysteresis_force(self) -> np.ndarray:
+        """Current F_h of both axes [N]."""
+        return np.array([hysteresis_force(s[2], s[3], s[1], p)
+                         for s, p in zip(self.state, self._axis)])
+
+    def disturbance_force(self, t: float) -> np.ndarray:
+        """External force F_d on [x, y] at time ``t`` [N]."""
+        f = np.zeros(2)
+        d = self.params.disturbance
+        if d is not None and d.force != 0.0 and t >= d.t_on - 1e-12:
+            f[d.axis] = d.force
+        return f
+
+    def measure(self) -> np.ndarray:
+        """Return the sensor sample of the current positions [m] (consumes noise draws)."""
+        y = self._coupling @ self.state[:, 0]
+        sensor = self.params.sensor
+        if sensor is not None:
+            if sensor.noise_std > 0.0:
+                y = y + self._rng.normal(0.0, sensor.noise_std, 2)
+            y, n = quantize(y, -sensor.range_m, sensor.range_m, sensor.bits)
+            self.counters.adc_clips += n
+        return y
+
+    def apply_limits(self, u: np.ndarray) -> np.ndarray:
+        """Return the voltage the amplifier actually outputs for command ``u`` [V]."""
+        dac = self.params.dac
+        if dac is None:
+            return np.asarray(u, dtype=np.float64)
+        v, n = quantize(np.asarray(u, dtype=np.float64), dac.u_min, dac.u_max, dac.bits)
+        self.counters.dac_clips += n
+        return v
+
+    def step(self, u) -> np.ndarray:
+        """Hold command ``u`` = [u_x, u_y] [V] over one period and advance to t_{k+1}.
+
+        A non-finite or wrongly shaped command is refused (counted) and the last applied
+        command is held instead. Returns the voltage applied [V].
+        """
+        applied = self._accept(u)
+        f_d = self.disturbance_force(self.time)
+        rk4_stage(self.state, applied, f_d, self._axis, self._literal, self._dt, self._n)
+        self.k += 1
+        self.counters.steps += 1
+        return applied
+
+    def advance(self, u, duration: float, t: float) -> np.ndarray:
+        """Hold ``u`` [V] for ``duration`` [s] from time ``t`` (off the period grid; used by
+        open-loop simulation of recorded voltages). Does not move the period counter."""
+        if not (np.isfinite(duration) and duration >= 0.0):
+            raise ValueError(f'duration must be finite and >= 0, got {duration!r}')
+        applied = self._accept(u)
+        if duration > 0.0:
+            n = max(1, int(np.ceil(duration / self.params.max_substep - 1e-9)))
+            rk4_stage(self.state, applied, self.disturbance_force(t), self._axis,
+                      self._literal, duration / n, n)
+        return applied
+
+    def _accept(self, u) -> np.ndarray:
+        u = np.asarray(u, dtype=np.float64)
+        if u.shape != (2,) or not np.all(np.isfinite(u)):
+            self.counters.refused_commands += 1
+            return self.last_command
+        self.last_command = self.apply_limits(u)
+        return self.last_command
