@@ -1,0 +1,187 @@
+"""Feedforward, dither, adaptive law and position PID (spec sections 2-5)."""
+import math
+
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+
+from piezo_controllers.adaptive_dither import AdaptiveDither, AdaptiveDitherParams, SlidingRms
+from piezo_controllers.closed_loop import ControllerConfig, run_closed_loop
+from piezo_controllers.dither import DitherGenerator, DitherParams, WAVEFORMS
+from piezo_controllers.experiments import run_experiment
+from piezo_controllers.pid import PidGains, PositionPid
+from piezo_controllers.trajectories import Sine
+from piezo_controllers import metrics as mt
+from piezo_stage_sim.model import stage_profile
+
+
+def _tracking_rms_nm(profile, config, duration=3.0):
+    run = run_closed_loop(stage_profile(profile), Sine(), config, duration)
+    m = mt.settled(run.t)
+    return mt.nm(mt.rms((run.r - run.y)[m, 0])), run
+
+
+def test_pure_feedforward_tracks_under_5nm_on_paper_at_1khz():
+    rms_nm, _ = _tracking_rms_nm('paper', ControllerConfig('pfc'))
+    assert rms_nm < 5.0
+
+
+def test_sampling_at_period_start_costs_the_half_period_hold_delay():
+    mean_nm, _ = _tracking_rms_nm('paper', ControllerConfig('pfc'))
+    start_nm, _ = _tracking_rms_nm('paper', ControllerConfig('pfc', evaluation='start'))
+    assert 150 < start_nm < 400  # spec: about 245 nm
+    assert start_nm > 50 * mean_nm
+
+
+def test_feedforward_with_literal_form_inverts_literal_plant():
+    cfg = ControllerConfig('pfc', dahl_form='literal')
+    run = run_closed_loop(stage_profile('paper', dahl_form='literal'), Sine(), cfg, 2.0)
+    assert mt.nm(mt.rms((run.r - run.y)[run.t > 0.5, 0])) < 5.0
+
+
+def test_feedforward_with_wrong_model_does_not_track():
+    rms_nm, _ = _tracking_rms_nm('lab', ControllerConfig('pfc'), 2.5)
+    assert rms_nm > 1000.0  # 8 % stiffness error: micrometres, which feedback must fix
+
+
+def test_feedback_meets_lab_targets_with_disturbance():
+    tr, _ = run_experiment('tracking', 'lab', 'feedback')
+    co, _ = run_experiment('contour', 'lab', 'feedback')
+    assert tr['rms_error_nm'] <= 10.0
+    assert co['rms_contour_error_nm'] <= 20.0
+
+
+@pytest.mark.parametrize('waveform', WAVEFORMS)
+def test_dither_waveforms_are_unit_amplitude_and_reproducible(waveform):
+    t = np.arange(0, 1, 1e-4)
+    g1 = DitherGenerator(DitherParams(waveform, 100.0, seed=3))
+    g2 = DitherGenerator(DitherParams(waveform, 100.0, seed=3))
+    w1, _, _ = g1.evaluate(t)
+    w2, _, _ = g2.evaluate(t)
+    assert_allclose(w1, w2, rtol=0, atol=0)
+    if waveform == 'gaussian':
+        assert 0.8 < np.std(w1) < 1.2
+    else:
+        assert np.abs(w1).max() <= 1.0 + 1e-12
+        assert np.abs(w1).max() > 0.9
+
+
+def test_sine_dither_derivatives_are_exact():
+    g = DitherGenerator(DitherParams('sine', 50.0))
+    t = np.linspace(0, 0.1, 100001)
+    w, wd, wdd = g.evaluate(t)
+    assert_allclose(np.gradient(w, t)[1:-1], wd[1:-1], atol=1e-3 * np.abs(wd).max())
+    assert_allclose(np.gradient(wd, t)[1:-1], wdd[1:-1], atol=1e-3 * np.abs(wdd).max())
+
+
+def test_dither_frequency_must_stay_below_half_the_command_rate():
+    with pytest.raises(ValueError, match='below half'):
+        DitherParams('sine', 500.0).validate(1000.0)
+    with pytest.raises(ValueError, match='unknown dither waveform'):
+        DitherParams('saw', 10.0).validate(1000.0)
+
+
+def test_sliding_rms_matches_direct_computation():
+    rng = np.random.default_rng(0)
+    e = rng.normal(size=2500)
+    s = SlidingRms(100)
+    got = [s.push(v) for v in e]
+    assert_allclose(got[-1], np.sqrt(np.mean(e[-100:] ** 2)), rtol=1e-12)
+    assert_allclose(got[49], np.sqrt(np.mean(e[:50] ** 2)), rtol=1e-12)
+
+
+def test_adaptive_level_moves_inside_its_range_on_tracking():
+    _, run = _tracking_rms_nm('paper', ControllerConfig('adaptive'), 4.0)
+    a = run.a[run.t > 1.5, 0]
+    assert a.min() > 1.0 and a.max() < 10.0  # inside, not pinned
+    assert a.max() - a.min() > 0.05  # and it moves
+
+
+def test_adaptive_law_clips_and_integrator_holds_while_clipped():
+    p = AdaptiveDitherParams(window=0.01)
+    law = AdaptiveDither(p, 1e-3)
+    for _ in range(50):
+        a = law.step(1e-6)  # error far above c: A_d large, A clipped at A_min
+    assert a == p.a_min and law.clipped
+    assert law.integral == 0.0  # never integrated while clipped
+    law2 = AdaptiveDither(AdaptiveDitherParams(window=0.01, k_s=1e9), 1e-3)
+    for _ in range(50):
+        a = law2.step(0.0)  # error below c with a big scale: clipped at A_max
+    assert a == 10.0 and law2.integral == 0.0
+    law3 = AdaptiveDither(AdaptiveDitherParams(window=0.01, k_s=1e6), 1e-3)
+    for _ in range(50):
+        law3.step(3e-9)  # inside the range: integrator runs
+    assert not law3.clipped and law3.integral != 0.0
+    assert math.isfinite(law3.integral)
+
+
+def test_adaptive_law_follows_equations_8_to_10():
+    p = AdaptiveDitherParams(window=0.002, k_s=1e6, k_d=0.5)
+    law = AdaptiveDither(p, 1e-3)
+    law.step(2e-9)
+    a = law.step(4e-9)
+    e_t = math.sqrt((2e-9 ** 2 + 4e-9 ** 2) / 2)
+    d1, d2 = 2e-9 - p.c, e_t - p.c
+    integral = (d1 + d2) * 1e-3
+    expected = p.a1 - p.k_s * (p.k_p * d2 + p.k_i * integral + p.k_d * (d2 - d1) / 1e-3)
+    assert_allclose(a, np.clip(expected, 1, 10), rtol=1e-12)
+
+
+def test_adaptive_step_guards_its_inputs():
+    law = AdaptiveDither(AdaptiveDitherParams(), 1e-3)
+    a0 = law.step(1e-9)
+    assert law.step(5e-9, dt=0.0) == a0
+    with pytest.raises(ValueError):
+        law.step(1e-9, dt=-1e-3)
+    state = (law.integral, law.e_t, law.a)
+    with pytest.raises(ValueError, match='finite'):
+        law.step(float('nan'))
+    assert (law.integral, law.e_t, law.a) == state
+    with pytest.raises(ValueError, match='a_min'):
+        AdaptiveDitherParams(a_min=5, a_max=2)
+
+
+def test_pid_output_limits_and_anti_windup():
+    pid = PositionPid(PidGains(k_p=1e6, k_i=1e9, u_min=-5, u_max=5))
+    for _ in range(200):
+        out = pid.step([1e-6, -1e-6], [0.0, 0.0], 1e-3)
+    assert_allclose(out, [5.0, -5.0])
+    # the integrator did not wind up: one step of opposite error leaves saturation at once
+    out = pid.step([-1e-6, 1e-6], [0.0, 0.0], 1e-3)
+    assert out[0] < 5.0 and out[1] > -5.0
+
+
+def test_pid_matches_pi_law_inside_limits_and_filters_derivative():
+    g = PidGains(k_p=2.0, k_i=3.0, k_d=0.0, u_min=-1e9, u_max=1e9)
+    pid = PositionPid(g, n_axes=1)
+    e = [1.0, 0.5, -0.25]
+    outs = [pid.step([v], [0.0], 0.1)[0] for v in e]
+    integ = np.cumsum(np.array(e) * 3.0 * 0.1)
+    assert_allclose(outs, 2.0 * np.array(e) + integ)
+    pd = PositionPid(PidGains(k_p=0, k_i=0, k_d=1.0, tau_d=0.01, u_min=-1e9, u_max=1e9), 1)
+    pd.step([0.0], [0.0], 1e-3)
+    first = pd.step([0.0], [1e-3], 1e-3)[0]  # measurement steps by 1 mm
+    assert -1.0 < first < 0.0  # filtered: far less than the raw -k_d dy/dt = -1
+    later = [pd.step([0.0], [1e-3], 1e-3)[0] for _ in range(100)]
+    assert abs(later[-1]) < 1e-3 * abs(first)  # decays with tau_d
+
+
+def test_pid_step_guards_its_inputs():
+    pid = PositionPid()
+    out = pid.step([1e-9, 0], [0, 0], 1e-3)
+    assert_allclose(pid.step([5e-9, 0], [0, 0], 0.0), out)
+    with pytest.raises(ValueError):
+        pid.step([0, 0], [0, 0], -1.0)
+    integ = pid.integral.copy()
+    with pytest.raises(ValueError):
+        pid.step([np.inf, 0], [0, 0], 1e-3)
+    assert_allclose(pid.integral, integ)
+    with pytest.raises(ValueError, match='u_min'):
+        PidGains(u_min=3, u_max=1)
+
+
+def test_same_seed_same_numbers():
+    a, _ = run_experiment('tracking', 'lab', 'adaptive')
+    b, _ = run_experiment('tracking', 'lab', 'adaptive')
+    assert a['rms_error_nm'] == b['rms_error_nm']
+    assert a['max_error_nm'] == b['max_error_nm']
