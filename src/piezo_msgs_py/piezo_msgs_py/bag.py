@@ -267,6 +267,7 @@ class BagWriter:
         self._t_max = 0
         self._count = 0
         self._last_flush = 0.0
+        self._pending = 0
         self._dirty = False
         self.dropped = 0
         self.flushes = 0
@@ -294,6 +295,7 @@ class BagWriter:
         else:  # pragma: no cover - other mcap versions
             self._mcap = McapWriter(self._stream, chunk_size=self._chunk_size,
                                     compression=self._compression, use_summary_offsets=False)
+        self._custom.setdefault(DROPPED_KEY, str(self.dropped))
         self._mcap.start(profile='ros2', library='piezo_msgs_py.bag (mcap-python)')
         self._mcap.add_metadata('rosbag2', {'ROS_DISTRO': ROS_DISTRO})
         self._mcap.flush()
@@ -400,7 +402,11 @@ class BagWriter:
         if log_time_ns > self._t_max:
             self._t_max = log_time_ns
         self._dirty = True
-        self.maybe_flush()
+        self._pending += len(data) + 40
+        if self._pending >= self._chunk_size // 2:
+            self.flush()  # never let the mcap writer close a chunk over the summary itself
+        else:
+            self.maybe_flush()
 
     def set_custom_data(self, key: str, value: str) -> None:
         """Set a metadata.yaml custom_data entry (written at the next flush)."""
@@ -440,6 +446,7 @@ class BagWriter:
         if self._fsync:
             os.fsync(self._stream.fileno())
         self._write_metadata()
+        self._pending = 0
         self._dirty = False
         self.flushes += 1
 
