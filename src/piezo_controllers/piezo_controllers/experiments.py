@@ -16,6 +16,7 @@ import numpy as np
 from piezo_stage_sim.model import stage_profile
 
 from . import metrics as mt
+from .metrics import percent_reduction
 from .closed_loop import ControllerConfig, RunResult, run_closed_loop
 from .trajectories import MultiSine, Sine, circle
 
@@ -33,6 +34,10 @@ SEED_TABLE2 = {
                      error_reduction_pct=20.617, rms_contour_error_nm=70.964),
 }
 """The seed paper's Table II, shown beside our figures, never used as a result."""
+
+SR_DIP_PCT = 1.0
+"""A sweep shows a stochastic-resonance dip when its minimum is interior and at least this many
+percent below the undithered error (smaller differences are numerical noise)."""
 
 Runner = Callable[..., RunResult]
 
@@ -158,10 +163,11 @@ def sweep_summary(points: list, undithered_nm: float) -> dict:
     """Best amplitude of a sweep and whether the curve has a stochastic-resonance dip."""
     errs = np.array([p['rms_error_nm'] for p in points])
     i = int(np.argmin(errs))
+    gain = percent_reduction(undithered_nm, float(errs[i]))
     return dict(sweep=points, best_amplitude_m=points[i]['amplitude_m'],
                 best_rms_error_nm=float(errs[i]), undithered_rms_error_nm=undithered_nm,
-                interior_minimum=bool(0 < i < len(points) - 1),
-                minimum_below_undithered=bool(errs[i] < undithered_nm))
+                best_reduction_pct=gain, interior_minimum=bool(0 < i < len(points) - 1),
+                resonance_dip=bool(0 < i < len(points) - 1 and gain > SR_DIP_PCT))
 
 
 def run_experiment(name: str, profile: str, controller: str, runner: Runner = run_closed_loop,

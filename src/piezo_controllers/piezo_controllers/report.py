@@ -67,8 +67,8 @@ def _profile_section(profile, table, results, figs, out: Path) -> list[str]:
     lines = [f'## Profile `{profile}`', '', table2_markdown(table), '',
              f'sr-sweep: best constant dither {s["best_amplitude_m"]:.3g} m '
              f'({s["best_rms_error_nm"]:.3f} nm RMS) against {s["undithered_rms_error_nm"]:.3f}'
-             f' nm undithered; interior minimum: {s["interior_minimum"]}; minimum below the '
-             f'undithered error: {s["minimum_below_undithered"]}. '
+             f' nm undithered ({s["best_reduction_pct"]:.2f} % lower); stochastic-resonance dip '
+             f'(interior minimum more than 1 % below undithered): {s["resonance_dip"]}. '
              f'(The seed reports a stochastic-resonance minimum at 1e-10 m; this is what our '
              f'model shows.)', '',
              '| experiment | controller | RMS error (nm) | max error (nm) | extra |',

@@ -17,23 +17,41 @@ def _as_time(t) -> np.ndarray:
     return np.atleast_1d(np.asarray(t, dtype=np.float64))
 
 
+def quintic_ramp(t: np.ndarray, duration: float):
+    """Envelope s(t) rising 0 -> 1 over [0, duration] with s', s'' zero at both ends;
+    returns (s, s', s''). ``duration = 0`` gives s = 1."""
+    if duration <= 0.0:
+        one = np.ones_like(t)
+        return one, 0.0 * one, 0.0 * one
+    x = np.clip(t / duration, 0.0, 1.0)
+    inside = (t > 0.0) & (t < duration)
+    s = 10 * x**3 - 15 * x**4 + 6 * x**5
+    sd = np.where(inside, (30 * x**2 - 60 * x**3 + 30 * x**4) / duration, 0.0)
+    sdd = np.where(inside, (60 * x - 180 * x**2 + 120 * x**3) / duration**2, 0.0)
+    return s, sd, sdd
+
+
 @dataclass(frozen=True)
 class AxisSine:
-    """``offset + amplitude sin(2 pi f t + phase)`` on one axis (amplitude in m, f in Hz,
-    phase in rad). ``amplitude = 0`` holds the axis at ``offset``."""
+    """``offset + amplitude s(t) sin(2 pi f t + phase)`` on one axis (amplitude in m, f in Hz,
+    phase in rad), with an optional amplitude envelope s(t) rising over ``ramp`` seconds
+    (see :func:`quintic_ramp`; 0 = none). ``amplitude = 0`` holds the axis at ``offset``."""
 
     amplitude: float = 0.0
     frequency: float = 1.0
     phase: float = 0.0
     offset: float = 0.0
+    ramp: float = 0.0
 
     def evaluate(self, t: np.ndarray):
         """Return r, r', r'' of this axis at ``t``."""
         w = TWO_PI * self.frequency
         arg = w * t + self.phase
-        s, c = np.sin(arg), np.cos(arg)
+        sn, c = np.sin(arg), np.cos(arg)
         a = self.amplitude
-        return self.offset + a * s, a * w * c, -a * w * w * s
+        e, ed, edd = quintic_ramp(t, self.ramp)
+        return (self.offset + a * e * sn, a * (ed * sn + e * w * c),
+                a * (edd * sn + 2 * ed * w * c - e * w * w * sn))
 
 
 @dataclass(frozen=True)
@@ -50,9 +68,15 @@ class Sine:
         return tuple(np.column_stack([a, b]) for a, b in zip(ex, ey))
 
 
-def circle(radius: float = 110e-6, frequency: float = 1.0) -> Sine:
-    """Return the ``contour`` reference: x = R sin(2 pi f t), y = R sin(2 pi f t + 90 deg)."""
-    return Sine(AxisSine(radius, frequency), AxisSine(radius, frequency, math.pi / 2))
+def circle(radius: float = 110e-6, frequency: float = 1.0, ramp: float = 0.5) -> Sine:
+    """Return the ``contour`` reference: x = R sin(2 pi f t), y = R sin(2 pi f t + 90 deg).
+
+    A stage at rest at the origin cannot jump to (0, R), so the radius grows from 0 to R
+    along a spiral over the first ``ramp`` seconds (r, r', r'' continuous, all zero at
+    t = 0); with the default 0.5 s this lies inside the metrics' settling window.
+    """
+    return Sine(AxisSine(radius, frequency, ramp=ramp),
+                AxisSine(radius, frequency, math.pi / 2, ramp=ramp))
 
 
 @dataclass(frozen=True)
