@@ -189,6 +189,17 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from .bench import markdown, run_bench
+    out = _out_dir(args.out)
+    result = run_bench(args.quick)
+    write_json(out / 'bench.json', result)
+    md = markdown(result)
+    (out / 'bench.md').write_text(md)
+    print(md)
+    return 0
+
+
 def cmd_main(args) -> int:
     from .report import main_job
     return main_job(Path(args.out), args.profiles, _runner(args.engine), args.engine, _say)
@@ -247,6 +258,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument('--voltage', required=True, help='input CSV t,u_x,u_y')
     s.add_argument('--out', required=True, help='output directory')
     s.set_defaults(func=cmd_simulate)
+
+    b = sub.add_parser('bench', help='speed of the core against same-run baselines',
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                       description='Writes OUT/bench.json and OUT/bench.md and prints the '
+                                   'table. --quick is a smoke run (asserts nothing).')
+    b.add_argument('--quick', action='store_true', help='short smoke version')
+    b.add_argument('--out', required=True, help='output directory')
+    b.set_defaults(func=cmd_bench)
 
     m = sub.add_parser('main', help='the main job: every experiment, Table II, report',
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
