@@ -26,7 +26,7 @@ message up to the last flush. Only a kill inside the rewrite itself (a few ms pe
 a file whose footer is missing or stale; :mod:`piezo_msgs_py.bag_reader` then falls back to a
 sequential record scan and flags the result ``truncated``. Chunks are closed only by
 :meth:`flush` (``chunk_size`` is large), so no chunk is ever written over the summary between
-flushes.
+flushes (a flush is forced when half of ``chunk_size`` is pending).
 """
 from __future__ import annotations
 
@@ -234,7 +234,7 @@ class BagWriter:
     path : bag directory to create; must not exist (an empty directory is accepted)
     flush_period_s : :meth:`write` / :meth:`maybe_flush` flush at least this often [s]
     compression : chunk compression, 'none' (rosbag2's default), 'zstd' or 'lz4'
-    chunk_size : chunk size that forces a chunk closure between flushes [bytes]
+    chunk_size : a flush is forced once half this many bytes are pending [bytes]
     fsync : fsync the MCAP file and metadata.yaml on every flush (power-loss safety)
     definitions : source of message definitions; default reads ``share/`` directories
     """

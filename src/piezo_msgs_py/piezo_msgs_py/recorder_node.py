@@ -1,0 +1,369 @@
+"""``bag_recorder``: record graph topics into a rosbag2 MCAP bag (see :mod:`.bag`).
+
+Parameters
+----------
+output : bag directory (read-only); default ``bags/<YYYYmmdd-HHMMSS>`` under the cwd
+topics : topics to record (read-only); empty = every topic of the graph, found every
+    ``discovery_period_s`` (hidden ``_...`` topics excluded), /parameter_events and
+    /diagnostics included
+flush_period_s : the bag is flushed and its metadata.yaml rewritten at least this often [s]
+discovery_period_s : graph discovery period [s] (read-only)
+queue_limit : messages waiting for the writer thread before new ones are counted as dropped
+    (read-only)
+
+Every message is written as the exact CDR bytes rclpy received from a raw subscription, with
+log_time = receive time and publish_time = source time of the sample. Each topic's QoS
+follows its publishers (reliable unless a publisher is best effort, transient local only if
+all publishers are), depth 1000. Drops are counted, never silent: writer-queue overflow plus
+the middleware's "message lost" events, in metadata custom_data ``piezo.dropped_messages``
+and on /diagnostics.
+
+Parameter snapshots: when a node first appears, its ``list_parameters`` / ``get_parameters``
+services are called and the result is written as a ``rcl_interfaces/msg/ParameterEvent`` on
+``/parameter_events`` with ``new_parameters`` filled, ``node`` = the node's full name and
+``stamp`` = the time the values were read.
+"""
+from __future__ import annotations
+
+from collections import deque
+from datetime import datetime
+from pathlib import Path
+import sys
+import threading
+import time
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (Parameter, ParameterDescriptor, ParameterEvent, ParameterType,
+                                ParameterValue, SetParametersResult)
+from rcl_interfaces.srv import GetParameters, ListParameters
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.expand_topic_name import expand_topic_name
+from rclpy.exceptions import ParameterUninitializedException
+from rclpy.node import Node
+from rclpy.parameter import Parameter as RclpyParameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+
+from .bag import BagWriter
+from .ros_util import message_class, qos_to_dict, run_node
+from .topics import DIAGNOSTICS, qos_profile
+
+PARAMETER_EVENTS = '/parameter_events'
+PARAMETER_EVENT_TYPE = 'rcl_interfaces/msg/ParameterEvent'
+SUBSCRIPTION_DEPTH = 1000
+
+
+def default_output() -> str:
+    """Return ``bags/<YYYYmmdd-HHMMSS>`` under the current directory."""
+    return str(Path.cwd() / 'bags' / datetime.now().strftime('%Y%m%d-%H%M%S'))
+
+
+def _exact_cdr(raw: bytes, msgtype: str, typestore: Any) -> bytes:
+    """Cut rmw_serialize's size-estimate slack off ``raw`` (keep 4-byte alignment)."""
+    msgdef = typestore.get_msgdef(msgtype)
+    func = msgdef.deserialize_cdr_le if raw[1] else msgdef.deserialize_cdr_be
+    _, pos = func(raw[4:], 0, msgdef.cls, typestore)
+    end = 4 + pos + (-pos) % 4
+    return raw[:end] if end <= len(raw) else raw
+
+
+class _Snapshot:
+    """Parameter snapshot state of one node."""
+
+    def __init__(self, node: Node, fqn: str, group: Any) -> None:
+        self.fqn = fqn
+        self.list = node.create_client(ListParameters, f'{fqn}/list_parameters',
+                                       callback_group=group)
+        self.get = node.create_client(GetParameters, f'{fqn}/get_parameters',
+                                      callback_group=group)
+        self.state = 'waiting'
+        self.first_seen = time.monotonic()
+
+
+class BagRecorder(Node):
+    """Record topics into a rosbag2 MCAP bag; publish recording statistics on /diagnostics."""
+
+    def __init__(self) -> None:
+        super().__init__('bag_recorder')
+        ro = {'read_only': True}
+        self.declare_parameter('output', '', ParameterDescriptor(
+            type=ParameterType.PARAMETER_STRING, description=(
+                'bag directory to create; empty = bags/<timestamp> under the cwd'), **ro))
+        self.declare_parameter('topics', RclpyParameter.Type.STRING_ARRAY, ParameterDescriptor(
+            type=ParameterType.PARAMETER_STRING_ARRAY, description=(
+                'topics to record; empty = all topics of the graph (discovered periodically)'),
+            **ro))
+        self.declare_parameter('flush_period_s', 0.5, ParameterDescriptor(
+            type=ParameterType.PARAMETER_DOUBLE, description=(
+                'flush data and rewrite metadata.yaml at least this often [s], > 0')))
+        self.declare_parameter('discovery_period_s', 0.5, ParameterDescriptor(
+            type=ParameterType.PARAMETER_DOUBLE, description='graph discovery period [s]', **ro))
+        self.declare_parameter('queue_limit', 200000, ParameterDescriptor(
+            type=ParameterType.PARAMETER_INTEGER, description=(
+                'messages queued for the writer thread before new ones count as dropped'), **ro))
+
+        output = self.get_parameter('output').value or default_output()
+        try:
+            wanted = [t for t in self.get_parameter('topics').value if t]
+        except ParameterUninitializedException:
+            wanted = []  # not given: record everything
+        flush = float(self.get_parameter('flush_period_s').value)
+        if flush <= 0.0:
+            raise ValueError(f'flush_period_s must be > 0, got {flush}')
+        self._queue_limit = int(self.get_parameter('queue_limit').value)
+        self._wanted = {expand_topic_name(t, self.get_name(), self.get_namespace())
+                        for t in wanted}
+        self.bag_path = Path(output).resolve()
+        self._writer = BagWriter(self.bag_path, flush_period_s=flush)
+        self._writer.open()
+        self._lock = threading.Lock()
+        self._queue: deque[tuple[str, bytes, int, int]] = deque()
+        self._received = 0
+        self._queue_dropped = 0
+        self._lost = 0
+        self._subs: dict[str, Any] = {}
+        self._pending: dict[str, str] = {}
+        self._unknown_types: set[str] = set()
+        self._snapshots: dict[str, _Snapshot] = {}
+        self._typestore: Any = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._write_loop, name='bag_writer', daemon=True)
+        self._thread.start()
+        self._t_start = time.monotonic()
+
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS.name,
+                                               qos_profile(DIAGNOSTICS))
+        self._service_group = MutuallyExclusiveCallbackGroup()
+        period = float(self.get_parameter('discovery_period_s').value)
+        self._discover()
+        self.create_timer(period, self._discover)
+        self.create_timer(1.0, self._publish_diagnostics)
+        print(f'bag_recorder: recording to {self.bag_path}', flush=True)
+        self.get_logger().info(
+            f'recording {"all topics" if not self._wanted else sorted(self._wanted)} '
+            f'to {self.bag_path}')
+
+    # -- parameters
+
+    def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
+        for p in params:
+            if p.name == 'flush_period_s':
+                if p.value is None or float(p.value) <= 0.0:
+                    return SetParametersResult(successful=False,
+                                               reason='flush_period_s must be > 0')
+        for p in params:
+            if p.name == 'flush_period_s':
+                with self._lock:
+                    self._writer.flush_period_s = float(p.value)
+        return SetParametersResult(successful=True)
+
+    # -- discovery and subscriptions
+
+    def _discover(self) -> None:
+        for name, types in self.get_topic_names_and_types():
+            if name in self._subs or not types:
+                continue
+            if self._wanted and name not in self._wanted:
+                continue
+            if not self._wanted and any(part.startswith('_') for part in name.split('/')):
+                continue
+            self._subscribe(name, types[0])
+        self._discover_nodes()
+
+    def _subscribe(self, name: str, type_name: str) -> None:
+        infos = self.get_publishers_info_by_topic(name)
+        if not infos:
+            return  # QoS is chosen from the publishers: wait for one
+        try:
+            cls = message_class(type_name)
+        except (ImportError, AttributeError, ValueError):
+            if type_name not in self._unknown_types:
+                self._unknown_types.add(type_name)
+                self.get_logger().warning(f'cannot record {name}: type {type_name} not found')
+            return
+        best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+                          for i in infos)
+        latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                      for i in infos)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=SUBSCRIPTION_DEPTH,
+            reliability=(ReliabilityPolicy.BEST_EFFORT if best_effort
+                         else ReliabilityPolicy.RELIABLE),
+            durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
+                        else DurabilityPolicy.VOLATILE))
+        offered = [qos_to_dict(i.qos_profile) for i in infos]
+        with self._lock:
+            if not self._writer.has_topic(name):
+                self._writer.add_topic(name, type_name, offered)
+        queue = self._queue
+        limit = self._queue_limit
+
+        def on_message(data: bytes, info: dict[str, int], _topic: str = name) -> None:
+            self._received += 1
+            if len(queue) >= limit:
+                self._queue_dropped += 1
+                return
+            queue.append((_topic, data, info['received_timestamp'], info['source_timestamp']))
+
+        def on_lost(status: Any, _topic: str = name) -> None:
+            self._lost += int(status.total_count_change)
+            self.get_logger().warning(
+                f'{_topic}: middleware lost {status.total_count_change} messages')
+
+        self._subs[name] = self.create_subscription(
+            cls, name, on_message, qos, raw=True,
+            event_callbacks=SubscriptionEventCallbacks(message_lost=on_lost))
+        self.get_logger().info(
+            f'recording {name} [{type_name}] '
+            f'{qos.reliability.name.lower()}/{qos.durability.name.lower()}')
+
+    # -- parameter snapshots
+
+    def _discover_nodes(self) -> None:
+        for node_name, namespace in self.get_node_names_and_namespaces():
+            fqn = namespace.rstrip('/') + '/' + node_name
+            if fqn not in self._snapshots:
+                self._snapshots[fqn] = _Snapshot(self, fqn, self._service_group)
+        for snap in self._snapshots.values():
+            if snap.state != 'waiting':
+                continue
+            if snap.list.service_is_ready() and snap.get.service_is_ready():
+                snap.state = 'listing'
+                future = snap.list.call_async(ListParameters.Request(depth=0))
+                future.add_done_callback(lambda f, s=snap: self._on_list(s, f))
+            elif time.monotonic() - snap.first_seen > 10.0:
+                snap.state = 'no services'
+
+    def _on_list(self, snap: _Snapshot, future: Any) -> None:
+        result = future.result()
+        if result is None:
+            snap.state = 'failed'
+            return
+        names = list(result.result.names)
+        snap.state = 'getting'
+        future = snap.get.call_async(GetParameters.Request(names=names))
+        future.add_done_callback(lambda f: self._on_get(snap, names, f))
+
+    def _on_get(self, snap: _Snapshot, names: list[str], future: Any) -> None:
+        result = future.result()
+        if result is None:
+            snap.state = 'failed'
+            return
+        if len(result.values) == len(names):
+            self._write_snapshot(snap, dict(zip(names, result.values)))
+            return
+        # rclpy answers nothing at all if one name is declared but not set: ask one by one
+        values: dict[str, ParameterValue] = {}
+
+        def on_one(f: Any, name: str) -> None:
+            r = f.result()
+            values[name] = r.values[0] if r is not None and r.values else ParameterValue()
+            if len(values) == len(names):
+                self._write_snapshot(snap, {n: values[n] for n in names})
+
+        for name in names:
+            f = snap.get.call_async(GetParameters.Request(names=[name]))
+            f.add_done_callback(lambda f, n=name: on_one(f, n))
+
+    def _write_snapshot(self, snap: _Snapshot, values: dict[str, ParameterValue]) -> None:
+        stamp = self.get_clock().now()
+        event = ParameterEvent(node=snap.fqn)
+        event.stamp = stamp.to_msg()
+        event.new_parameters = [Parameter(name=n, value=v) for n, v in values.items()]
+        raw = self._cdr(serialize_message(event), PARAMETER_EVENT_TYPE)
+        with self._lock:
+            if not self._writer.has_topic(PARAMETER_EVENTS):
+                self._writer.add_topic(PARAMETER_EVENTS, PARAMETER_EVENT_TYPE,
+                                       [qos_to_dict(qos_profile_events())])
+        self._received += 1
+        t = stamp.nanoseconds
+        self._queue.append((PARAMETER_EVENTS, raw, t, t))
+        snap.state = 'done'
+        self.destroy_client(snap.list)
+        self.destroy_client(snap.get)
+
+    def _cdr(self, raw: bytes, msgtype: str) -> bytes:
+        if self._typestore is None:
+            from rosbags.typesys import get_typestore, Stores
+            self._typestore = get_typestore(Stores.ROS2_JAZZY)
+        try:
+            return _exact_cdr(raw, msgtype, self._typestore)
+        except Exception:  # noqa: BLE001 - keep rmw's bytes if rosbags cannot parse them
+            return raw
+
+    # -- writer thread
+
+    def _write_loop(self) -> None:
+        queue = self._queue
+        writer = self._writer
+        while True:
+            stopping = self._stop.is_set()
+            n = 0
+            with self._lock:
+                while queue and n < 2000:
+                    topic, data, recv, sent = queue.popleft()
+                    writer.write(topic, data, recv, sent)
+                    n += 1
+                dropped = self._queue_dropped + self._lost
+                if dropped != writer.dropped:
+                    writer.add_dropped(dropped - writer.dropped)
+                writer.maybe_flush()
+            if stopping and not queue:
+                return
+            if n == 0:
+                time.sleep(0.002)
+
+    def close(self) -> None:
+        """Stop the writer thread, write everything queued and finish the bag."""
+        self._stop.set()
+        self._thread.join(timeout=30.0)
+        with self._lock:
+            self._writer.finish()
+        # the context may be shut down already: no ROS logging here
+        print(f'bag_recorder: bag closed: {self._writer.message_count} messages written, '
+              f'{self._writer.dropped} dropped, {self.bag_path}', file=sys.stderr, flush=True)
+
+    # -- diagnostics
+
+    def stats(self) -> dict[str, Any]:
+        """Return received/written/dropped counts, queue depth, topics and bag path."""
+        return {
+            'messages_received': self._received,
+            'messages_written': self._writer.message_count,
+            'messages_dropped': self._queue_dropped + self._lost,
+            'queue_depth': len(self._queue),
+            'topics_recorded': len(self._writer.topics),
+            'topics': ','.join(sorted(self._writer.topics)),
+            'bag_path': str(self.bag_path),
+            'flushes': self._writer.flushes,
+        }
+
+    def _publish_diagnostics(self) -> None:
+        s = self.stats()
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.OK if s['messages_dropped'] == 0 else DiagnosticStatus.WARN,
+            name=f'{self.get_name()}: recording',
+            message=f'{s["messages_written"]} written, {s["messages_dropped"]} dropped',
+            hardware_id='',
+            values=[KeyValue(key=k, value=str(v)) for k, v in s.items()])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(msg)
+
+
+def qos_profile_events() -> QoSProfile:
+    """Return the QoS of rclpy's /parameter_events publishers (reliable, volatile, 1000)."""
+    from rclpy.qos import qos_profile_parameter_events
+    return qos_profile_parameter_events
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the recorder until SIGINT/SIGTERM; the bag is finished on the way out."""
+    return run_node(BagRecorder, args, on_exit=lambda node: node.close())
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
