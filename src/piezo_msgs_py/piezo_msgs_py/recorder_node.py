@@ -14,9 +14,12 @@ queue_limit : messages waiting for the writer thread before new ones are counted
 Every message is written as the exact CDR bytes rclpy received from a raw subscription, with
 log_time = receive time and publish_time = source time of the sample. Each topic's QoS
 follows its publishers (reliable unless a publisher is best effort, transient local only if
-all publishers are), depth 1000. Drops are counted, never silent: writer-queue overflow plus
-the middleware's "message lost" events, in metadata custom_data ``piezo.dropped_messages``
-and on /diagnostics.
+all publishers are), depth 1000. Drops are counted, never silent: writer-queue overflow, the
+middleware's "message lost" events, and gaps in the publication sequence numbers of topics
+with a single publisher (a reader that falls behind loses samples from the publisher's
+KEEP_LAST history without any event); in metadata custom_data ``piezo.dropped_messages`` and on
+/diagnostics. Gaps on topics with several publishers (/rosout, /parameter_events, ...) cannot
+be told apart from interleaving and are not counted.
 
 Parameter snapshots: when a node first appears, its ``list_parameters`` / ``get_parameters``
 services are called and the result is written as a ``rcl_interfaces/msg/ParameterEvent`` on
@@ -123,6 +126,9 @@ class BagRecorder(Node):
         self._received = 0
         self._queue_dropped = 0
         self._lost = 0
+        self._gaps = 0
+        self._last_seq: dict[str, int] = {}
+        self._single_publisher: dict[str, bool] = {}
         self._subs: dict[str, Any] = {}
         self._pending: dict[str, str] = {}
         self._unknown_types: set[str] = set()
@@ -163,6 +169,8 @@ class BagRecorder(Node):
     # -- discovery and subscriptions
 
     def _discover(self) -> None:
+        for name, sub in self._subs.items():
+            self._single_publisher[name] = sub.get_publisher_count() == 1
         for name, types in self.get_topic_names_and_types():
             if name in self._subs or not types:
                 continue
@@ -200,9 +208,17 @@ class BagRecorder(Node):
                 self._writer.add_topic(name, type_name, offered)
         queue = self._queue
         limit = self._queue_limit
+        last_seq = self._last_seq
+        single = self._single_publisher
+        single[name] = len(infos) == 1
 
         def on_message(data: bytes, info: dict[str, int], _topic: str = name) -> None:
             self._received += 1
+            seq = info.get('publication_sequence_number', 0)
+            last = last_seq.get(_topic, 0)
+            if seq > last + 1 and last and single[_topic]:
+                self._gaps += seq - last - 1  # samples the middleware never delivered
+            last_seq[_topic] = seq
             if len(queue) >= limit:
                 self._queue_dropped += 1
                 return
@@ -296,6 +312,11 @@ class BagRecorder(Node):
 
     # -- writer thread
 
+    @property
+    def dropped(self) -> int:
+        """Messages lost: writer queue full + middleware loss events + sequence gaps."""
+        return self._queue_dropped + self._lost + self._gaps
+
     def _write_loop(self) -> None:
         queue = self._queue
         writer = self._writer
@@ -307,7 +328,7 @@ class BagRecorder(Node):
                     topic, data, recv, sent = queue.popleft()
                     writer.write(topic, data, recv, sent)
                     n += 1
-                dropped = self._queue_dropped + self._lost
+                dropped = self.dropped
                 if dropped != writer.dropped:
                     writer.add_dropped(dropped - writer.dropped)
                 writer.maybe_flush()
@@ -333,7 +354,9 @@ class BagRecorder(Node):
         return {
             'messages_received': self._received,
             'messages_written': self._writer.message_count,
-            'messages_dropped': self._queue_dropped + self._lost,
+            'messages_dropped': self.dropped,
+            'dropped_queue_full': self._queue_dropped,
+            'dropped_middleware': self._lost + self._gaps,
             'queue_depth': len(self._queue),
             'topics_recorded': len(self._writer.topics),
             'topics': ','.join(sorted(self._writer.topics)),
