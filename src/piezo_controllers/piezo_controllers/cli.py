@@ -95,14 +95,37 @@ def experiment_figures(name: str, metrics: dict, runs: dict, out: Path) -> list[
     return [f.name for f in figs]
 
 
+def bag_recorder(bag_dir: Path):
+    """An ``on_run`` callback writing each batch run as a bag under ``bag_dir``."""
+    from .recording import write_run_bag
+    bag_dir.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+
+    def on_run(meta: dict, run) -> None:
+        label = f'{len(written):03d}_{meta["experiment"]}_{meta["profile"]}_{meta["controller"]}'
+        if meta.get('sweep_point', -1) >= 0:
+            label += f'_{meta["sweep_point"]:02d}'
+        if meta.get('baseline'):
+            label += '_baseline'
+        path = bag_dir / label
+        if path.exists():
+            raise CliError(f'bag {path} exists already; choose a new --out')
+        written.append(write_run_bag(run, path, meta))
+    on_run.written = written
+    return on_run
+
+
 def cmd_experiment(args) -> int:
     from .experiments import run_experiment
     out = _out_dir(args.out)
     t0 = time.perf_counter()
+    record = None if args.no_bag else bag_recorder(out / 'bags')
     metrics, runs = run_experiment(args.experiment, args.profile, args.controller,
                                    _runner(args.engine), args.engine, args.dither_amplitude,
-                                   args.settling, args.cycles, progress=_say)
+                                   args.settling, args.cycles, progress=_say, on_run=record)
     metrics['wall_time_s'] = time.perf_counter() - t0
+    if record is not None:
+        metrics['bags'] = [str(p) for p in record.written]
     metrics['figures'] = experiment_figures(args.experiment, metrics, runs, out)
     write_json(out / 'metrics.json', metrics)
     print(f'{args.experiment} / {args.profile} / {args.controller}: RMS error '
@@ -113,6 +136,21 @@ def cmd_experiment(args) -> int:
              if 'best_amplitude_m' in metrics else '')
           + f' -> {out / "metrics.json"}')
     return 0
+
+
+def cmd_analyze(args) -> int:
+    from .analysis import analyze
+    out = _out_dir(args.out)
+    bags = [Path(b) for b in args.bags]
+    data, errors = analyze(bags, out, say=_say)
+    for line in errors:
+        print(f'piezo-lab: error: {line}', file=sys.stderr)
+    if not data.get('runs') and 'experiment' not in data:
+        return 2
+    write_json(out / 'metrics.json', data)
+    print(f'{len(bags) - len(errors)} bag(s) analysed -> {out / "metrics.json"}, '
+          f'{out / "report.md"}')
+    return 2 if errors else 0
 
 
 def cmd_table2(args) -> int:
@@ -239,8 +277,21 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument('--cycles', type=int, default=30,
                    help='hysteresis: 1 Hz cycles simulated (the Dahl state needs tens of '
                         'cycles from V = 0 to settle)')
+    e.add_argument('--no-bag', action='store_true',
+                   help='do not record the runs as bags under OUT/bags')
     common(e)
     e.set_defaults(func=cmd_experiment)
+
+    a = sub.add_parser('analyze', help='metrics, figures and Table II from recorded bags',
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                       description='Reads rosbag2 MCAP bags (a directory with metadata.yaml, '
+                                   'or a bare .mcap) with rosbags; writes OUT/metrics.json '
+                                   '(the keys of `experiment`; for several experiments a list '
+                                   'under "runs", and "table2" when the bags hold it), '
+                                   'figures and OUT/report.md.')
+    a.add_argument('bags', nargs='+', help='bag directories or .mcap files')
+    a.add_argument('--out', required=True, help='output directory')
+    a.set_defaults(func=cmd_analyze)
 
     t = sub.add_parser('table2', help='Table II from our own runs, beside the seed\'s',
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter,

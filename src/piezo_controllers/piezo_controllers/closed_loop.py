@@ -121,7 +121,9 @@ class RunResult:
     t : (n,) period start times t_k [s]
     r, rd : (n, 2) reference and its rate at t_k [m, m/s]
     y : (n, 2) measured position at t_k [m]
-    x : (n, 2) true position at t_k [m]
+    x : (n, 2) true position at t_k [m] (NaN when read from a bag: not published)
+    v : (n, 2) plant velocity at t_k [m/s]
+    f_h : (n, 2) hysteresis force at t_k [N]
     u : (n, 2) voltage applied over [t_k, t_k + Ts) [V]
     a : (n, 2) adaptive dither level A (0 when not adaptive)
     a_eff : (n, 2) dither amplitude [m]
@@ -134,6 +136,8 @@ class RunResult:
     rd: np.ndarray
     y: np.ndarray
     x: np.ndarray
+    v: np.ndarray
+    f_h: np.ndarray
     u: np.ndarray
     a: np.ndarray
     a_eff: np.ndarray
@@ -149,13 +153,16 @@ def run_closed_loop(stage_params: StageParams, trajectory, controller: Controlle
     stage = DahlStage(stage_params)
     stack = ControlStack(controller, ts)
     t = np.arange(n) * ts
-    out = {k: np.zeros((n, 2)) for k in ('r', 'rd', 'y', 'x', 'u', 'a', 'a_eff', 'e_t')}
+    out = {k: np.zeros((n, 2)) for k in ('r', 'rd', 'y', 'x', 'v', 'f_h', 'u', 'a', 'a_eff',
+                                         'e_t')}
     r_all, rd_all, rdd_all = trajectory.evaluate(np.concatenate([t, t + ts / 2, t + ts]))
     for k in range(n):
         idx = [k, k + n, k + 2 * n]
         r, rd, rdd = r_all[idx], rd_all[idx], rdd_all[idx]
         y = stage.measure()
         out['x'][k] = stage.state[:, 0]
+        out['v'][k] = stage.state[:, 1]
+        out['f_h'][k] = stage.hysteresis_force()
         a, a_eff = stack.dither_amplitude(r[0] - y)
         u_fb = stack.feedback(r[0], y)
         u = stack.command(t[k], r, rd, rdd, a_eff, u_fb)

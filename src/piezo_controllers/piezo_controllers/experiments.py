@@ -40,6 +40,17 @@ SR_DIP_PCT = 1.0
 percent below the undithered error (smaller differences are numerical noise)."""
 
 Runner = Callable[..., RunResult]
+OnRun = Callable[[dict, RunResult], None]
+
+
+def _run(runner: Runner, on_run: OnRun | None, meta: dict, plant, traj,
+         cfg: ControllerConfig, duration: float) -> RunResult:
+    """Call the engine once; hand the run and its description to ``on_run`` (recording)."""
+    run = runner(plant, traj, cfg, duration)
+    if on_run is not None:
+        on_run(dict(meta, controller=cfg.name, dither_amplitude_m=cfg.constant_amplitude(),
+                    command_period_s=plant.command_period, duration_s=duration), run)
+    return run
 
 
 @dataclass(frozen=True)
@@ -123,6 +134,13 @@ def dither_metrics(run: RunResult, settling: float) -> dict:
                 dither_amplitude_mean_m=float(run.a_eff[m, 0].mean()))
 
 
+def error_definition(name: str) -> str:
+    """What ``rms_error_nm`` measures for experiment ``name``."""
+    if name == 'contour':
+        return 'r - x_m, both axes: RMS of the error vector norm'
+    return 'r - x_m at each period start, x axis'
+
+
 def run_metrics(name: str, run: RunResult, settling: float) -> dict:
     """All metrics of one run of experiment ``name`` (not ``sr-sweep``)."""
     exp = experiment(name)
@@ -140,17 +158,20 @@ def run_metrics(name: str, run: RunResult, settling: float) -> dict:
 
 def sweep(profile: str, base: ControllerConfig, runner: Runner = run_closed_loop,
           amplitudes=SWEEP_AMPLITUDES, settling: float = mt.DEFAULT_SETTLING_S,
-          progress: Callable[[str], None] | None = None) -> dict:
+          progress: Callable[[str], None] | None = None, on_run: OnRun | None = None,
+          engine: str = 'batch') -> dict:
     """The ``sr-sweep``: tracking with constant dither amplitudes; the undithered run too."""
     exp = experiment('tracking')
     plant = stage_profile(profile)
+    meta = dict(experiment='sr-sweep', profile=profile, engine=engine, settling_s=settling)
     undithered = tracking_metrics(
-        runner(plant, exp.trajectory, replace(base, name='pfc'), exp.duration), 'x',
-        settling)['rms_error_nm']
+        _run(runner, on_run, dict(meta, sweep_point=-1), plant, exp.trajectory,
+             replace(base, name='pfc'), exp.duration), 'x', settling)['rms_error_nm']
     points = []
     for i, amp in enumerate(amplitudes):
         cfg = replace(base, name='dither', dither_amplitude=float(amp))
-        run = runner(plant, exp.trajectory, cfg, exp.duration)
+        run = _run(runner, on_run, dict(meta, sweep_point=i), plant, exp.trajectory, cfg,
+                   exp.duration)
         points.append(dict(amplitude_m=float(amp),
                            rms_error_nm=tracking_metrics(run, 'x', settling)['rms_error_nm']))
         if progress:
@@ -173,7 +194,8 @@ def sweep_summary(points: list, undithered_nm: float) -> dict:
 def run_experiment(name: str, profile: str, controller: str, runner: Runner = run_closed_loop,
                    engine: str = 'batch', dither_amplitude: float | None = None,
                    settling: float = mt.DEFAULT_SETTLING_S, hysteresis_cycles: int = 30,
-                   progress: Callable[[str], None] | None = None) -> tuple[dict, dict]:
+                   progress: Callable[[str], None] | None = None,
+                   on_run: OnRun | None = None) -> tuple[dict, dict]:
     """Run one experiment; return (metrics, runs) where runs maps a label to RunResult.
 
     ``dither`` without ``dither_amplitude`` first runs the profile's ``sr-sweep`` and uses
@@ -186,17 +208,17 @@ def run_experiment(name: str, profile: str, controller: str, runner: Runner = ru
         raise ValueError('settling must be finite and >= 0 s')
     base = controller_config(controller, dither_amplitude)
     result = dict(experiment=name, profile=profile, controller=controller, engine=engine,
-                  settling_s=settling,
-                  error_definition=('r - x_m at each period start, x axis' if name != 'contour'
-                                    else 'r - x_m, both axes: RMS of the error vector norm'))
+                  settling_s=settling, error_definition=error_definition(name))
     if name == 'sr-sweep':
-        s = sweep(profile, base, runner, settling=settling, progress=progress)
+        s = sweep(profile, base, runner, settling=settling, progress=progress, on_run=on_run,
+                  engine=engine)
         result.update(s)
         result['rms_error_nm'] = s['best_rms_error_nm']
         result['max_error_nm'] = float('nan')
         return result, {}
     if controller == 'dither' and dither_amplitude is None:
-        s = sweep(profile, base, runner, settling=settling, progress=progress)
+        s = sweep(profile, base, runner, settling=settling, progress=progress, on_run=on_run,
+                  engine=engine)
         base = replace(base, dither_amplitude=s['best_amplitude_m'])
         result['best_amplitude_m'] = s['best_amplitude_m']
     result['dither_amplitude_m'] = base.constant_amplitude()
@@ -204,14 +226,16 @@ def run_experiment(name: str, profile: str, controller: str, runner: Runner = ru
     plant = stage_profile(profile)
     if progress:
         progress(f'{name} / {profile} / {controller}: {exp.duration:g} s simulated')
-    run = runner(plant, exp.trajectory, base, exp.duration)
+    meta = dict(experiment=name, profile=profile, engine=engine, settling_s=settling)
+    run = _run(runner, on_run, meta, plant, exp.trajectory, base, exp.duration)
     runs = {controller: run}
     result.update(run_metrics(name, run, settling))
     if name == 'hysteresis':
         if controller == 'pfc':
             base_run = run
         else:
-            base_run = runner(plant, exp.trajectory, replace(base, name='pfc'), exp.duration)
+            base_run = _run(runner, on_run, dict(meta, baseline=True), plant, exp.trajectory,
+                            replace(base, name='pfc'), exp.duration)
             runs['pfc'] = base_run
         ref = hysteresis_metrics(base_run)
         result['undithered_loop_area'] = ref['loop_area']
@@ -224,20 +248,22 @@ def run_experiment(name: str, profile: str, controller: str, runner: Runner = ru
 
 def table2(profile: str, runner: Runner = run_closed_loop, engine: str = 'batch',
            settling: float = mt.DEFAULT_SETTLING_S,
-           progress: Callable[[str], None] | None = None) -> tuple[dict, dict]:
+           progress: Callable[[str], None] | None = None,
+           on_run: OnRun | None = None) -> tuple[dict, dict]:
     """Our Table II: tracking and contour RMS for pfc, best dither, adaptive (and feedback).
 
     Returns (table, runs) with ``table['rows']`` one per controller.
     """
-    s = sweep(profile, controller_config('pfc'), runner, settling=settling, progress=progress)
+    s = sweep(profile, controller_config('pfc'), runner, settling=settling, progress=progress,
+              on_run=on_run, engine=engine)
     best = s['best_amplitude_m']
     rows, runs = [], {}
     for ctrl in ('pfc', 'dither', 'adaptive', 'feedback'):
         amp = best if ctrl == 'dither' else None
         tr, r1 = run_experiment('tracking', profile, ctrl, runner, engine, amp, settling,
-                                progress=progress)
+                                progress=progress, on_run=on_run)
         co, r2 = run_experiment('contour', profile, ctrl, runner, engine, amp, settling,
-                                progress=progress)
+                                progress=progress, on_run=on_run)
         runs[f'tracking/{ctrl}'] = r1[ctrl]
         runs[f'contour/{ctrl}'] = r2[ctrl]
         rows.append(dict(controller=ctrl, rms_error_nm=tr['rms_error_nm'],

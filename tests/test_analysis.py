@@ -1,0 +1,79 @@
+"""Runs recorded as bags and analysed back: the same metrics, any reader."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from piezo_controllers.cli import main
+
+VOLATILE = ('figures', 'wall_time_s', 'bags')
+
+
+def _json(path: Path) -> dict:
+    return json.loads(path.read_text())
+
+
+def _same(live: dict, analysed: dict) -> None:
+    for key, value in live.items():
+        if key in VOLATILE:
+            continue
+        assert analysed[key] == value, key
+
+
+@pytest.mark.parametrize('experiment,controller,extra', [
+    ('tracking', 'adaptive', ()),
+    ('contour', 'feedback', ('--profile', 'lab')),
+    ('hysteresis', 'dither', ('--cycles', '2', '--dither-amplitude', '1e-10')),
+])
+def test_metrics_of_a_run_equal_the_analysis_of_its_bags(tmp_path, experiment, controller,
+                                                          extra):
+    run = tmp_path / 'run'
+    assert main(['experiment', experiment, '--controller', controller, '--out', str(run),
+                 *extra]) == 0
+    live = _json(run / 'metrics.json')
+    bags = sorted((run / 'bags').iterdir())
+    assert [str(b) for b in bags] == live['bags']
+    assert main(['analyze', *map(str, bags), '--out', str(tmp_path / 'an')]) == 0
+    _same(live, _json(tmp_path / 'an' / 'metrics.json'))
+    assert (tmp_path / 'an' / 'report.md').exists()
+
+
+def test_sr_sweep_bags_give_the_same_curve(tmp_path):
+    run = tmp_path / 'run'
+    assert main(['experiment', 'sr-sweep', '--out', str(run)]) == 0
+    live = _json(run / 'metrics.json')
+    bags = sorted((run / 'bags').iterdir())
+    assert len(bags) == 21  # 20 amplitudes + the undithered run
+    assert main(['analyze', *map(str, bags), '--out', str(tmp_path / 'an')]) == 0
+    analysed = _json(tmp_path / 'an' / 'metrics.json')
+    assert analysed['sweep'] == live['sweep']
+    assert analysed['best_amplitude_m'] == live['best_amplitude_m']
+    assert (tmp_path / 'an' / 'sr_curve.png').exists()
+
+
+def test_batch_bag_opens_in_rosbags_with_the_jazzy_typestore(tmp_path):
+    assert main(['experiment', 'tracking', '--out', str(tmp_path)]) == 0
+    bag = next((tmp_path / 'bags').iterdir())
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with AnyReader([bag], default_typestore=store) as reader:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+        assert topics['/state'] == 'sensor_msgs/msg/JointState'
+        assert topics['/reference'] == 'trajectory_msgs/msg/JointTrajectory'
+        ys = [reader.deserialize(raw, c.msgtype).position[0]
+              for c, _, raw in reader.messages(connections=[
+                  c for c in reader.connections if c.topic == '/state'])]
+    assert len(ys) == 4000
+    assert 100e-6 < np.max(ys) < 120e-6
+
+
+def test_a_bag_without_a_needed_topic_is_one_clear_error(tmp_path, capsys):
+    from piezo_msgs_py.bag import BagWriter
+    bag = tmp_path / 'empty_bag'
+    with BagWriter(bag, fsync=False) as w:
+        w.add_topic('/other', 'std_msgs/msg/String')
+    assert main(['analyze', str(bag), '--out', str(tmp_path / 'an')]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'no topic /state' in err[0]
