@@ -62,11 +62,20 @@ def test_batch_bag_opens_in_rosbags_with_the_jazzy_typestore(tmp_path):
         topics = {c.topic: c.msgtype for c in reader.connections}
         assert topics['/state'] == 'sensor_msgs/msg/JointState'
         assert topics['/reference'] == 'trajectory_msgs/msg/JointTrajectory'
-        ys = [reader.deserialize(raw, c.msgtype).position[0]
-              for c, _, raw in reader.messages(connections=[
-                  c for c in reader.connections if c.topic == '/state'])]
-    assert len(ys) == 4000
+        decoded = {t: [] for t in topics}
+        for c, _, raw in reader.messages():
+            decoded[c.topic].append(reader.deserialize(raw, c.msgtype))  # strict decoder
+    assert all(len(v) == 4000 for v in decoded.values())
+    ys = [m.position[0] for m in decoded['/state']]
     assert 100e-6 < np.max(ys) < 120e-6
+    # and rclpy reads the same bytes
+    from rclpy.serialization import deserialize_message
+    from trajectory_msgs.msg import JointTrajectory
+    with AnyReader([bag], default_typestore=store) as reader:
+        conn = [c for c in reader.connections if c.topic == '/reference']
+        _, _, raw = next(reader.messages(connections=conn))
+    msg = deserialize_message(raw, JointTrajectory)
+    assert list(msg.joint_names) == ['x', 'y'] and len(msg.points) == 1
 
 
 def test_a_bag_without_a_needed_topic_is_one_clear_error(tmp_path, capsys):

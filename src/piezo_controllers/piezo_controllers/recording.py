@@ -28,46 +28,59 @@ def _abs(topic: tp.Topic) -> str:
     return topic.name if topic.name.startswith('/') else '/' + topic.name
 
 
-def _time_msg(t: float):
-    from builtin_interfaces.msg import Time
-    ns = int(round(t * 1e9))
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
 def write_run_bag(run: RunResult, path: Path, meta: dict) -> Path:
-    """Write ``run`` as a bag directory at ``path``; returns the path."""
-    from rclpy.serialization import serialize_message
-    from sensor_msgs.msg import JointState
-    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+    """Write ``run`` as a bag directory at ``path``; returns the path.
+
+    Messages are serialised with rosbags' Jazzy typestore: exact CDR (little endian), which
+    rclpy's ``deserialize_message`` and every rosbag2 reader decode. (rclpy's own
+    ``serialize_message`` pads some messages to its size estimate, which strict readers
+    refuse.)
+    """
+    from rosbags.typesys import Stores, get_typestore
 
     from piezo_msgs_py.bag import BagWriter
 
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types = store.types
+    time_cls = types['builtin_interfaces/msg/Time']
+    header_cls = types['std_msgs/msg/Header']
+    joint_cls = types['sensor_msgs/msg/JointState']
+    traj_cls = types['trajectory_msgs/msg/JointTrajectory']
+    point_cls = types['trajectory_msgs/msg/JointTrajectoryPoint']
+    duration_cls = types['builtin_interfaces/msg/Duration']
     names = list(tp.AXES)
+    empty = np.zeros(0)
     t0_ns = time.time_ns()
+
+    def header(t: float):
+        ns = int(round(t * 1e9))
+        return header_cls(stamp=time_cls(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000),
+                          frame_id='')
+
+    def joint(h, position=empty, velocity=empty, effort=empty) -> bytes:
+        msg = joint_cls(header=h, name=names, position=np.asarray(position, dtype=np.float64),
+                        velocity=np.asarray(velocity, dtype=np.float64),
+                        effort=np.asarray(effort, dtype=np.float64))
+        return bytes(store.serialize_cdr(msg, joint_cls.__msgtype__))
+
     with BagWriter(path, fsync=False) as bag:
         for topic in (tp.STATE, tp.REFERENCE, tp.DITHER_AMPLITUDE, tp.APPLIED_COMMAND):
             bag.add_topic(_abs(topic), topic.type)
         bag.set_custom_data(RUN_KEY, json.dumps(meta))
         bag.set_custom_data(COUNTERS_KEY, json.dumps(run.counters))
-
-        def joint(t, position=(), velocity=(), effort=()):
-            m = JointState(name=names, position=[float(v) for v in position],
-                           velocity=[float(v) for v in velocity],
-                           effort=[float(v) for v in effort])
-            m.header.stamp = _time_msg(t)
-            return serialize_message(m)
-
         for k, t in enumerate(run.t):
             log = t0_ns + int(round(t * 1e9))
-            bag.write(_abs(tp.STATE), joint(t, run.y[k], run.v[k], run.f_h[k]), log)
-            ref = JointTrajectory(joint_names=names, points=[JointTrajectoryPoint(
-                positions=[float(v) for v in run.r[k]],
-                velocities=[float(v) for v in run.rd[k]])])
-            ref.header.stamp = _time_msg(t)
-            bag.write(_abs(tp.REFERENCE), serialize_message(ref), log)
-            bag.write(_abs(tp.DITHER_AMPLITUDE), joint(t, run.a_eff[k], run.e_t[k], run.a[k]),
+            h = header(t)
+            bag.write(_abs(tp.STATE), joint(h, run.y[k], run.v[k], run.f_h[k]), log)
+            ref = traj_cls(header=h, joint_names=names, points=[point_cls(
+                positions=run.r[k].astype(np.float64), velocities=run.rd[k].astype(np.float64),
+                accelerations=empty, effort=empty,
+                time_from_start=duration_cls(sec=0, nanosec=0))])
+            bag.write(_abs(tp.REFERENCE), bytes(store.serialize_cdr(ref, traj_cls.__msgtype__)),
                       log)
-            bag.write(_abs(tp.APPLIED_COMMAND), joint(t, effort=run.u[k]), log)
+            bag.write(_abs(tp.DITHER_AMPLITUDE), joint(h, run.a_eff[k], run.e_t[k], run.a[k]),
+                      log)
+            bag.write(_abs(tp.APPLIED_COMMAND), joint(h, effort=run.u[k]), log)
     return path
 
 

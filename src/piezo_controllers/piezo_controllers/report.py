@@ -14,19 +14,23 @@ CONTROLLERS = ('pfc', 'dither', 'adaptive', 'feedback')
 
 def main_job(out: Path, profiles, runner, engine: str, say) -> int:
     """Run everything into ``out``; return the exit status."""
-    from .cli import write_json
+    from .cli import bag_recorder, write_json
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     lines = ['# Piezo stage suite: the seed\'s experiments, reproduced', '',
              f'Engine `{engine}`; Python {platform.python_version()}. Every figure below is '
              'computed by this run; the seed paper\'s figures appear only in columns labelled '
-             '"seed". Metrics leave out the first 0.5 s (settling window).', '']
+             '"seed". Metrics leave out the first 0.5 s (settling window).', '',
+             f'Every run is recorded as a rosbag2 MCAP bag under `{out / "bags"}`; '
+             '`piezo-lab analyze BAG ... --out DIR` recomputes any of these figures from '
+             'them (ros2 bag info, Foxglove and rosbags open them too).', '']
     summary = {}
     for profile in profiles:
         pdir = out / profile
         pdir.mkdir(exist_ok=True)
+        record = bag_recorder(out / 'bags' / profile)
         say(f'== profile {profile}: Table II (sr-sweep, tracking, contour)')
-        table, runs = table2(profile, runner, engine, progress=say)
+        table, runs = table2(profile, runner, engine, progress=say, on_run=record)
         write_json(pdir / 'table2.json', table)
         (pdir / 'table2.md').write_text(table2_markdown(table))
         best = table['best_amplitude_m']
@@ -43,7 +47,7 @@ def main_job(out: Path, profiles, runner, engine: str, say) -> int:
             for ctrl in CONTROLLERS:
                 say(f'== profile {profile}: {name} / {ctrl}')
                 m, r = run_experiment(name, profile, ctrl, runner, engine,
-                                      best if ctrl == 'dither' else None)
+                                      best if ctrl == 'dither' else None, on_run=record)
                 results[f'{name}/{ctrl}'] = m
                 exp_runs[ctrl] = r[ctrl]
             if name == 'multi':
@@ -52,6 +56,8 @@ def main_job(out: Path, profiles, runner, engine: str, say) -> int:
             else:
                 figs.append(pl.hysteresis_loops(exp_runs, pdir / 'hysteresis.png'))
         write_json(pdir / 'results.json', results)
+        say(f'== profile {profile}: {len(record.written)} runs recorded under '
+            f'{out / "bags" / profile}')
         summary[profile] = results
         lines += _profile_section(profile, table, results, figs, out)
     write_json(out / 'summary.json', summary)
