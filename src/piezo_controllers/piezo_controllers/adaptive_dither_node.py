@@ -1,0 +1,133 @@
+"""``adaptive_dither_pid``: the adaptive dither law (eqs (8)-(10)) and the position PID.
+
+For each period k whose ``state`` (y_k) and ``reference`` (r(t_k)) have both arrived,
+matched by stamp, it calls the core ``ControlStack`` exactly as the batch loop does::
+
+    a, a_eff = stack.dither_amplitude(r_k - y_k)      # eqs (8)-(10), both axes
+    u_fb = stack.pid.step(r_k, y_k, Ts)               # if feedback_enabled, else 0 V
+
+(``clipped_commands`` counts PID outputs at a limit) and publishes ``dither_amplitude`` (position A_eff [m], velocity e_t [m], effort A) and
+``feedback_command`` (effort u_fb [V]), both stamped t_k, every period (u_fb = 0 V while the
+PID is off, so the feedforward can always wait for it).
+
+Late inputs: if period k+1's state arrives while period k still lacks its reference, k is
+dropped (counted as a deadline miss); the law then steps once for k+1.
+"""
+from __future__ import annotations
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+
+from piezo_msgs_py import topics as tp
+from piezo_msgs_py.node_base import axis_values, GraphNode, install_sigterm, joint_state
+from piezo_msgs_py.node_base import Periods, startup_error, trajectory_arrays
+from piezo_msgs_py.params import ParameterSet
+
+from .closed_loop import ControlStack
+from .parameters import ADAPTIVE_SPECS, AdaptiveConfig, build_adaptive_config
+
+
+class AdaptiveDitherNode(GraphNode):
+    """``state`` + ``reference`` in, ``dither_amplitude`` + ``feedback_command`` out."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('adaptive_dither_pid', **kwargs)
+        self.params = ParameterSet(self, ADAPTIVE_SPECS, build_adaptive_config, self._apply)
+        self.cfg: AdaptiveConfig = self.params.config
+        self.periods = Periods(self.cfg.period)
+        self.stack = ControlStack(self.cfg.controller, self.cfg.period)
+        self.counters.update(dropped_periods=0)
+        self.last_k = -1
+        self._y: dict[int, np.ndarray] = {}
+        self._r: dict[int, np.ndarray] = {}
+        self._amp_pub = self.topic_pub(tp.DITHER_AMPLITUDE)
+        self._fb_pub = self.topic_pub(tp.FEEDBACK_COMMAND)
+        self._state_sub = self.topic_sub(tp.STATE, self._on_state, depth=100)
+        self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference, depth=100)
+
+    def _apply(self, cfg: AdaptiveConfig, changed: set[str]) -> None:
+        old = self.cfg
+        self.cfg = cfg
+        self.stack.config = cfg.controller
+        if cfg.controller.adaptive != old.controller.adaptive:
+            for law in self.stack.adaptive:
+                law.set_params(cfg.controller.adaptive)
+        if cfg.controller.pid != old.controller.pid:
+            self.stack.pid.set_gains(cfg.controller.pid)
+        if cfg.feedback_enabled and not old.feedback_enabled:
+            self.stack.pid.reset()  # a clean start of the loop
+
+    def _on_state(self, msg) -> None:
+        y = axis_values(msg, 'position')
+        if y is None:
+            self.counters['refused_inputs'] += 1
+            return
+        self._take(self._y, self.periods.index(msg.header.stamp), y)
+
+    def _on_reference(self, msg) -> None:
+        arrays = trajectory_arrays(msg)
+        if arrays is None:
+            self.counters['refused_inputs'] += 1
+            return
+        self._take(self._r, self.periods.index(msg.header.stamp), arrays[0][0])
+
+    def _take(self, store: dict, k: int, value: np.ndarray) -> None:
+        if k <= self.last_k:
+            return
+        store[k] = value
+        if k in self._y and k in self._r:
+            self._run(k)
+
+    def _run(self, k: int) -> None:
+        dropped = [j for j in set(self._y) | set(self._r) if j < k]
+        self.counters['dropped_periods'] += len(set(dropped))
+        self.counters['deadline_misses'] += len(set(dropped))
+        y, r0 = self._y.pop(k), self._r.pop(k)
+        for j in dropped:
+            self._y.pop(j, None)
+            self._r.pop(j, None)
+        self.last_k = k
+        a, a_eff = self.stack.dither_amplitude(r0 - y)
+        if self.cfg.feedback_enabled:
+            u_fb = self.stack.pid.step(r0, y, self.stack.period)
+            g = self.stack.config.pid
+            self.counters['clipped_commands'] += int(np.count_nonzero(
+                (u_fb <= g.u_min) | (u_fb >= g.u_max)))
+        else:
+            u_fb = np.zeros(2)
+        stamp = self.periods.stamp(k)
+        e_t = [law.e_t for law in self.stack.adaptive]
+        self._amp_pub.publish(joint_state(stamp, a_eff, e_t, a))
+        self._fb_pub.publish(joint_state(stamp, effort=u_fb))
+        self.periods_done.tick()
+
+    def health(self):
+        """Current A and e_t of x, and whether the PID runs."""
+        law = self.stack.adaptive[0]
+        return 0, 'ok', dict(dither_level_x=f'{law.a:.4g}', e_t_x_m=f'{law.e_t:.4g}',
+                             feedback_enabled=self.cfg.feedback_enabled,
+                             last_period=self.last_k)
+
+
+def main(args=None) -> int:
+    """Run the ``adaptive_dither_pid`` node until Ctrl-C or SIGTERM (exit status 0)."""
+    rclpy.init(args=args)
+    install_sigterm()
+    try:
+        node = AdaptiveDitherNode()
+    except ValueError as exc:
+        rclpy.try_shutdown()
+        return startup_error('adaptive_dither_pid', exc)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,277 @@
+"""The node graph as separate processes: start, watch, stop (``piezo-lab up``, ROS engine).
+
+:class:`Graph` writes one ``--params-file`` YAML for the whole graph (node name ->
+parameters, from :func:`piezo_controllers.parameters.graph_values`), starts each executable
+of the graph (the four nodes, plus ``bag_recorder`` when asked and installed) as its own
+process with the given ROS environment, and stops them with SIGINT, then SIGTERM, then SIGKILL
+after a grace period each, reporting every exit status.
+
+``piezo-lab up`` (:func:`cmd_up`) runs a graph until Ctrl-C or SIGTERM and prints, every few
+seconds, each node's process state and its /diagnostics (rate, deadline misses, ...).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import os
+from pathlib import Path
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from typing import Any
+
+NODES = ('dahl_plant', 'trajectory_generator', 'adaptive_dither_pid',
+         'inverse_dahl_feedforward')
+"""Executables (= node names) of the graph, in start order."""
+RECORDER = 'bag_recorder'
+
+
+def executable(name: str) -> str:
+    """Path of a console script: next to this Python first, then on PATH."""
+    here = Path(sys.executable).parent / name
+    if here.exists():
+        return str(here)
+    found = shutil.which(name)
+    if found is None:
+        raise FileNotFoundError(f'executable {name!r} not found (run ./lab env)')
+    return found
+
+
+def recorder_available() -> bool:
+    """True if the ``bag_recorder`` executable and its module are installed."""
+    try:
+        executable(RECORDER)
+    except FileNotFoundError:
+        return False
+    import importlib.util
+    return importlib.util.find_spec('piezo_msgs_py.recorder_node') is not None
+
+
+def ros_env(domain_id: int | None = None, base: dict | None = None) -> dict[str, str]:
+    """Environment for the graph's processes: localhost discovery, ament prefix, numba cache."""
+    env = dict(os.environ if base is None else base)
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(domain_id)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    prefix = str(Path(sys.executable).parent.parent)
+    if prefix not in env.get('AMENT_PREFIX_PATH', '').split(':'):
+        env['AMENT_PREFIX_PATH'] = ':'.join(p for p in (prefix, env.get('AMENT_PREFIX_PATH'))
+                                            if p)
+    env.setdefault('NUMBA_CACHE_DIR', str(Path(prefix) / 'numba-cache'))
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+@dataclass
+class Proc:
+    """One process of the graph."""
+
+    name: str
+    popen: subprocess.Popen
+    log: Path
+    returncode: int | None = None
+
+    def state(self) -> str:
+        """'running' or 'exited N'."""
+        rc = self.popen.poll()
+        return 'running' if rc is None else f'exited {rc}'
+
+
+@dataclass
+class Graph:
+    """The graph's processes.
+
+    Parameters
+    ----------
+    values : node name -> parameter values (written to one params YAML); a node starts if
+        it has an entry (``bag_recorder`` included)
+    env : environment of every process (see :func:`ros_env`)
+    workdir : directory for the YAML and the logs (default: a new temporary directory)
+    """
+
+    values: dict[str, dict[str, Any]]
+    env: dict[str, str]
+    workdir: Path | None = None
+    procs: list[Proc] = field(default_factory=list)
+
+    def start(self) -> 'Graph':
+        """Start every process (returns at once; the plant waits for its subscribers)."""
+        from .parameters import graph_yaml
+        if self.workdir is None:
+            self.workdir = Path(tempfile.mkdtemp(prefix='piezo-graph-'))
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        params = self.workdir / 'graph.yaml'
+        params.write_text(graph_yaml(self.values))
+        for name in [n for n in NODES + (RECORDER,) if n in self.values]:
+            cmd = [executable(name), '--ros-args', '--params-file', str(params)]
+            log = self.workdir / f'{name}.log'
+            with open(log, 'wb') as fh:
+                popen = subprocess.Popen(cmd, env=self.env, stdout=fh, stderr=subprocess.STDOUT,
+                                         stdin=subprocess.DEVNULL, start_new_session=True)
+            self.procs.append(Proc(name, popen, log))
+        return self
+
+    def alive(self) -> bool:
+        """True while every process runs."""
+        return all(p.popen.poll() is None for p in self.procs)
+
+    def failed(self) -> list[str]:
+        """Names and statuses of processes that have exited."""
+        return [f'{p.name} ({p.state()})' for p in self.procs if p.popen.poll() is not None]
+
+    def log_tail(self, name: str, lines: int = 20) -> str:
+        """The last lines of a process's combined output."""
+        for p in self.procs:
+            if p.name == name and p.log.exists():
+                return '\n'.join(p.log.read_text(errors='replace').splitlines()[-lines:])
+        return ''
+
+    def stop(self, grace: float = 5.0) -> dict[str, int]:
+        """SIGINT every process, then SIGTERM, then SIGKILL; return name -> exit status."""
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            running = [p for p in self.procs if p.popen.poll() is None]
+            if not running:
+                break
+            for p in running:
+                try:
+                    p.popen.send_signal(sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + grace
+            for p in running:
+                try:
+                    p.popen.wait(max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+        for p in self.procs:
+            p.returncode = p.popen.wait()
+        return {p.name: p.returncode for p in self.procs}
+
+    def __enter__(self) -> 'Graph':
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+# piezo-lab up ------------------------------------------------------------------------------
+
+class _Watcher:
+    """Subscribes to /diagnostics in this process and keeps the last status of each node."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from piezo_msgs_py import topics as tp
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=_no_signals())
+        self.node = rclpy.create_node('piezo_lab_up', context=self.context)
+        self.status: dict[str, dict[str, str]] = {}
+        self.node.create_subscription(tp.message_type(tp.DIAGNOSTICS), tp.DIAGNOSTICS.name,
+                                      self._on_diag, tp.qos_profile(tp.DIAGNOSTICS))
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: BLE001 - the context was shut down under the spin
+            pass
+
+    def _on_diag(self, msg) -> None:
+        for st in msg.status:
+            self.status[st.name.split('/')[-1]] = {kv.key: kv.value for kv in st.values}
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+def _no_signals():
+    from rclpy.signals import SignalHandlerOptions
+    return SignalHandlerOptions.NO
+
+
+def status_line(name: str, proc_state: str, diag: dict[str, str] | None) -> str:
+    """One line of ``piezo-lab up``'s status table."""
+    if not diag:
+        return f'  {name:26s} {proc_state:10s} (no diagnostics yet)'
+    keys = ('rate_hz', 'periods', 'deadline_misses', 'lockstep_faults', 'clipped_commands',
+            'refused_inputs', 'parameter_refusals')
+    vals = ' '.join(f'{k}={diag[k]}' for k in keys if k in diag)
+    return f'  {name:26s} {proc_state:10s} {vals}'
+
+
+def cmd_up(args) -> int:
+    """``piezo-lab up``: run the graph until Ctrl-C or SIGTERM; exit 0 after a clean stop."""
+    from .parameters import graph_values
+    stop = threading.Event()
+
+    def _on_signal(signum, frame) -> None:
+        stop.set()
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        values = graph_values(args.profile, args.mode)
+        env = ros_env(args.domain_id)
+        if args.record:
+            if not recorder_available():
+                print('piezo-lab up: error: bag_recorder is not installed', file=sys.stderr)
+                return 2
+            values[RECORDER] = {'output': str(Path(args.record).resolve())}
+        graph = Graph(values, env).start()
+        print(f'piezo-lab up: profile {args.profile}, mode {args.mode}, ROS_DOMAIN_ID '
+              f'{env.get("ROS_DOMAIN_ID", "0")}, logs in {graph.workdir}; Ctrl-C stops',
+              flush=True)
+        watcher = _Watcher()
+        try:
+            next_print = time.monotonic() + 1.0
+            while not stop.is_set():
+                stop.wait(0.2)
+                if time.monotonic() >= next_print and not stop.is_set():
+                    next_print += args.status_period
+                    print(time.strftime('%H:%M:%S'), flush=True)
+                    for p in graph.procs:
+                        print(status_line(p.name, p.state(), watcher.status.get(p.name)),
+                              flush=True)
+                if not graph.alive() and not args.keep_going:
+                    print(f'piezo-lab up: stopping, exited: {", ".join(graph.failed())}',
+                          flush=True)
+                    break
+        finally:
+            watcher.close()
+            codes = graph.stop()
+        print('piezo-lab up: stopped; exit statuses: '
+              + ', '.join(f'{n}={c}' for n, c in codes.items()), flush=True)
+        return 0 if all(c == 0 for c in codes.values()) else 1
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def add_up_parser(sub, profiles) -> None:
+    """Add the ``up`` subcommand to ``piezo-lab``'s subparsers."""
+    import argparse
+    u = sub.add_parser('up', help='start the node graph (separate processes) until Ctrl-C',
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                       description='Start dahl_plant, trajectory_generator, '
+                                   'adaptive_dither_pid and inverse_dahl_feedforward (and '
+                                   'bag_recorder with --record) with the profile\'s '
+                                   'parameters; print their state; stop all on Ctrl-C or '
+                                   'SIGTERM.')
+    u.add_argument('--profile', choices=profiles, default='paper', help='parameter profile')
+    u.add_argument('--mode', choices=('realtime', 'lockstep'), default='realtime',
+                   help='realtime: 1 kHz wall clock; lockstep: as fast as the graph computes')
+    u.add_argument('--domain-id', type=int, default=None,
+                   help='ROS_DOMAIN_ID of the graph (default: the environment\'s)')
+    u.add_argument('--record', default=None, help='record a bag to this path (bag_recorder)')
+    u.add_argument('--status-period', type=float, default=2.0, help='seconds between status')
+    u.add_argument('--keep-going', action='store_true',
+                   help='keep the others running when a process exits')
+    u.set_defaults(func=cmd_up)

@@ -1,0 +1,278 @@
+"""ROS parameters of the controller nodes: specs, builders and the maps from the core configs.
+
+One builder per node turns the full parameter mapping into the core's validated objects
+(``AdaptiveDitherParams``, ``PidGains``, ``AxisParams``, ``DitherParams``, a trajectory); a
+``ValueError`` from them is the refusal reason (``piezo_msgs_py.params.ParameterSet`` is the
+one place that calls them). The inverse maps (:func:`trajectory_values`,
+:func:`controller_values`) give the parameters that make the graph compute what
+``closed_loop.run_closed_loop`` computes for a (trajectory, ControllerConfig); the YAML files
+in ``config/`` are :func:`profile_yaml` of each profile.
+
+Live (take effect on the next command period): every gain, limit, dither amplitude, waveform,
+frequency and seed, the controller's model (the hats), the trajectory's shape and numbers,
+``enabled``, ``feedback_enabled``, ``adaptive_amplitude``. Read-only: ``command_rate_hz``,
+``mode``, ``dahl_form`` and ``evaluation`` (structure of the inverse model).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from piezo_msgs_py.params import ParamSpec, Value
+from piezo_stage_sim.model import AxisParams, DAHL_FORMS
+from piezo_stage_sim.parameters import AXIS_DOC, MODES
+
+from .adaptive_dither import AdaptiveDitherParams
+from .closed_loop import ControllerConfig
+from .dither import DitherParams, WAVEFORMS
+from .feedforward import EVALUATIONS
+from .pid import PidGains
+from .trajectories import make_trajectory, MultiSine, Sine, SHAPES
+
+BIG = 1e15
+
+COMMON = (
+    ParamSpec('command_rate_hz', 1000.0, 'command rate 1/Ts, equal to the plant\'s [Hz]', 1.0,
+              1e5, read_only=True),
+    ParamSpec('mode', 'realtime', "'realtime' or 'lockstep', as the plant (lockstep: "
+              'use_sim_time, periods only from the plant\'s stamps)', read_only=True,
+              choices=MODES),
+)
+
+TRAJECTORY_SPECS = COMMON + (
+    ParamSpec('shape', 'sine', 'reference shape (trajectories.SHAPES)', choices=SHAPES),
+    ParamSpec('amplitude', 110e-6, 'peak (sine, triangle), radius (circle), half width '
+              '(raster) or height (step) [m]', -1e-3, 1e-3),
+    ParamSpec('frequency', 1.0, 'reference frequency [Hz]', 1e-6, 1e3),
+    ParamSpec('phase', 0.0, 'sine phase [rad]', -1e3, 1e3),
+    ParamSpec('offset', 0.0, 'offset (sine, step) [m]', -1e-3, 1e-3),
+    ParamSpec('enabled', True, 'true: the reference moves; false: it holds its last '
+              'position (zero rate) and the trajectory time stops [bool]'),
+)
+
+ADAPTIVE_DOC = dict(
+    c=('target tracking error c, eq. (8) [m]', -1.0, 1.0),
+    a1=('initial dither level A1, eq. (10) [dimensionless]', -1e6, 1e6),
+    k_p=('adaptive law proportional gain K_p, eq. (9) [1/m]', -BIG, BIG),
+    k_i=('adaptive law integral gain K_i, eq. (9) [1/(m s)]', -BIG, BIG),
+    k_d=('adaptive law derivative gain K_d, eq. (9) [s/m]', -BIG, BIG),
+    k_s=('scale K_s from the PID output to A, eq. (9) [dimensionless]', -BIG, BIG),
+    a_min=('lower limit A_min of A, eq. (10) [dimensionless]', -1e6, 1e6),
+    a_max=('upper limit A_max of A, eq. (10) [dimensionless]', -1e6, 1e6),
+    dither_unit=('metres per unit of A, A_eff = A dither_unit [m]', 0.0, 1e-3),
+    window=('sliding RMS window of the tracking error e_t [s]', 1e-6, 1e3),
+)
+PID_DOC = dict(
+    k_p=('position PID proportional gain [V/m]', 0.0, BIG),
+    k_i=('position PID integral gain [V/(m s)]', 0.0, BIG),
+    k_d=('position PID derivative gain [V s/m]', 0.0, BIG),
+    tau_d=('position PID derivative filter time constant [s]', 0.0, 10.0),
+    u_min=('position PID output lower limit [V]', -1e4, 1e4),
+    u_max=('position PID output upper limit [V]', -1e4, 1e4),
+)
+
+
+def _dataclass_specs(prefix: str, default, doc: dict) -> tuple[ParamSpec, ...]:
+    return tuple(ParamSpec(prefix + f.name, float(getattr(default, f.name)), d, lo, hi)
+                 for f in fields(default) for d, lo, hi in [doc[f.name]])
+
+
+ADAPTIVE_SPECS = COMMON + _dataclass_specs('', AdaptiveDitherParams(), ADAPTIVE_DOC) + \
+    _dataclass_specs('pid.', PidGains(), PID_DOC) + (
+        ParamSpec('feedback_enabled', False, 'run the position PID (spec section 5) and '
+                  'publish its voltage on feedback_command; false: publish 0 V [bool]'),)
+
+
+def _model_specs(axis: str) -> tuple[ParamSpec, ...]:
+    p = AxisParams()
+    return tuple(ParamSpec(f'model.{axis}.{name}', float(getattr(p, name)),
+                           f'controller model (hat) of the {axis} axis: {doc}', lo, hi)
+                 for name, (doc, lo, hi) in AXIS_DOC.items())
+
+
+FEEDFORWARD_SPECS = COMMON + _model_specs('x') + _model_specs('y') + (
+    ParamSpec('dahl_form', 'path', 'Dahl form of the inverse model', read_only=True,
+              choices=DAHL_FORMS),
+    ParamSpec('evaluation', 'mean', "eq. (4) averaged over the coming period ('mean', "
+              "Simpson) or sampled at its start ('start')", read_only=True,
+              choices=EVALUATIONS),
+    ParamSpec('dither.waveform', 'sine', 'dither waveform', choices=WAVEFORMS),
+    ParamSpec('dither.frequency', 100.0, 'dither frequency f_d, below half the command rate '
+              '[Hz]', 1e-6, 5e4),
+    ParamSpec('dither.seed', 7, 'noise dither seed [integer]', 0, 2**31 - 1),
+    ParamSpec('dither_amplitude', 0.0, 'constant dither amplitude A_eff, used when '
+              'adaptive_amplitude is false [m]', 0.0, 1e-3),
+    ParamSpec('adaptive_amplitude', False, 'take A_eff of each period from dither_amplitude '
+              '(adaptive_dither_pid, eqs (8)-(10)) and wait for it [bool]'),
+    ParamSpec('feedback_enabled', False, 'add u_fb of each period from feedback_command '
+              '(position PID) and wait for it [bool]'),
+)
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig:
+    """The trajectory node's configuration: the reference object and the switches."""
+
+    trajectory: object
+    period: float
+    mode: str
+    enabled: bool
+
+
+@dataclass(frozen=True)
+class AdaptiveConfig:
+    """The adaptive_dither_pid node's configuration."""
+
+    controller: ControllerConfig
+    period: float
+    mode: str
+    feedback_enabled: bool
+
+
+@dataclass(frozen=True)
+class FeedforwardConfig:
+    """The inverse_dahl_feedforward node's configuration."""
+
+    controller: ControllerConfig
+    period: float
+    mode: str
+    adaptive_amplitude: bool
+    feedback_enabled: bool
+
+
+def _period(values: dict) -> float:
+    return 1.0 / values['command_rate_hz']
+
+
+def build_trajectory_config(values: dict[str, Value]) -> TrajectoryConfig:
+    """Builder of the trajectory node (ValueError if invalid)."""
+    traj = make_trajectory(values['shape'], values['amplitude'], values['frequency'],
+                           values['phase'], values['offset'])
+    if values['frequency'] >= values['command_rate_hz'] / 2:
+        raise ValueError('frequency must be below half the command rate')
+    return TrajectoryConfig(traj, _period(values), values['mode'], values['enabled'])
+
+
+def build_adaptive_config(values: dict[str, Value]) -> AdaptiveConfig:
+    """Builder of the adaptive_dither_pid node (ValueError if invalid)."""
+    adaptive = AdaptiveDitherParams(**{f.name: values[f.name]
+                                       for f in fields(AdaptiveDitherParams)})
+    pid = PidGains(**{f.name: values['pid.' + f.name] for f in fields(PidGains)})
+    # this node runs no dither waveform; a valid one keeps ControlStack's check quiet
+    dither = DitherParams(frequency=values['command_rate_hz'] / 4)
+    controller = ControllerConfig(name='adaptive', adaptive=adaptive, pid=pid, dither=dither)
+    return AdaptiveConfig(controller, _period(values), values['mode'],
+                          values['feedback_enabled'])
+
+
+def build_feedforward_config(values: dict[str, Value]) -> FeedforwardConfig:
+    """Builder of the inverse_dahl_feedforward node (ValueError if invalid)."""
+    models = {a: AxisParams(**{f.name: values[f'model.{a}.{f.name}']
+                               for f in fields(AxisParams)}) for a in ('x', 'y')}
+    dither = DitherParams(values['dither.waveform'], values['dither.frequency'],
+                          int(values['dither.seed']))
+    dither.validate(values['command_rate_hz'])
+    if values['evaluation'] not in EVALUATIONS:
+        raise ValueError(f'evaluation must be one of {EVALUATIONS}')
+    controller = ControllerConfig(name='dither', dither_amplitude=values['dither_amplitude'],
+                                  dither=dither, model_x=models['x'], model_y=models['y'],
+                                  dahl_form=values['dahl_form'],
+                                  evaluation=values['evaluation'])
+    return FeedforwardConfig(controller, _period(values), values['mode'],
+                             values['adaptive_amplitude'], values['feedback_enabled'])
+
+
+# inverse maps: what the graph must be told to compute a batch run --------------------------
+
+def trajectory_values(trajectory) -> dict[str, Value]:
+    """Return trajectory-node parameters that reproduce ``trajectory`` exactly.
+
+    Raises ValueError for a trajectory the node's parameters cannot express.
+    """
+    candidates = []
+    if isinstance(trajectory, Sine):
+        x = trajectory.x
+        candidates.append(dict(shape='sine', amplitude=x.amplitude, frequency=x.frequency,
+                               phase=x.phase, offset=x.offset))
+        candidates.append(dict(shape='circle', amplitude=x.amplitude, frequency=x.frequency,
+                               phase=0.0, offset=0.0))
+    elif isinstance(trajectory, MultiSine):
+        candidates.append(dict(shape='multi', amplitude=110e-6, frequency=1.0, phase=0.0,
+                               offset=0.0))
+    for c in candidates:
+        if make_trajectory(c['shape'], c['amplitude'], c['frequency'], c['phase'],
+                           c['offset']) == trajectory:
+            return {k: (float(v) if not isinstance(v, str) else v) for k, v in c.items()}
+    raise ValueError(f'the trajectory_generator node cannot express {trajectory!r} '
+                     '(shapes: sine on x, circle, default multi)')
+
+
+def _axis_values(prefix: str, p: AxisParams) -> dict[str, float]:
+    return {f'{prefix}.{f.name}': float(getattr(p, f.name)) for f in fields(AxisParams)}
+
+
+def controller_values(config: ControllerConfig) -> tuple[dict, dict]:
+    """Return (adaptive node, feedforward node) parameters for a ControllerConfig."""
+    adaptive = {f.name: float(getattr(config.adaptive, f.name))
+                for f in fields(AdaptiveDitherParams)}
+    adaptive.update({'pid.' + f.name: float(getattr(config.pid, f.name))
+                     for f in fields(PidGains)})
+    adaptive['feedback_enabled'] = config.feedback_on
+    ff = dict(_axis_values('model.x', config.model_x))
+    ff.update(_axis_values('model.y', config.model_y))
+    ff.update({'dahl_form': config.dahl_form, 'evaluation': config.evaluation,
+               'dither.waveform': config.dither.waveform,
+               'dither.frequency': float(config.dither.frequency),
+               'dither.seed': int(config.dither.seed),
+               'dither_amplitude': float(config.constant_amplitude()),
+               'adaptive_amplitude': config.adaptive_on,
+               'feedback_enabled': config.feedback_on})
+    return adaptive, ff
+
+
+def profile_controller(profile: str) -> ControllerConfig:
+    """The controller a profile runs by default: feedforward only (paper), with the position
+    PID (lab), spec sections 5 and 6."""
+    return ControllerConfig(name='feedback' if profile == 'lab' else 'pfc')
+
+
+def graph_values(profile: str, mode: str = 'realtime', trajectory=None,
+                 controller: ControllerConfig | None = None, stage=None) -> dict[str, dict]:
+    """Return node name -> parameters of the whole graph for a profile (the YAML content)."""
+    from piezo_stage_sim.model import stage_profile
+    from piezo_stage_sim.parameters import plant_values
+    stage = stage or stage_profile(profile)
+    rate = 1.0 / stage.command_period
+    common = {'command_rate_hz': rate, 'mode': mode}
+    adaptive, ff = controller_values(controller or profile_controller(profile))
+    traj = trajectory_values(trajectory if trajectory is not None else Sine())
+    plant = plant_values(stage, profile)
+    plant['mode'] = mode
+    return {'dahl_plant': plant,
+            'trajectory_generator': {**common, **traj, 'enabled': True},
+            'adaptive_dither_pid': {**common, **adaptive},
+            'inverse_dahl_feedforward': {**common, **ff}}
+
+
+def profile_yaml(profile: str, package: str) -> str:
+    """The shipped ``config/<profile>.yaml`` of ``package`` (plant or controllers)."""
+    from piezo_msgs_py.params import params_yaml
+    nodes = graph_values(profile)
+    keep = (['dahl_plant'] if package == 'piezo_stage_sim' else
+            ['trajectory_generator', 'adaptive_dither_pid', 'inverse_dahl_feedforward'])
+    head = (f'# Parameters of profile {profile!r} (spec section 6) for '
+            f'--ros-args --params-file.\n# Generated by piezo_controllers.parameters.'
+            f'profile_yaml; SI units (see each parameter\'s description).\n')
+    return head + params_yaml({n: nodes[n] for n in keep})
+
+
+def graph_yaml(values: dict[str, dict]) -> str:
+    """One ``--params-file`` for the whole graph; lockstep nodes other than the plant (the
+    clock source) get ``use_sim_time: true``."""
+    from piezo_msgs_py.params import params_yaml
+    nodes = {}
+    for name, v in values.items():
+        v = dict(v)
+        if v.get('mode') == 'lockstep' and name != 'dahl_plant':
+            v['use_sim_time'] = True
+        nodes[name] = v
+    return params_yaml(nodes)

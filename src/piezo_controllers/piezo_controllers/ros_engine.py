@@ -1,0 +1,225 @@
+"""The ``ros`` engine: one closed-loop run on the real node graph, in lockstep.
+
+:func:`run_closed_loop_ros` has the signature of ``closed_loop.run_closed_loop`` and returns
+the same ``RunResult``. It starts the four nodes as separate processes on an isolated
+ROS_DOMAIN_ID, configures them through their parameters (one ``--params-file`` built by
+``parameters.graph_values`` from the StageParams, trajectory and ControllerConfig), lets the
+plant run ``n = round(duration / Ts)`` lockstep periods (``max_steps``), and collects the
+per-period series: by recording a bag with ``bag_recorder`` (a fifth process) and reading it
+with ``recording.read_run_bag`` (the same reader as ``piezo-lab analyze``), or, when the
+recorder is not installed or ``record=False``, by subscribing from this process to
+``reference``, ``state``, ``applied_command`` and ``dither_amplitude``. The plant's
+/diagnostics (its final counters, ``finished``) are always read from this process.
+
+Every float64 passes through the messages unchanged and every node calls the core objects in
+the batch loop's order with the same inputs, so the positions equal run_closed_loop's
+bit for bit (tests/test_nodes_lockstep.py checks it).
+
+What differs from the batch RunResult: ``x`` (true position) is not on any topic; it is NaN.
+``a``, ``a_eff``, ``e_t`` come from ``dither_amplitude`` when the controller is adaptive; else
+they are what the feedforward used (0, the constant amplitude, 0), as in the batch loop.
+``counters`` also holds ``lockstep_faults``, ``wall_time_s`` and ``steps_per_s`` (lockstep
+periods per wall second, from period 0 to the last applied command).
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import tempfile
+import threading
+import time
+
+import numpy as np
+
+from piezo_msgs_py import topics as tp
+
+from .closed_loop import ControllerConfig, RunResult
+from .graph import Graph, RECORDER, recorder_available, ros_env
+from .parameters import graph_values
+
+DEFAULT_DOMAIN_ID = 42
+
+
+class GraphFailed(RuntimeError):
+    """The graph stopped or stalled before the run was complete."""
+
+
+class Collector:
+    """Subscriptions of the runner's own process, spun in a background thread.
+
+    ``series=False``: /diagnostics only (the bag holds the series).
+    """
+
+    def __init__(self, n: int, period: float, domain_id: int, series: bool = True) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+        from piezo_msgs_py.node_base import Periods
+        self.n = n
+        self.series = series
+        self.periods = Periods(period)
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node('piezo_ros_engine', context=self.context)
+        self.data: dict[str, dict] = {name: {} for name in ('r', 'rd', 'y', 'v', 'f_h', 'u',
+                                                            'amp')}
+        self.plant_diag: dict[str, str] = {}
+        self.done = threading.Event()
+        subs = [(tp.DIAGNOSTICS, self._on_diag)]
+        if series:
+            subs += [(tp.REFERENCE, self._on_ref), (tp.STATE, self._on_state),
+                     (tp.APPLIED_COMMAND, self._on_applied), (tp.DITHER_AMPLITUDE, self._on_amp)]
+        for topic, cb in subs:
+            self.node.create_subscription(tp.message_type(topic), topic.name, cb,
+                                          tp.qos_profile(topic, depth=1000))
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: BLE001 - context shut down under the spin
+            pass
+
+    def _k(self, msg) -> int:
+        return self.periods.index(msg.header.stamp)
+
+    def _on_ref(self, msg) -> None:
+        p = msg.points[0]
+        self.data['r'][self._k(msg)] = list(p.positions)
+        self.data['rd'][self._k(msg)] = list(p.velocities)
+
+    def _on_state(self, msg) -> None:
+        k = self._k(msg)
+        self.data['y'][k] = list(msg.position)
+        self.data['v'][k] = list(msg.velocity)
+        self.data['f_h'][k] = list(msg.effort)
+
+    def _on_applied(self, msg) -> None:
+        self.data['u'][self._k(msg)] = list(msg.effort)
+
+    def _on_amp(self, msg) -> None:
+        self.data['amp'][self._k(msg)] = (list(msg.effort), list(msg.position),
+                                          list(msg.velocity))
+
+    def _on_diag(self, msg) -> None:
+        for st in msg.status:
+            if st.name == 'piezo/dahl_plant':
+                self.plant_diag = {kv.key: kv.value for kv in st.values}
+                if self.plant_diag.get('finished') == 'True':
+                    self.done.set()
+
+    def complete(self) -> bool:
+        """True when the plant has finished and (series) every period has arrived."""
+        if not self.done.is_set():
+            return False
+        return not self.series or all(len(self.data[k]) >= self.n for k in ('r', 'y', 'u'))
+
+    def close(self) -> None:
+        """Stop spinning and shut the context down."""
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+def _series(store: dict, n: int) -> np.ndarray:
+    missing = [k for k in range(n) if k not in store]
+    if missing:
+        raise GraphFailed(f'{len(missing)} of {n} periods missing (first: {missing[0]})')
+    return np.array([store[k] for k in range(n)], dtype=np.float64)
+
+
+def _from_collector(d: dict, n: int, controller: ControllerConfig) -> dict:
+    out = {k: _series(d[k], n) for k in ('r', 'rd', 'y', 'v', 'f_h', 'u')}
+    if controller.adaptive_on:
+        amp = _series({k: list(zip(*v)) for k, v in d['amp'].items()}, n)  # (n, 2, 3)
+        out['a'], out['a_eff'], out['e_t'] = (amp[:, :, i] for i in range(3))
+    return out
+
+
+def _from_bag(path: Path, n: int, ts: float) -> dict:
+    from .recording import read_run_bag
+    run, _ = read_run_bag(path)
+    k = np.round(run.t / ts).astype(np.int64)
+    if k.size < n or not np.array_equal(k[:n], np.arange(n)):
+        raise GraphFailed(f'bag {path}: {k.size} complete periods, expected {n}')
+    return {f: getattr(run, f)[:n] for f in ('r', 'rd', 'y', 'v', 'f_h', 'u', 'a', 'a_eff',
+                                             'e_t')}
+
+
+def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
+                        duration: float, domain_id: int | None = None,
+                        timeout: float | None = None, record: bool | None = None,
+                        workdir: Path | None = None) -> RunResult:
+    """Run the stack on the node graph (lockstep, separate processes) for ``duration`` [s].
+
+    Parameters
+    ----------
+    stage_params, trajectory, controller, duration : as ``closed_loop.run_closed_loop``
+    domain_id : ROS_DOMAIN_ID of the graph (default: $PIEZO_ROS_DOMAIN_ID, else 42)
+    timeout : wall-time limit [s] (default: 60 s + 20 ms per period)
+    record : record with bag_recorder and read the bag (default: if it is installed)
+    workdir : where the params YAML, the logs and the bag go (default: a temporary dir)
+
+    Raises
+    ------
+    GraphFailed : a node exited, or the run did not complete within ``timeout``
+    ValueError : the trajectory or configuration cannot be expressed as node parameters
+    """
+    ts = stage_params.command_period
+    n = int(round(duration / ts))
+    if 1.0 / (1.0 / ts) != ts:
+        raise ValueError(f'command period {ts!r} does not survive command_rate_hz = 1/Ts')
+    if domain_id is None:
+        domain_id = int(os.environ.get('PIEZO_ROS_DOMAIN_ID', DEFAULT_DOMAIN_ID))
+    record = recorder_available() if record is None else record
+    values = graph_values('lab' if stage_params.sensor else 'paper', 'lockstep', trajectory,
+                          controller, stage_params)
+    # trajectory_generator, adaptive_dither_pid and the recorder or this process hear t_0
+    values['dahl_plant'].update({'max_steps': n, 'start_subscribers': 3,
+                                 'start.reference': 3, 'start.dither_amplitude': 2,
+                                 'start.applied_command': 1})
+    workdir = Path(tempfile.mkdtemp(prefix='piezo-ros-run-')) if workdir is None else workdir
+    bag = workdir / 'bag'
+    if record:
+        values[RECORDER] = {'output': str(bag), 'topics': [
+            '/' + t.name for t in (tp.STATE, tp.REFERENCE, tp.APPLIED_COMMAND,
+                                   tp.DITHER_AMPLITUDE)]}
+    timeout = 60.0 + 0.02 * n if timeout is None else timeout
+    collector = Collector(n, ts, domain_id, series=not record)
+    graph = Graph(values, ros_env(domain_id), workdir=workdir).start()
+    t0 = time.monotonic()
+    try:
+        deadline = t0 + timeout
+        while not collector.complete():
+            if not graph.alive():
+                raise GraphFailed('node exited: ' + ', '.join(graph.failed()) + '\n'
+                                  + '\n'.join(graph.log_tail(p.name, 5) for p in graph.procs))
+            if time.monotonic() > deadline:
+                raise GraphFailed(f'run incomplete after {timeout:g} s; plant: '
+                                  f'{collector.plant_diag}')
+            time.sleep(0.02)
+        if record:
+            time.sleep(0.3)  # the recorder's last messages; it flushes on SIGINT
+    finally:
+        codes = graph.stop()
+        collector.close()
+    bad = {k: c for k, c in codes.items() if c != 0}
+    if bad:
+        raise GraphFailed(f'unclean node exits: {bad}')
+    out = _from_bag(bag, n, ts) if record else _from_collector(collector.data, n, controller)
+    if not controller.adaptive_on:
+        out['a'], out['e_t'] = np.zeros((n, 2)), np.zeros((n, 2))
+        out['a_eff'] = np.full((n, 2), controller.constant_amplitude())
+    diag = collector.plant_diag
+    wall = float(diag.get('run_wall_time_s', 'nan'))
+    counters = dict(steps=n, dac_clips=int(diag.get('dac_clips', 0)),
+                    adc_clips=int(diag.get('adc_clips', 0)),
+                    refused_commands=int(diag.get('stage_refused_commands', 0)),
+                    lockstep_faults=int(diag.get('lockstep_faults', 0)),
+                    wall_time_s=wall, steps_per_s=n / wall if wall > 0 else float('nan'),
+                    recorded=bool(record))
+    return RunResult(t=np.arange(n) * ts, x=np.full((n, 2), np.nan), counters=counters, **out)

@@ -1,0 +1,216 @@
+"""What every node of the graph shares: period stamps, message packing, diagnostics, main.
+
+Period stamps: every message of one command period k carries the stamp t_k = k Ts as an
+exact integer number of nanoseconds (``k * period_ns``), in both modes (it is plant time,
+not wall time). A consumer turns a stamp back into k with :meth:`Periods.index` and takes
+t_k = k * Ts in float64 from k, never from the stamp, so every node computes with the same
+t_k as the batch loop (``numpy.arange(n) * Ts``).
+
+Diagnostics: :class:`GraphNode` publishes one ``diagnostic_msgs/DiagnosticStatus`` named
+``piezo/<node>`` on /diagnostics every ``diagnostics_period`` seconds of wall time (steady
+clock, so it keeps reporting when sim time stalls), with the node's counters.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+import signal
+import time
+from typing import Any
+
+import numpy as np
+
+from . import topics as tp
+
+
+class Periods:
+    """Conversion between period index k, stamps and t_k for period ``period`` [s]."""
+
+    def __init__(self, period: float) -> None:
+        if not period > 0.0:
+            raise ValueError('period must be > 0')
+        self.period = float(period)
+        self.period_ns = int(round(period * 1e9))
+        if self.period_ns <= 0:
+            raise ValueError('period must be at least 1 ns')
+
+    def t(self, k: int) -> float:
+        """Return t_k = k Ts [s] (float64, as the batch loop computes it)."""
+        return float(np.float64(k) * self.period)
+
+    def stamp(self, k: int):
+        """Return the builtin_interfaces/Time of period k."""
+        from builtin_interfaces.msg import Time
+        ns = int(k) * self.period_ns
+        return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+    def index(self, stamp) -> int:
+        """Return the period index k of a stamp (nearest period)."""
+        ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+        return (ns + self.period_ns // 2) // self.period_ns
+
+
+def joint_state(stamp, position: Sequence[float] = (), velocity: Sequence[float] = (),
+                effort: Sequence[float] = ()):
+    """Return a sensor_msgs/JointState for the axes ``topics.AXES`` (float64 unchanged)."""
+    from sensor_msgs.msg import JointState
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.name = list(tp.AXES)
+    msg.position = [float(v) for v in position]
+    msg.velocity = [float(v) for v in velocity]
+    msg.effort = [float(v) for v in effort]
+    return msg
+
+
+def axis_values(msg, name: str) -> np.ndarray | None:
+    """Return ``msg.<name>`` as a (2,) float64 array, or None if it is not two finite values."""
+    v = np.asarray(getattr(msg, name), dtype=np.float64)
+    if v.shape != (len(tp.AXES),) or not np.all(np.isfinite(v)):
+        return None
+    return v
+
+
+def trajectory_msg(stamp, times: Sequence[float], r: np.ndarray, rd: np.ndarray,
+                   rdd: np.ndarray):
+    """Return a trajectory_msgs/JointTrajectory with one point per row of r, rd, rdd (3, 2)."""
+    from builtin_interfaces.msg import Duration
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+    msg = JointTrajectory()
+    msg.header.stamp = stamp
+    msg.joint_names = list(tp.AXES)
+    for j, dt in enumerate(times):
+        ns = int(round(dt * 1e9))
+        p = JointTrajectoryPoint()
+        p.positions = [float(v) for v in r[j]]
+        p.velocities = [float(v) for v in rd[j]]
+        p.accelerations = [float(v) for v in rdd[j]]
+        p.time_from_start = Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+        msg.points.append(p)
+    return msg
+
+
+def trajectory_arrays(msg) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Return (r, rd, rdd), each (3, 2), of a reference message, or None if malformed."""
+    if list(msg.joint_names) != list(tp.AXES) or len(msg.points) != 3:
+        return None
+    try:
+        out = tuple(np.array([list(getattr(p, f)) for p in msg.points], dtype=np.float64)
+                    for f in ('positions', 'velocities', 'accelerations'))
+    except ValueError:
+        return None
+    if any(a.shape != (3, 2) or not np.all(np.isfinite(a)) for a in out):
+        return None
+    return out
+
+
+class RateMeter:
+    """Counts events and reports the rate over the last report interval [1/s]."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self._last_count = 0
+        self._last_time = time.monotonic()
+
+    def tick(self) -> None:
+        """Count one event."""
+        self.count += 1
+
+    def rate(self) -> float:
+        """Events per second since the previous call."""
+        now = time.monotonic()
+        dt = now - self._last_time
+        r = (self.count - self._last_count) / dt if dt > 0 else 0.0
+        self._last_count, self._last_time = self.count, now
+        return r
+
+
+def _node_base():
+    from rclpy.node import Node
+    return Node
+
+
+class GraphNode(_node_base()):
+    """rclpy Node with the suite's diagnostics and common counters.
+
+    Subclasses fill ``self.counters`` (name -> int) and may override :meth:`health` to add
+    values or raise the level. ``self.params`` (a :class:`piezo_msgs_py.params.ParameterSet`)
+    contributes ``parameter_refusals``.
+    """
+
+    def __init__(self, name: str, diagnostics_period: float = 1.0, **kwargs: Any) -> None:
+        super().__init__(name, **kwargs)
+        from rclpy.clock import Clock, ClockType
+        self.counters: dict[str, int] = {'refused_inputs': 0, 'deadline_misses': 0,
+                                         'clipped_commands': 0}
+        self.periods_done = RateMeter()
+        self.params = None
+        self._diag_pub = self.create_publisher(tp.message_type(tp.DIAGNOSTICS),
+                                               tp.DIAGNOSTICS.name,
+                                               tp.qos_profile(tp.DIAGNOSTICS))
+        self._diag_timer = self.create_timer(diagnostics_period, self.publish_diagnostics,
+                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def health(self) -> tuple[int, str, dict[str, Any]]:
+        """Return (level 0 OK / 1 WARN / 2 ERROR, message, extra key -> value)."""
+        return 0, 'ok', {}
+
+    def diagnostic_status(self):
+        """Return this node's DiagnosticStatus now (also resets the rate window)."""
+        from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+        level, message, extra = self.health()
+        values = {'rate_hz': f'{self.periods_done.rate():.1f}',
+                  'periods': str(self.periods_done.count)}
+        values.update({k: str(v) for k, v in self.counters.items()})
+        if self.params is not None:
+            values['parameter_refusals'] = str(self.params.refusals)
+            if self.params.last_refusal:
+                values['last_parameter_refusal'] = self.params.last_refusal
+        values.update({k: str(v) for k, v in extra.items()})
+        if level == 0 and any(int(values[k]) for k in ('deadline_misses', 'refused_inputs')):
+            level, message = 1, 'late or refused inputs (see values)'
+        st = DiagnosticStatus(level=bytes([level]), name=f'piezo/{self.get_name()}',
+                              message=message, hardware_id='piezo_stage')
+        st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        return st
+
+    def publish_diagnostics(self) -> None:
+        """Publish the DiagnosticArray (timer callback)."""
+        from diagnostic_msgs.msg import DiagnosticArray
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [self.diagnostic_status()]
+        self._diag_pub.publish(msg)
+
+    def topic_pub(self, topic: tp.Topic):
+        """Create the publisher of a contract topic."""
+        return self.create_publisher(tp.message_type(topic), topic.name, tp.qos_profile(topic))
+
+    def topic_sub(self, topic: tp.Topic, callback: Callable, depth: int | None = None):
+        """Create a subscription to a contract topic (depth: queue for bursts)."""
+        return self.create_subscription(tp.message_type(topic), topic.name, callback,
+                                        tp.qos_profile(topic, depth))
+
+
+def install_sigterm() -> None:
+    """Make SIGTERM end ``rclpy.spin`` like Ctrl-C if rclpy has not taken it.
+
+    Jazzy's ``rclpy.init`` installs handlers for SIGINT and SIGTERM that shut the context
+    down (spin then raises ExternalShutdownException). When that option is off, raise
+    KeyboardInterrupt instead; both are caught in ``main``.
+    """
+    from rclpy.signals import get_current_signal_handlers_options, SignalHandlerOptions
+    if get_current_signal_handlers_options() in (SignalHandlerOptions.ALL,
+                                                  SignalHandlerOptions.SIGTERM):
+        return
+
+    def _raise(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _raise)
+
+
+def startup_error(node_name: str, exc: Exception) -> int:
+    """Print a one-line start-up error (invalid parameters) and return exit status 2."""
+    import sys
+    print(f'{node_name}: error: {exc}', file=sys.stderr, flush=True)
+    return 2

@@ -1,0 +1,191 @@
+"""ROS parameters of the ``dahl_plant`` node: specs, defaults per profile, and the builder.
+
+The node declares :func:`plant_specs` (defaults from :func:`stage_profile` of the read-only
+``profile`` parameter) and validates every change through
+:class:`piezo_msgs_py.params.ParameterSet` with :func:`build_plant_config`, which builds the
+core's ``StageParams`` (ValueError with a reason on any invalid combination).
+
+The plant's physics and timing are read-only while it runs (a simulated plant does not
+change its mass mid-run; change them with ``--params-file`` or ``-p`` at start-up). Live:
+``lockstep_timeout``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from piezo_msgs_py.params import ParamSpec, Value
+
+from .model import (AxisParams, DacParams, DAHL_FORMS, Disturbance, PROFILES, SensorParams,
+                    StageParams, stage_profile)
+
+MODES = ('realtime', 'lockstep')
+START_COUNTS = (
+    ('reference', 2, 'subscriptions to reference (adaptive_dither_pid, feedforward)'),
+    ('dither_amplitude', 1, 'subscriptions to dither_amplitude (feedforward)'),
+    ('feedback_command', 1, 'subscriptions to feedback_command (feedforward)'),
+    ('applied_command', 0, 'subscriptions to applied_command'),
+    ('command', 1, 'publishers of command (feedforward)'),
+)
+BIG = 1e12
+
+AXIS_DOC = dict(
+    M=('equivalent mass [kg]', 1e-6, 1e3),
+    D=('damping [N s/m]', 0.0, 1e9),
+    K=('stiffness [N/m]', 1e-3, 1e12),
+    T=('piezoelectric coefficient, force per volt [N/V]', -1e3, 1e3),
+    a1=('Dahl oscillator coefficient a1 (path domain) [1/m]', 0.0, BIG),
+    a2=('Dahl oscillator coefficient a2 (path domain) [1/m^2]', 1e-6, 1e18),
+    b1=('Dahl output gain b1 [N per unit q1]', -BIG, BIG),
+    b0=('Dahl output gain b0 [N per unit q2]', -BIG, BIG),
+    u_p=('Dahl input constant u_p [dimensionless]', -BIG, BIG),
+)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Everything the plant node needs: the stage, the mode and its timing.
+
+    Attributes
+    ----------
+    stage : the validated StageParams
+    mode : 'realtime' (wall-clock timer) or 'lockstep' (advance on each command, /clock)
+    lockstep_timeout : wall time to wait for a period's command before holding [s]
+    start_subscribers : matched ``state`` subscriptions needed before period 0
+    start_counts : topic -> subscriptions (graph count) needed before period 0; ``command``
+        counts publishers
+    start_delay : extra wall time after that, for the rest of discovery [s]
+    max_steps : stop after this many periods (0: run until stopped)
+    """
+
+    stage: StageParams
+    mode: str = 'realtime'
+    lockstep_timeout: float = 1.0
+    start_subscribers: int = 2
+    start_counts: tuple[tuple[str, int], ...] = ()
+    start_delay: float = 0.5
+    max_steps: int = 0
+
+
+def _axis_specs(axis: str, p: AxisParams) -> list[ParamSpec]:
+    return [ParamSpec(f'{axis}.{name}', float(getattr(p, name)),
+                      f'{axis} axis plant {doc}', lo, hi, read_only=True)
+            for name, (doc, lo, hi) in AXIS_DOC.items()]
+
+
+def plant_specs(profile: str = 'paper') -> tuple[ParamSpec, ...]:
+    """Return the plant node's parameters with the defaults of ``profile``."""
+    sp = stage_profile(profile)
+    dac = sp.dac or DacParams()
+    sensor = sp.sensor or SensorParams()
+    dist = sp.disturbance or Disturbance()
+    ro = True
+    return tuple([
+        ParamSpec('profile', profile, 'plant profile whose defaults the other parameters '
+                  'take (paper: ideal; lab: mismatched plant, DAC, sensor, coupling, step '
+                  'disturbance)', read_only=ro, choices=PROFILES),
+        *_axis_specs('x', sp.x), *_axis_specs('y', sp.y),
+        ParamSpec('dahl_form', sp.dahl_form, "Dahl form: 'path' (Bliman-Sorine) or 'literal' "
+                  '(the seed\'s printed equation)', read_only=ro, choices=DAHL_FORMS),
+        ParamSpec('e_xy', sp.e_xy, 'cross-coupling of y into measured x [dimensionless]',
+                  -0.99, 0.99, read_only=ro),
+        ParamSpec('e_yx', sp.e_yx, 'cross-coupling of x into measured y [dimensionless]',
+                  -0.99, 0.99, read_only=ro),
+        ParamSpec('dac.enabled', sp.dac is not None, 'DAC quantisation and clip of the '
+                  'command on/off [bool]', read_only=ro),
+        ParamSpec('dac.bits', int(dac.bits), 'DAC resolution, 0 = clip only [bits]', 0, 32,
+                  read_only=ro),
+        ParamSpec('dac.u_min', float(dac.u_min), 'DAC lower limit [V]', -1e4, 1e4,
+                  read_only=ro),
+        ParamSpec('dac.u_max', float(dac.u_max), 'DAC upper limit [V]', -1e4, 1e4,
+                  read_only=ro),
+        ParamSpec('sensor.enabled', sp.sensor is not None, 'sensor noise and ADC on/off '
+                  '[bool]', read_only=ro),
+        ParamSpec('sensor.noise_std', float(sensor.noise_std), 'sensor white noise standard '
+                  'deviation [m]', 0.0, 1e-3, read_only=ro),
+        ParamSpec('sensor.bits', int(sensor.bits), 'ADC resolution, 0 = none [bits]', 0, 32,
+                  read_only=ro),
+        ParamSpec('sensor.range_m', float(sensor.range_m), 'ADC range +- [m]', 1e-9, 1.0,
+                  read_only=ro),
+        ParamSpec('sensor.seed', int(sensor.seed), 'sensor noise seed [integer]', 0,
+                  2**31 - 1, read_only=ro),
+        ParamSpec('disturbance.force', float(dist.force), 'step disturbance force F_d, 0 = '
+                  'none [N]', -1e3, 1e3, read_only=ro),
+        ParamSpec('disturbance.t_on', float(dist.t_on), 'step disturbance start time [s]',
+                  0.0, 1e9, read_only=ro),
+        ParamSpec('disturbance.axis', int(dist.axis), 'axis of the disturbance, 0 = x, '
+                  '1 = y', 0, 1, read_only=ro),
+        ParamSpec('command_rate_hz', 1.0 / sp.command_period, 'command rate 1/Ts [Hz]', 1.0,
+                  1e5, read_only=ro),
+        ParamSpec('max_substep', float(sp.max_substep), 'largest RK4 sub-step [s]', 1e-9,
+                  1.9e-4, read_only=ro),
+        ParamSpec('mode', 'realtime', "'realtime': wall-clock timer at the command rate, "
+                  "holds the latest command; 'lockstep': publishes /clock and advances one "
+                  'period per command', read_only=ro, choices=MODES),
+        ParamSpec('lockstep_timeout', 1.0, 'lockstep: wall time to wait for a period\'s '
+                  'command before a counted fault holds the last one [s]', 1e-3, 3600.0),
+        ParamSpec('start_subscribers', 2, 'matched state subscriptions needed before period '
+                  '0 is published [count]', 0, 100, read_only=ro),
+        *[ParamSpec(f'start.{topic}', count, f'{what} needed before period 0 is published '
+                    '(graph count, so every node hears t_0) [count]', 0, 100, read_only=ro)
+          for topic, count, what in START_COUNTS],
+        ParamSpec('start_delay', 0.5, 'wall time to wait after start_subscribers matched, '
+                  'for the rest of the graph\'s discovery [s]', 0.0, 60.0, read_only=ro),
+        ParamSpec('max_steps', 0, 'stop after this many periods, 0 = never [count]', 0,
+                  2**31 - 1, read_only=ro),
+    ])
+
+
+def stage_params_from(values: dict[str, Value]) -> StageParams:
+    """Build StageParams from parameter values (ValueError with a reason if invalid)."""
+    axes = {a: AxisParams(**{f.name: values[f'{a}.{f.name}'] for f in fields(AxisParams)})
+            for a in ('x', 'y')}
+    dac = (DacParams(int(values['dac.bits']), values['dac.u_min'], values['dac.u_max'])
+           if values['dac.enabled'] else None)
+    sensor = (SensorParams(values['sensor.noise_std'], int(values['sensor.bits']),
+                           values['sensor.range_m'], int(values['sensor.seed']))
+              if values['sensor.enabled'] else None)
+    dist = (Disturbance(values['disturbance.force'], values['disturbance.t_on'],
+                        int(values['disturbance.axis']))
+            if values['disturbance.force'] != 0.0 else None)
+    return StageParams(x=axes['x'], y=axes['y'], dahl_form=values['dahl_form'],
+                       e_xy=values['e_xy'], e_yx=values['e_yx'], dac=dac, sensor=sensor,
+                       disturbance=dist, command_period=1.0 / values['command_rate_hz'],
+                       max_substep=values['max_substep'])
+
+
+def build_plant_config(values: dict[str, Value]) -> PlantConfig:
+    """The plant node's one validation: build its PlantConfig (ValueError if invalid)."""
+    if values['mode'] not in MODES:
+        raise ValueError(f'mode must be one of {MODES}, got {values["mode"]!r}')
+    return PlantConfig(stage=stage_params_from(values), mode=values['mode'],
+                       lockstep_timeout=values['lockstep_timeout'],
+                       start_subscribers=values['start_subscribers'],
+                       start_counts=tuple((t, values[f'start.{t}']) for t, _, _ in START_COUNTS),
+                       start_delay=values['start_delay'], max_steps=values['max_steps'])
+
+
+def plant_values(stage: StageParams, profile: str = 'paper') -> dict[str, Value]:
+    """Return the parameter values that make the node's plant equal ``stage``.
+
+    Used by the ROS engine and the YAML files; round-trips through :func:`stage_params_from`
+    (checked in the tests).
+    """
+    values: dict[str, Value] = {'profile': profile}
+    for a in ('x', 'y'):
+        p = getattr(stage, a)
+        values.update({f'{a}.{f.name}': float(getattr(p, f.name)) for f in fields(AxisParams)})
+    dac = stage.dac or DacParams()
+    sensor = stage.sensor or SensorParams()
+    dist = stage.disturbance or Disturbance()
+    values.update({
+        'dahl_form': stage.dahl_form, 'e_xy': float(stage.e_xy), 'e_yx': float(stage.e_yx),
+        'dac.enabled': stage.dac is not None, 'dac.bits': int(dac.bits),
+        'dac.u_min': float(dac.u_min), 'dac.u_max': float(dac.u_max),
+        'sensor.enabled': stage.sensor is not None,
+        'sensor.noise_std': float(sensor.noise_std), 'sensor.bits': int(sensor.bits),
+        'sensor.range_m': float(sensor.range_m), 'sensor.seed': int(sensor.seed),
+        'disturbance.force': float(dist.force), 'disturbance.t_on': float(dist.t_on),
+        'disturbance.axis': int(dist.axis),
+        'command_rate_hz': 1.0 / stage.command_period,
+        'max_substep': float(stage.max_substep)})
+    return values

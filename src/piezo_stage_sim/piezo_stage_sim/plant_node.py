@@ -1,0 +1,209 @@
+"""``dahl_plant``: the simulated two-axis stage (``DahlStage``) as a ROS node.
+
+Per command period k (stamps t_k = k Ts, see ``piezo_msgs_py.node_base.Periods``)::
+
+    publish /clock t_k (lockstep only), then state(t_k) = measure(), velocity, F_h
+    wait for command(t_k); step(u_k) (hold over [t_k, t_k + Ts)); publish applied_command(t_k)
+
+Modes (read-only parameter ``mode``):
+
+- ``realtime``: a steady-clock timer at the command rate. Tick k+1 applies command(t_k) if it
+  has arrived; otherwise it counts a deadline miss and applies the latest command received
+  (hold). Simulated time advances one period per tick.
+- ``lockstep``: the plant advances as soon as command(t_k) arrives, so the graph runs as fast
+  as it can compute; it is the graph's clock (/clock). If no command for t_k arrives within
+  ``lockstep_timeout`` of wall time, that is a counted fault and the latest command is held.
+
+Both modes wait before period 0 until ``start_subscribers`` subscriptions to ``state`` are
+matched and the graph shows the ``start.<topic>`` subscriptions of the other topics (so every
+node, and a recorder, hears period 0), plus ``start_delay`` seconds for the rest of
+discovery.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+
+from piezo_msgs_py import topics as tp
+from piezo_msgs_py.node_base import GraphNode, install_sigterm, joint_state, Periods
+from piezo_msgs_py.node_base import startup_error
+from piezo_msgs_py.params import ParameterSet, ParamSpec
+
+from .model import PROFILES
+from .parameters import build_plant_config, plant_specs, PlantConfig
+from .stage import DahlStage
+
+WATCHDOG_PERIOD = 0.01
+"""Lockstep: how often the start gate and the timeout are checked [s]."""
+
+
+class DahlPlantNode(GraphNode):
+    """The plant: ``state`` and ``applied_command`` out, ``command`` in, /clock in lockstep."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('dahl_plant', **kwargs)
+        profile = self.declare_parameter(
+            'profile', 'paper', ParamSpec('profile', 'paper', 'plant profile',
+                                          read_only=True, choices=PROFILES).descriptor()
+        ).value
+        if profile not in PROFILES:
+            raise ValueError(f'profile must be one of {PROFILES}, got {profile!r}')
+        self.params = ParameterSet(self, plant_specs(profile), build_plant_config,
+                                   self._apply)
+        cfg: PlantConfig = self.params.config
+        self.cfg = cfg
+        self.stage = DahlStage(cfg.stage)
+        self.periods = Periods(cfg.stage.command_period)
+        self.lockstep = cfg.mode == 'lockstep'
+        self.counters.update(lockstep_faults=0, stale_commands=0, dac_clips=0, adc_clips=0)
+        self._state_pub = self.topic_pub(tp.STATE)
+        self._applied_pub = self.topic_pub(tp.APPLIED_COMMAND)
+        self._clock_pub = self.topic_pub(tp.CLOCK) if self.lockstep else None
+        self._cmd_sub = self.topic_sub(tp.COMMAND, self._on_command, depth=100)
+        self.started = False
+        self.finished = False
+        self._gate_since: float | None = None
+        self._latest: np.ndarray | None = None
+        self._latest_k = -1
+        self._wait_since = 0.0
+        self._last_tick: float | None = None
+        self.max_tick_gap = 0.0
+        self._t_start = self._t_end = 0.0
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        period = cfg.stage.command_period if not self.lockstep else WATCHDOG_PERIOD
+        self._timer = self.create_timer(period, self._on_timer, clock=steady)
+        self.get_logger().info(
+            f'{cfg.mode} plant, profile {profile}, Ts = {cfg.stage.command_period:g} s; '
+            f'waiting for {cfg.start_subscribers} state subscriber(s)')
+
+    # parameters -------------------------------------------------------------------------
+
+    def _apply(self, cfg: PlantConfig, changed: set[str]) -> None:
+        self.cfg = cfg  # only lockstep_timeout is live; the rest is read-only
+
+    # period cycle -----------------------------------------------------------------------
+
+    def _publish_period(self) -> None:
+        """Sample the sensor and announce period k (/clock, then state)."""
+        k = self.stage.k
+        stamp = self.periods.stamp(k)
+        if self._clock_pub is not None:
+            self._clock_pub.publish(tp.message_type(tp.CLOCK)(clock=stamp))
+        y = self.stage.measure()
+        self._state_pub.publish(joint_state(stamp, y, self.stage.velocity,
+                                            self.stage.hysteresis_force()))
+        self._wait_since = time.monotonic()
+
+    def _advance(self, u) -> None:
+        """Hold ``u`` over the current period, publish what was applied, announce the next."""
+        k = self.stage.k
+        applied = self.stage.step(u)
+        c = self.stage.counters
+        self.counters.update(dac_clips=c.dac_clips, adc_clips=c.adc_clips,
+                             clipped_commands=c.dac_clips)
+        self._applied_pub.publish(joint_state(self.periods.stamp(k), effort=applied))
+        self.periods_done.tick()
+        if self.cfg.max_steps and self.stage.k >= self.cfg.max_steps:
+            self.finished = True
+            self._t_end = time.monotonic()
+            self.get_logger().info(f'finished after {self.stage.k} periods')
+            self.publish_diagnostics()  # the final counters, at once
+            return
+        self._publish_period()
+
+    def _held(self) -> np.ndarray:
+        return self._latest if self._latest is not None else self.stage.last_command
+
+    def _on_command(self, msg) -> None:
+        k = self.periods.index(msg.header.stamp)
+        if list(msg.name) != list(tp.AXES):
+            self.counters['refused_inputs'] += 1
+            return
+        if not self.started or self.finished or k < self.stage.k:
+            self.counters['stale_commands'] += 1
+            return
+        if k > self._latest_k:
+            self._latest, self._latest_k = np.asarray(msg.effort, dtype=np.float64), k
+        if self.lockstep and k == self.stage.k:
+            self._advance(self._latest)
+
+    def _gate_open(self) -> bool:
+        ready = self._state_pub.get_subscription_count() >= self.cfg.start_subscribers
+        for topic, count in self.cfg.start_counts:
+            name = self.resolve_topic_name(topic)
+            have = (self.count_publishers(name) if topic == 'command'
+                    else self.count_subscribers(name))
+            ready = ready and have >= count
+        if not ready:
+            self._gate_since = None
+            return False
+        now = time.monotonic()
+        if self._gate_since is None:
+            self._gate_since = now
+        return now - self._gate_since >= self.cfg.start_delay
+
+    def _on_timer(self) -> None:
+        if self.finished:
+            return
+        if not self.started:
+            if self._gate_open():
+                self.started = True
+                self._t_start = time.monotonic()
+                self.get_logger().info('period 0')
+                self._publish_period()
+            return
+        if self.lockstep:
+            if time.monotonic() - self._wait_since > self.cfg.lockstep_timeout:
+                self.counters['lockstep_faults'] += 1
+                self.get_logger().warning(
+                    f'no command for t_k = {self.periods.t(self.stage.k):.6f} s within '
+                    f'{self.cfg.lockstep_timeout:g} s: holding the last command')
+                self._advance(self._held())
+            return
+        now = time.monotonic()
+        if self._last_tick is not None:
+            self.max_tick_gap = max(self.max_tick_gap, now - self._last_tick)
+        self._last_tick = now
+        if self._latest_k != self.stage.k:
+            self.counters['deadline_misses'] += 1
+        self._advance(self._held())
+
+    def health(self):
+        """Mode, plant time and the stage's refusals."""
+        extra = dict(mode=self.cfg.mode, period_index=self.stage.k,
+                     plant_time_s=f'{self.stage.time:.6f}', started=self.started,
+                     finished=self.finished,
+                     stage_refused_commands=self.stage.counters.refused_commands,
+                     max_tick_gap_ms=f'{1e3 * self.max_tick_gap:.3f}')
+        if self.started:
+            end = self._t_end if self.finished else time.monotonic()
+            extra['run_wall_time_s'] = f'{end - self._t_start:.6f}'
+        level = 1 if self.counters['lockstep_faults'] else 0
+        return level, ('lockstep faults' if level else 'ok'), extra
+
+
+def main(args=None) -> int:
+    """Run the ``dahl_plant`` node until Ctrl-C or SIGTERM (exit status 0)."""
+    rclpy.init(args=args)
+    install_sigterm()
+    try:
+        node = DahlPlantNode()
+    except ValueError as exc:
+        rclpy.try_shutdown()
+        return startup_error('dahl_plant', exc)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
