@@ -12,8 +12,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/piezo_controllers']),
         ('share/piezo_controllers', ['package.xml']),
-        ('share/piezo_controllers/launch', glob('launch/*')),
-        ('share/piezo_controllers/config', glob('config/*')),
+        ('share/piezo_controllers/launch', glob('launch/*.launch.py')),
+        ('share/piezo_controllers/config', glob('config/*.yaml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

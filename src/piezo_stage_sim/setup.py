@@ -12,7 +12,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/piezo_stage_sim']),
         ('share/piezo_stage_sim', ['package.xml']),
-        ('share/piezo_stage_sim/config', glob('config/*')),
+        ('share/piezo_stage_sim/config', glob('config/*.yaml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

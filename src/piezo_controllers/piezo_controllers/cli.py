@@ -72,6 +72,9 @@ def _runner(engine: str):
     if engine == 'batch':
         from .closed_loop import run_closed_loop
         return run_closed_loop
+    if engine == 'ros':
+        from .ros_engine import run_closed_loop_ros
+        return run_closed_loop_ros
     raise CliError(f'engine {engine!r} is not available')
 
 
@@ -257,8 +260,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument('--profile', choices=PROFILES, default='paper',
                         help='paper: ideal plant equal to the model; lab: mismatched plant, '
                              'DAC, sensor noise, coupling, 0.02 N step disturbance at 2 s')
-        sp.add_argument('--engine', choices=('batch',), default='batch',
-                        help='batch: in-process simulation')
+        sp.add_argument('--engine', choices=('batch', 'ros'), default='batch',
+                        help='batch: in-process simulation; ros: the node graph in lockstep '
+                             '(separate processes, ROS_DOMAIN_ID $PIEZO_ROS_DOMAIN_ID or 42)')
         sp.add_argument('--settling', type=float, default=0.5,
                         help='seconds left out of every metric at the start [s]')
         sp.add_argument('--out', required=True, help='output directory')
@@ -324,6 +328,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument('--profiles', nargs='+', choices=PROFILES, default=list(PROFILES))
     m.add_argument('--engine', choices=('batch',), default='batch')
     m.set_defaults(func=cmd_main)
+
+    from .graph import add_up_parser
+    add_up_parser(sub, PROFILES)
     return p
 
 
