@@ -18,10 +18,12 @@ from __future__ import annotations
 import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.node_base import axis_values, GraphNode, install_sigterm, joint_state
-from piezo_msgs_py.node_base import Periods, startup_error, trajectory_arrays
+from piezo_msgs_py.node_base import (axis_values, GraphNode, ignore_signals,
+                                    install_signal_handlers, joint_state, Periods, startup_error,
+                                    trajectory_arrays)
 from piezo_msgs_py.params import ParameterSet
 
 from .closed_loop import ControlStack
@@ -112,8 +114,8 @@ class AdaptiveDitherNode(GraphNode):
 
 def main(args=None) -> int:
     """Run the ``adaptive_dither_pid`` node until Ctrl-C or SIGTERM (exit status 0)."""
-    rclpy.init(args=args)
-    install_sigterm()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    install_signal_handlers()
     try:
         node = AdaptiveDitherNode()
     except ValueError as exc:
@@ -124,6 +126,7 @@ def main(args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        ignore_signals()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

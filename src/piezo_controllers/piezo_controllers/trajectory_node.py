@@ -16,10 +16,11 @@ from __future__ import annotations
 import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.node_base import GraphNode, install_sigterm, Periods, startup_error
-from piezo_msgs_py.node_base import trajectory_msg
+from piezo_msgs_py.node_base import (GraphNode, ignore_signals, install_signal_handlers, Periods,
+                                    startup_error, trajectory_msg)
 from piezo_msgs_py.params import ParameterSet
 
 from .parameters import build_trajectory_config, TRAJECTORY_SPECS, TrajectoryConfig
@@ -73,8 +74,8 @@ class TrajectoryNode(GraphNode):
 
 def main(args=None) -> int:
     """Run the ``trajectory_generator`` node until Ctrl-C or SIGTERM (exit status 0)."""
-    rclpy.init(args=args)
-    install_sigterm()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    install_signal_handlers()
     try:
         node = TrajectoryNode()
     except ValueError as exc:
@@ -85,6 +86,7 @@ def main(args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        ignore_signals()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

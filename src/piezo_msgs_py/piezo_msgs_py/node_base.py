@@ -191,22 +191,28 @@ class GraphNode(_node_base()):
                                         tp.qos_profile(topic, depth))
 
 
-def install_sigterm() -> None:
-    """Make SIGTERM end ``rclpy.spin`` like Ctrl-C if rclpy has not taken it.
+def install_signal_handlers() -> None:
+    """Make SIGINT and SIGTERM end ``rclpy.spin`` with KeyboardInterrupt, caught in ``main``.
 
-    Jazzy's ``rclpy.init`` installs handlers for SIGINT and SIGTERM that shut the context
-    down (spin then raises ExternalShutdownException). When that option is off, raise
-    KeyboardInterrupt instead; both are caught in ``main``.
+    The nodes call ``rclpy.init(..., signal_handler_options=SignalHandlerOptions.NO)``:
+    rclpy's own handlers shut the context down from inside the signal, so a callback that is
+    running at that moment (a timer publishing) fails with "publisher's context is invalid"
+    and the node exits with a traceback. A Python handler raising KeyboardInterrupt unwinds
+    the callback instead; ``main`` then destroys the node and shuts rclpy down itself. The
+    executor's wait returns at least once per timer period (<= 1 s: the diagnostics timer).
     """
-    from rclpy.signals import get_current_signal_handlers_options, SignalHandlerOptions
-    if get_current_signal_handlers_options() in (SignalHandlerOptions.ALL,
-                                                  SignalHandlerOptions.SIGTERM):
-        return
-
     def _raise(signum: int, frame: Any) -> None:
+        ignore_signals()
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGTERM, _raise)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _raise)
+
+
+def ignore_signals() -> None:
+    """Ignore further SIGINT/SIGTERM (while shutting down: no second traceback)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
 
 
 def startup_error(node_name: str, exc: Exception) -> int:

@@ -27,10 +27,11 @@ import numpy as np
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
+from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.node_base import GraphNode, install_sigterm, joint_state, Periods
-from piezo_msgs_py.node_base import startup_error
+from piezo_msgs_py.node_base import (GraphNode, ignore_signals, install_signal_handlers,
+                                    joint_state, Periods, startup_error)
 from piezo_msgs_py.params import ParameterSet, ParamSpec
 
 from .model import PROFILES
@@ -188,8 +189,8 @@ class DahlPlantNode(GraphNode):
 
 def main(args=None) -> int:
     """Run the ``dahl_plant`` node until Ctrl-C or SIGTERM (exit status 0)."""
-    rclpy.init(args=args)
-    install_sigterm()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    install_signal_handlers()
     try:
         node = DahlPlantNode()
     except ValueError as exc:
@@ -200,6 +201,7 @@ def main(args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        ignore_signals()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

@@ -1,0 +1,150 @@
+"""Live parameters of the running graph, through the real SetParameters service.
+
+One lockstep graph (four node processes, adaptive controller, paper profile) runs while the
+test sets parameters as ``ros2 param set`` does: accepted changes show in the published
+values within the next periods; refusals (NaN, range, wrong type, a_min > a_max, unknown
+waveform, read-only) come back with a reason, change nothing, and are counted in
+/diagnostics. Range, type and read-only refusals carry rclpy's own reason (its descriptor
+check runs before the node's callback); consistency refusals carry the core's ValueError.
+"""
+import math
+import re
+
+from rcl_interfaces.msg import ParameterType
+import pytest
+
+from piezo_controllers.closed_loop import ControllerConfig
+from piezo_controllers.graph import Graph
+from piezo_controllers.parameters import graph_values
+from piezo_msgs_py import topics as tp
+from piezo_msgs_py.node_base import Periods
+from ros_helpers import env_for, next_domain, RosClient, wait_for
+
+pytestmark = pytest.mark.ros
+PERIODS = Periods(1e-3)
+ADAPTIVE = 'adaptive_dither_pid'
+FF = 'inverse_dahl_feedforward'
+MAX_LAG = 60
+"""Periods between the last one this process saw and the first with a new value."""
+
+
+@pytest.fixture(scope='module')
+def graph():
+    domain = next_domain()
+    values = graph_values('paper', 'lockstep', controller=ControllerConfig(name='adaptive'))
+    # this test hears t_0 too: reference (adaptive, ff, test), dither_amplitude (ff, test)
+    values['dahl_plant'].update({'start.reference': 3, 'start.dither_amplitude': 2})
+    client = RosClient(domain)
+    for topic in (tp.DITHER_AMPLITUDE, tp.REFERENCE, tp.DIAGNOSTICS):
+        client.listen(topic)
+    g = Graph(values, env_for(domain)).start()
+    try:
+        assert wait_for(lambda: len(client.messages['dither_amplitude']) > 20, 30), \
+            'graph did not start: ' + ', '.join(g.failed())
+        yield g, client
+    finally:
+        codes = g.stop()
+        client.close()
+    assert all(c == 0 for c in codes.values()), codes
+
+
+def _period_now(client) -> int:
+    return PERIODS.index(client.latest('dither_amplitude').header.stamp)
+
+
+def _after(client, k0: int, lag: int = 3):
+    """dither_amplitude messages of periods after k0 + lag (once a few have arrived)."""
+    assert wait_for(lambda: _period_now(client) > k0 + lag + 5, 10)
+    with client.lock:
+        return [m for m in client.messages['dither_amplitude']
+                if PERIODS.index(m.header.stamp) > k0 + lag]
+
+
+def _switch(client, k0: int, ok) -> int:
+    """Period from which every dither_amplitude message satisfies ``ok``; checks it comes
+    within MAX_LAG periods of k0 (the last period this process had seen before the set:
+    the graph runs ahead of what the test has received, by the messages in flight)."""
+    assert wait_for(lambda: _period_now(client) > k0 + MAX_LAG + 5, 20)
+    with client.lock:
+        msgs = [m for m in client.messages['dither_amplitude']
+                if PERIODS.index(m.header.stamp) > k0]
+    first = next(i for i, m in enumerate(msgs) if ok(m))
+    assert all(ok(m) for m in msgs[first:])
+    k1 = PERIODS.index(msgs[first].header.stamp)
+    assert k1 - k0 <= MAX_LAG, (k0, k1)
+    return k1
+
+
+def test_integer_literal_for_double_is_accepted_and_stored_as_double(graph):
+    _, client = graph
+    res = client.set_param(ADAPTIVE, 'k_p', 100)  # INTEGER, as `ros2 param set ... 100`
+    assert res.successful, res.reason
+    assert client.get_param(ADAPTIVE, 'k_p') == (ParameterType.PARAMETER_DOUBLE, 100.0)
+    res = client.set_param(ADAPTIVE, 'k_p', 120)
+    assert res.successful and client.get_param(ADAPTIVE, 'k_p')[1] == 120.0
+
+
+def test_live_change_takes_effect_within_the_next_periods(graph):
+    _, client = graph
+    # with K_s = 0, eq. (10) gives A = clip(A1) exactly: the published level shows A1
+    assert client.set_param(ADAPTIVE, 'k_s', 0.0).successful
+    k0 = _period_now(client)
+    assert client.set_param(ADAPTIVE, 'a1', 3).successful
+    # A_eff = A dither_unit
+    _switch(client, k0, lambda m: m.effort[0] == 3.0 and m.position[0] == 3.0 * 1e-11)
+    k0 = _period_now(client)
+    assert client.set_param(ADAPTIVE, 'a_max', 2.5).successful  # now clipped at A_max
+    _switch(client, k0, lambda m: m.effort[0] == 2.5)
+    assert client.set_param(ADAPTIVE, 'a_max', 10.0).successful
+
+
+@pytest.mark.parametrize('node, name, value, reason', [
+    (ADAPTIVE, 'k_p', math.nan, 'range|finite'),
+    (ADAPTIVE, 'a_max', 1e9, 'range|<='),
+    (ADAPTIVE, 'k_i', 'fast', '[Tt]ype|double'),
+    (ADAPTIVE, 'a_min', 20.0, 'a_min'),
+    (ADAPTIVE, 'pid.u_min', 50.0, 'u_min'),
+    (ADAPTIVE, 'command_rate_hz', 500.0, 'read-only'),
+    (FF, 'dither.waveform', 'sawtooth', 'waveform'),
+    (FF, 'dither.frequency', 600.0, 'half the command rate'),
+    (FF, 'model.x.M', -1.0, 'range|>='),
+    (FF, 'adaptive_amplitude', 1, '[Tt]ype|bool'),
+    ('trajectory_generator', 'shape', 'zigzag', 'shape'),
+])
+def test_invalid_value_is_refused_with_a_reason_and_changes_nothing(graph, node, name, value,
+                                                                    reason):
+    _, client = graph
+    before = client.get_param(node, name)
+    res = client.set_param(node, name, value)
+    assert not res.successful
+    assert re.search(reason, res.reason), res.reason
+    assert client.get_param(node, name) == before
+
+
+def test_refusals_leave_the_law_running_and_are_counted_in_diagnostics(graph):
+    _, client = graph
+    k0 = _period_now(client)
+    assert not client.set_param(ADAPTIVE, 'a_min', 50.0).successful
+    assert all(m.effort[0] == 3.0 for m in _after(client, k0))  # A1 = 3 from above
+
+    def refusals():
+        msg = client.latest('/diagnostics')
+        for m in reversed(client.messages['/diagnostics']):
+            for st in m.status:
+                if st.name == f'piezo/{ADAPTIVE}':
+                    return int({kv.key: kv.value for kv in st.values}['parameter_refusals'])
+        return 0 if msg is None else 0
+    assert wait_for(lambda: refusals() >= 6, 5), refusals()
+
+
+def test_trajectory_stop_holds_the_reference(graph):
+    _, client = graph
+    assert client.set_param('trajectory_generator', 'enabled', False).successful
+    k0 = PERIODS.index(client.latest('reference').header.stamp)
+    assert wait_for(lambda: PERIODS.index(client.latest('reference').header.stamp) > k0 + 10,
+                    10)
+    with client.lock:
+        held = [m for m in client.messages['reference'] if PERIODS.index(m.header.stamp) > k0 + 3]
+    assert held and all(p.velocities[0] == 0.0 for m in held for p in m.points)
+    assert len({m.points[0].positions[0] for m in held}) == 1
+    assert client.set_param('trajectory_generator', 'enabled', True).successful

@@ -1,0 +1,92 @@
+"""Parameter specs, builders, the shipped YAML files and the ros2_ws colcon build."""
+from pathlib import Path
+import shutil
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from piezo_controllers.closed_loop import ControllerConfig
+from piezo_controllers.parameters import (ADAPTIVE_SPECS, build_adaptive_config,
+                                          build_feedforward_config, controller_values,
+                                          FEEDFORWARD_SPECS, profile_yaml, trajectory_values)
+from piezo_controllers.trajectories import circle, MultiSine, Sine
+from piezo_msgs_py.params import defaults, ParamSpec
+from piezo_stage_sim.model import stage_profile
+from piezo_stage_sim.parameters import plant_specs, plant_values, stage_params_from
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize('profile', ['paper', 'lab'])
+def test_plant_values_round_trip_to_the_profile(profile):
+    assert stage_params_from(plant_values(stage_profile(profile), profile)) == \
+        stage_profile(profile)
+    assert stage_params_from(defaults(plant_specs(profile))) == stage_profile(profile)
+
+
+@pytest.mark.parametrize('profile', ['paper', 'lab'])
+@pytest.mark.parametrize('package', ['piezo_stage_sim', 'piezo_controllers'])
+def test_shipped_yaml_is_the_generated_one(profile, package):
+    path = ROOT / 'src' / package / 'config' / f'{profile}.yaml'
+    assert path.read_text() == profile_yaml(profile, package)
+    doc = yaml.safe_load(path.read_text())
+    assert all('ros__parameters' in v for v in doc.values())
+
+
+def test_controller_values_rebuild_the_config():
+    cfg = ControllerConfig(name='feedback', dither_amplitude=2e-10)
+    adaptive, ff = controller_values(cfg)
+    a = build_adaptive_config({**defaults(ADAPTIVE_SPECS), **adaptive})
+    f = build_feedforward_config({**defaults(FEEDFORWARD_SPECS), **ff})
+    assert a.controller.pid == cfg.pid and a.feedback_enabled
+    assert f.controller.dither == cfg.dither and f.controller.dither_amplitude == 2e-10
+    assert (f.controller.model_x, f.controller.model_y) == (cfg.model_x, cfg.model_y)
+
+
+@pytest.mark.parametrize('traj', [Sine(), circle(110e-6, 1.0), MultiSine()])
+def test_experiment_trajectories_are_expressible(traj):
+    assert trajectory_values(traj)
+
+
+@pytest.mark.parametrize('value, ok', [(100, True), (1.5, True), (float('nan'), False),
+                                       (True, False), ('1', False), (2e3, False)])
+def test_double_spec_check(value, ok):
+    spec = ParamSpec('k', 1.0, 'gain [1]', -1e3, 1e3)
+    assert (spec.check(value) is None) == ok
+
+
+def test_consistency_refusal_has_the_core_reason():
+    with pytest.raises(ValueError, match='a_min'):
+        build_adaptive_config({**defaults(ADAPTIVE_SPECS), 'a_min': 20.0})
+    with pytest.raises(ValueError, match='waveform'):
+        build_feedforward_config({**defaults(FEEDFORWARD_SPECS), 'dither.waveform': 'saw'})
+
+
+def test_colcon_build_of_ros2_ws(tmp_path):
+    """About 3 s: symlinked packages build; executables and ament index entries installed."""
+    colcon = Path(sys.executable).parent / 'colcon'
+    if not colcon.exists() and shutil.which('colcon') is None:
+        pytest.skip('colcon not installed')
+    ws = ROOT / 'ros2_ws'
+    for pkg in ('piezo_msgs_py', 'piezo_stage_sim', 'piezo_controllers'):
+        link = ws / 'src' / pkg
+        assert link.is_symlink() and not Path(link.readlink()).is_absolute()
+        assert link.resolve() == (ROOT / 'src' / pkg).resolve()
+    res = subprocess.run([str(colcon), '--log-base', str(tmp_path / 'log'), 'build',
+                          '--symlink-install', '--base-paths', 'src',
+                          '--build-base', str(tmp_path / 'build'),
+                          '--install-base', str(tmp_path / 'install')],
+                         cwd=ws, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+    inst = tmp_path / 'install'
+    for pkg, exe in [('piezo_stage_sim', 'dahl_plant'),
+                     ('piezo_controllers', 'trajectory_generator'),
+                     ('piezo_controllers', 'adaptive_dither_pid'),
+                     ('piezo_controllers', 'inverse_dahl_feedforward'),
+                     ('piezo_msgs_py', 'bag_recorder')]:
+        assert (inst / pkg / 'lib' / pkg / exe).exists(), exe
+        assert (inst / pkg / 'share/ament_index/resource_index/packages' / pkg).exists()
+    assert (inst / 'piezo_controllers/share/piezo_controllers/launch/lab.launch.py').exists()
+    assert (inst / 'piezo_stage_sim/share/piezo_stage_sim/config/lab.yaml').exists()
