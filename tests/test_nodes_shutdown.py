@@ -3,7 +3,6 @@ SIGINT and SIGTERM; a node also starts from the shipped ``--params-file``."""
 from pathlib import Path
 import signal
 import subprocess
-import sys
 import time
 
 from rcl_interfaces.msg import ParameterType

@@ -6,9 +6,10 @@ matched by stamp, it calls the core ``ControlStack`` exactly as the batch loop d
     a, a_eff = stack.dither_amplitude(r_k - y_k)      # eqs (8)-(10), both axes
     u_fb = stack.pid.step(r_k, y_k, Ts)               # if feedback_enabled, else 0 V
 
-(``clipped_commands`` counts PID outputs at a limit) and publishes ``dither_amplitude`` (position A_eff [m], velocity e_t [m], effort A) and
-``feedback_command`` (effort u_fb [V]), both stamped t_k, every period (u_fb = 0 V while the
-PID is off, so the feedforward can always wait for it).
+(``clipped_commands`` counts PID outputs at a limit) and publishes ``dither_amplitude``
+(position A_eff [m], velocity e_t [m], effort A) and ``feedback_command`` (effort u_fb [V]),
+both stamped t_k, every period (u_fb = 0 V while the PID is off, so the feedforward can
+always wait for it).
 
 Late inputs: if period k+1's state arrives while period k still lacks its reference, k is
 dropped (counted as a deadline miss); the law then steps once for k+1.
@@ -22,8 +23,8 @@ from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.node_base import (axis_values, GraphNode, ignore_signals,
-                                    install_signal_handlers, joint_state, Periods, startup_error,
-                                    trajectory_arrays)
+                                     install_signal_handlers, joint_state, Periods, startup_error,
+                                     trajectory_arrays)
 from piezo_msgs_py.params import ParameterSet
 
 from .closed_loop import ControlStack

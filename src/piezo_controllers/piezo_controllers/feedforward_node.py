@@ -22,8 +22,8 @@ from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.node_base import (axis_values, GraphNode, ignore_signals,
-                                    install_signal_handlers, joint_state, Periods, startup_error,
-                                    trajectory_arrays)
+                                     install_signal_handlers, joint_state, Periods, startup_error,
+                                     trajectory_arrays)
 from piezo_msgs_py.params import ParameterSet
 
 from .closed_loop import ControlStack

@@ -262,14 +262,14 @@ def add_up_parser(sub, profiles) -> None:
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
                        description='Start dahl_plant, trajectory_generator, '
                                    'adaptive_dither_pid and inverse_dahl_feedforward (and '
-                                   'bag_recorder with --record) with the profile\'s '
+                                   "bag_recorder with --record) with the profile's "
                                    'parameters; print their state; stop all on Ctrl-C or '
                                    'SIGTERM.')
     u.add_argument('--profile', choices=profiles, default='paper', help='parameter profile')
     u.add_argument('--mode', choices=('realtime', 'lockstep'), default='realtime',
                    help='realtime: 1 kHz wall clock; lockstep: as fast as the graph computes')
     u.add_argument('--domain-id', type=int, default=None,
-                   help='ROS_DOMAIN_ID of the graph (default: the environment\'s)')
+                   help="ROS_DOMAIN_ID of the graph (default: the environment's)")
     u.add_argument('--record', default=None, help='record a bag to this path (bag_recorder)')
     u.add_argument('--status-period', type=float, default=2.0, help='seconds between status')
     u.add_argument('--keep-going', action='store_true',

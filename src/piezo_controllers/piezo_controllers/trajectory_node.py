@@ -20,7 +20,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.node_base import (GraphNode, ignore_signals, install_signal_handlers, Periods,
-                                    startup_error, trajectory_msg)
+                                     startup_error, trajectory_msg)
 from piezo_msgs_py.params import ParameterSet
 
 from .parameters import build_trajectory_config, TRAJECTORY_SPECS, TrajectoryConfig

@@ -85,7 +85,7 @@ def plant_specs(profile: str = 'paper') -> tuple[ParamSpec, ...]:
                   'disturbance)', read_only=ro, choices=PROFILES),
         *_axis_specs('x', sp.x), *_axis_specs('y', sp.y),
         ParamSpec('dahl_form', sp.dahl_form, "Dahl form: 'path' (Bliman-Sorine) or 'literal' "
-                  '(the seed\'s printed equation)', read_only=ro, choices=DAHL_FORMS),
+                  "(the seed's printed equation)", read_only=ro, choices=DAHL_FORMS),
         ParamSpec('e_xy', sp.e_xy, 'cross-coupling of y into measured x [dimensionless]',
                   -0.99, 0.99, read_only=ro),
         ParamSpec('e_yx', sp.e_yx, 'cross-coupling of x into measured y [dimensionless]',
@@ -121,7 +121,7 @@ def plant_specs(profile: str = 'paper') -> tuple[ParamSpec, ...]:
         ParamSpec('mode', 'realtime', "'realtime': wall-clock timer at the command rate, "
                   "holds the latest command; 'lockstep': publishes /clock and advances one "
                   'period per command', read_only=ro, choices=MODES),
-        ParamSpec('lockstep_timeout', 1.0, 'lockstep: wall time to wait for a period\'s '
+        ParamSpec('lockstep_timeout', 1.0, "lockstep: wall time to wait for a period's "
                   'command before a counted fault holds the last one [s]', 1e-3, 3600.0),
         ParamSpec('start_subscribers', 2, 'matched state subscriptions needed before period '
                   '0 is published [count]', 0, 100, read_only=ro),
@@ -129,7 +129,7 @@ def plant_specs(profile: str = 'paper') -> tuple[ParamSpec, ...]:
                     '(graph count, so every node hears t_0) [count]', 0, 100, read_only=ro)
           for topic, count, what in START_COUNTS],
         ParamSpec('start_delay', 0.5, 'wall time to wait after start_subscribers matched, '
-                  'for the rest of the graph\'s discovery [s]', 0.0, 60.0, read_only=ro),
+                  "for the rest of the graph's discovery [s]", 0.0, 60.0, read_only=ro),
         ParamSpec('max_steps', 0, 'stop after this many periods, 0 = never [count]', 0,
                   2**31 - 1, read_only=ro),
     ])

@@ -31,7 +31,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.node_base import (GraphNode, ignore_signals, install_signal_handlers,
-                                    joint_state, Periods, startup_error)
+                                     joint_state, Periods, startup_error)
 from piezo_msgs_py.params import ParameterSet, ParamSpec
 
 from .model import PROFILES
