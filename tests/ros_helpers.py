@@ -154,6 +154,7 @@ class RosClient:
     def close(self) -> None:
         """Stop spinning; shut the context down."""
         self.executor.shutdown(timeout_sec=1.0)
+        self._thread.join(timeout=2.0)
         self.node.destroy_node()
         self.context.try_shutdown()
 

@@ -189,6 +189,7 @@ class _Watcher:
 
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)
+        self.thread.join(timeout=2.0)
         self.node.destroy_node()
         self.context.try_shutdown()
 

@@ -121,6 +121,7 @@ class Collector:
     def close(self) -> None:
         """Stop spinning and shut the context down."""
         self.executor.shutdown(timeout_sec=1.0)
+        self.thread.join(timeout=2.0)
         self.node.destroy_node()
         self.context.try_shutdown()
 
