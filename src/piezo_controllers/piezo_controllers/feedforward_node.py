@@ -21,8 +21,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.node_base import (axis_values, GraphNode, ignore_signals,
-                                     install_signal_handlers, joint_state, Periods, startup_error,
+from piezo_msgs_py.node_base import (axis_values, GraphNode, ignore_signals, interrupt_on_signals,
+                                     joint_state, Periods, startup_error, stop_on_signals,
                                      trajectory_arrays)
 from piezo_msgs_py.params import ParameterSet
 
@@ -142,19 +142,21 @@ class FeedforwardNode(GraphNode):
 def main(args=None) -> int:
     """Run the ``inverse_dahl_feedforward`` node until Ctrl-C or SIGTERM (exit status 0)."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    install_signal_handlers()
+    interrupt_on_signals()
+    node = None
     try:
-        node = FeedforwardNode()
-    except ValueError as exc:
-        rclpy.try_shutdown()
-        return startup_error('inverse_dahl_feedforward', exc)
-    try:
+        try:
+            node = FeedforwardNode()
+        except ValueError as exc:  # invalid start-up parameters: one line, status 2
+            return startup_error('inverse_dahl_feedforward', exc)
+        stop_on_signals(node)
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         ignore_signals()
-        node.destroy_node()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
     return 0
 

@@ -19,8 +19,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.node_base import (GraphNode, ignore_signals, install_signal_handlers, Periods,
-                                     startup_error, trajectory_msg)
+from piezo_msgs_py.node_base import (GraphNode, ignore_signals, interrupt_on_signals, Periods,
+                                     startup_error, stop_on_signals, trajectory_msg)
 from piezo_msgs_py.params import ParameterSet
 
 from .parameters import build_trajectory_config, TRAJECTORY_SPECS, TrajectoryConfig
@@ -75,19 +75,21 @@ class TrajectoryNode(GraphNode):
 def main(args=None) -> int:
     """Run the ``trajectory_generator`` node until Ctrl-C or SIGTERM (exit status 0)."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    install_signal_handlers()
+    interrupt_on_signals()
+    node = None
     try:
-        node = TrajectoryNode()
-    except ValueError as exc:
-        rclpy.try_shutdown()
-        return startup_error('trajectory_generator', exc)
-    try:
+        try:
+            node = TrajectoryNode()
+        except ValueError as exc:  # invalid start-up parameters: one line, status 2
+            return startup_error('trajectory_generator', exc)
+        stop_on_signals(node)
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         ignore_signals()
-        node.destroy_node()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
     return 0
 

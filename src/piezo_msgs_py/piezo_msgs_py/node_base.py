@@ -191,22 +191,33 @@ class GraphNode(_node_base()):
                                         tp.qos_profile(topic, depth))
 
 
-def install_signal_handlers() -> None:
-    """Make SIGINT and SIGTERM end ``rclpy.spin`` with KeyboardInterrupt, caught in ``main``.
+def interrupt_on_signals() -> None:
+    """Until the node spins: SIGINT and SIGTERM raise KeyboardInterrupt (caught in main).
 
     The nodes call ``rclpy.init(..., signal_handler_options=SignalHandlerOptions.NO)``:
-    rclpy's own handlers shut the context down from inside the signal, so a callback that is
-    running at that moment (a timer publishing) fails with "publisher's context is invalid"
-    and the node exits with a traceback. A Python handler raising KeyboardInterrupt unwinds
-    the callback instead; ``main`` then destroys the node and shuts rclpy down itself. The
-    executor's wait returns at least once per timer period (<= 1 s: the diagnostics timer).
+    rclpy's own handlers shut the context down from inside the signal, so a callback running
+    at that moment (a timer publishing) fails with "publisher's context is invalid" and the
+    node exits with a traceback.
     """
-    def _raise(signum: int, frame: Any) -> None:
-        ignore_signals()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.default_int_handler)
+
+
+def stop_on_signals(node) -> None:
+    """While ``node`` spins: SIGINT and SIGTERM trigger a guard condition whose callback
+    raises KeyboardInterrupt, so ``rclpy.spin`` ends between two callbacks (never inside
+    rclpy's message conversion, where a raising signal handler becomes a RuntimeError)."""
+    def _stop() -> None:
         raise KeyboardInterrupt
 
+    guard = node.create_guard_condition(_stop)
+
+    def _on_signal(signum: int, frame: Any) -> None:
+        ignore_signals()
+        guard.trigger()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, _raise)
+        signal.signal(sig, _on_signal)
 
 
 def ignore_signals() -> None:

@@ -30,8 +30,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.node_base import (GraphNode, ignore_signals, install_signal_handlers,
-                                     joint_state, Periods, startup_error)
+from piezo_msgs_py.node_base import (GraphNode, ignore_signals, interrupt_on_signals, joint_state,
+                                     Periods, startup_error, stop_on_signals)
 from piezo_msgs_py.params import ParameterSet, ParamSpec
 
 from .model import PROFILES
@@ -190,19 +190,21 @@ class DahlPlantNode(GraphNode):
 def main(args=None) -> int:
     """Run the ``dahl_plant`` node until Ctrl-C or SIGTERM (exit status 0)."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    install_signal_handlers()
+    interrupt_on_signals()
+    node = None
     try:
-        node = DahlPlantNode()
-    except ValueError as exc:
-        rclpy.try_shutdown()
-        return startup_error('dahl_plant', exc)
-    try:
+        try:
+            node = DahlPlantNode()
+        except ValueError as exc:  # invalid start-up parameters: one line, status 2
+            return startup_error('dahl_plant', exc)
+        stop_on_signals(node)
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         ignore_signals()
-        node.destroy_node()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
     return 0
 
