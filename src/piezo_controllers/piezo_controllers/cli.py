@@ -100,7 +100,7 @@ def experiment_figures(name: str, metrics: dict, runs: dict, out: Path) -> list[
 
 def bag_recorder(bag_dir: Path):
     """An ``on_run`` callback writing each batch run as a bag under ``bag_dir``."""
-    from .recording import write_run_bag
+    from .recording import adopt_graph_bag, write_run_bag
     bag_dir.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
 
@@ -113,7 +113,10 @@ def bag_recorder(bag_dir: Path):
         path = bag_dir / label
         if path.exists():
             raise CliError(f'bag {path} exists already; choose a new --out')
-        written.append(write_run_bag(run, path, meta))
+        if run.bag is not None and Path(run.bag).is_dir():  # the graph recorded it: keep that
+            written.append(adopt_graph_bag(Path(run.bag), path, meta, run.counters))
+        else:
+            written.append(write_run_bag(run, path, meta))
     on_run.written = written
     return on_run
 
@@ -125,7 +128,8 @@ def cmd_experiment(args) -> int:
     record = None if args.no_bag else bag_recorder(out / 'bags')
     metrics, runs = run_experiment(args.experiment, args.profile, args.controller,
                                    _runner(args.engine), args.engine, args.dither_amplitude,
-                                   args.settling, args.cycles, progress=_say, on_run=record)
+                                   args.settling, args.cycles, progress=_say, on_run=record,
+                                   duration=args.duration)
     metrics['wall_time_s'] = time.perf_counter() - t0
     if record is not None:
         metrics['bags'] = [str(p) for p in record.written]
@@ -281,6 +285,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument('--cycles', type=int, default=30,
                    help='hysteresis: 1 Hz cycles simulated (the Dahl state needs tens of '
                         'cycles from V = 0 to settle)')
+    e.add_argument('--duration', type=float, default=None,
+                   help='simulated length [s] (default: tracking and contour 4 s, multi 12 s, '
+                        'hysteresis --cycles s; not for sr-sweep)')
     e.add_argument('--no-bag', action='store_true',
                    help='do not record the runs as bags under OUT/bags')
     common(e)

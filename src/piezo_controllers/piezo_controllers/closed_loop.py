@@ -14,6 +14,7 @@ graph and a batch run give the same numbers::
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -129,6 +130,7 @@ class RunResult:
     a_eff : (n, 2) dither amplitude [m]
     e_t : (n, 2) adaptive law's tracking error measure [m]
     counters : the stage's clip and refusal counts
+    bag : the bag the node graph recorded this run into (None for a batch run)
     """
 
     t: np.ndarray
@@ -143,6 +145,7 @@ class RunResult:
     a_eff: np.ndarray
     e_t: np.ndarray
     counters: dict
+    bag: Path | None = None
 
 
 def run_closed_loop(stage_params: StageParams, trajectory, controller: ControllerConfig,

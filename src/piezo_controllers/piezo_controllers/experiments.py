@@ -195,8 +195,11 @@ def run_experiment(name: str, profile: str, controller: str, runner: Runner = ru
                    engine: str = 'batch', dither_amplitude: float | None = None,
                    settling: float = mt.DEFAULT_SETTLING_S, hysteresis_cycles: int = 30,
                    progress: Callable[[str], None] | None = None,
-                   on_run: OnRun | None = None) -> tuple[dict, dict]:
+                   on_run: OnRun | None = None,
+                   duration: float | None = None) -> tuple[dict, dict]:
     """Run one experiment; return (metrics, runs) where runs maps a label to RunResult.
+
+    ``duration`` [s] overrides the experiment's simulated length (not for sr-sweep).
 
     ``dither`` without ``dither_amplitude`` first runs the profile's ``sr-sweep`` and uses
     its best amplitude. ``hysteresis`` also runs the undithered (pfc) stack for the percent
@@ -223,6 +226,11 @@ def run_experiment(name: str, profile: str, controller: str, runner: Runner = ru
         result['best_amplitude_m'] = s['best_amplitude_m']
     result['dither_amplitude_m'] = base.constant_amplitude()
     exp = experiment(name, hysteresis_cycles)
+    if duration is not None:
+        if not (math.isfinite(duration) and duration > settling):
+            raise ValueError(f'duration must be longer than the settling window '
+                             f'({settling:g} s), got {duration!r}')
+        exp = replace(exp, duration=float(duration))
     plant = stage_profile(profile)
     if progress:
         progress(f'{name} / {profile} / {controller}: {exp.duration:g} s simulated')

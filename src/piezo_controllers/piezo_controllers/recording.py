@@ -84,6 +84,45 @@ def write_run_bag(run: RunResult, path: Path, meta: dict) -> Path:
     return path
 
 
+def adopt_graph_bag(src: Path, dest: Path, meta: dict, counters: dict) -> Path:
+    """Move a bag the graph's recorder wrote to ``dest`` and add the run's description to its
+    metadata.yaml ``custom_data`` (rosbag2 keeps custom_data as string -> string)."""
+    import shutil
+
+    import yaml
+    shutil.move(str(src), str(dest))
+    old = dest / f'{Path(src).name}_0.mcap'
+    new = dest / f'{dest.name}_0.mcap'
+    if old.exists() and old != new:
+        old.rename(new)
+    md_path = dest / 'metadata.yaml'
+    md = yaml.safe_load(md_path.read_text())
+    info = md['rosbag2_bagfile_information']
+    info['relative_file_paths'] = [new.name]
+    for f in info.get('files', []):
+        f['path'] = new.name
+    custom = info.get('custom_data') or {}
+    custom[RUN_KEY] = json.dumps(meta)
+    custom[COUNTERS_KEY] = json.dumps(counters)
+    info['custom_data'] = custom
+    tmp = md_path.with_suffix('.yaml.tmp')
+    tmp.write_text(yaml.safe_dump(md, sort_keys=False))
+    tmp.replace(md_path)
+    return dest
+
+
+def effective_dither(run: RunResult, meta: dict) -> RunResult:
+    """Apply the rule every engine uses: without adaptation, A = 0, e_t = 0 and A_eff is
+    the constant amplitude (the graph's adaptive node publishes its law regardless)."""
+    if meta.get('controller', 'adaptive') == 'adaptive':
+        return run
+    n = len(run.t)
+    run.a = np.zeros((n, 2))
+    run.e_t = np.zeros((n, 2))
+    run.a_eff = np.full((n, 2), float(meta.get('dither_amplitude_m', 0.0)))
+    return run
+
+
 def run_meta(path: Path) -> dict:
     """The run description stored in a bag (empty dict if it has none)."""
     info = bag_info(path)
@@ -133,6 +172,7 @@ def read_run_bag(path: Path, progress=None) -> tuple[RunResult, dict]:
         a_eff=pick(dith, keys[3], 'position') if dith is not None else zero,
         e_t=pick(dith, keys[3], 'velocity') if dith is not None else zero,
         counters=counters)
+    effective_dither(run, meta)
     meta = dict(meta)
     meta['truncated'] = bool(state['truncated'] or ref['truncated'] or cmd['truncated'])
     meta['periods'] = int(n)

@@ -223,4 +223,5 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
                     lockstep_faults=int(diag.get('lockstep_faults', 0)),
                     wall_time_s=wall, steps_per_s=n / wall if wall > 0 else float('nan'),
                     recorded=bool(record))
-    return RunResult(t=np.arange(n) * ts, x=np.full((n, 2), np.nan), counters=counters, **out)
+    return RunResult(t=np.arange(n) * ts, x=np.full((n, 2), np.nan), counters=counters,
+                     bag=bag if record else None, **out)

@@ -1,0 +1,46 @@
+"""Reference tables for the README, generated from the code: ``python -m piezo_controllers.docs``.
+
+The topic table comes from :mod:`piezo_msgs_py.topics`, the parameter tables from each node's
+parameter specs, so the README cannot silently drift from what the nodes declare (a test
+checks that every parameter name appears in README.md).
+"""
+from __future__ import annotations
+
+from piezo_msgs_py.topics import markdown_table
+
+
+def node_specs() -> dict:
+    """Parameter specs of every node, by executable name."""
+    from piezo_stage_sim.parameters import plant_specs
+
+    from .parameters import ADAPTIVE_SPECS, FEEDFORWARD_SPECS, TRAJECTORY_SPECS
+    return {'dahl_plant': plant_specs('paper'), 'trajectory_generator': TRAJECTORY_SPECS,
+            'adaptive_dither_pid': ADAPTIVE_SPECS,
+            'inverse_dahl_feedforward': FEEDFORWARD_SPECS}
+
+
+def _range(spec) -> str:
+    if spec.choices:
+        return ', '.join(spec.choices)
+    if spec.low is None and spec.high is None:
+        return ''
+    return f'[{spec.low:g}, {spec.high:g}]'
+
+
+def parameter_tables() -> str:
+    """One Markdown table per node: name, default, meaning [unit], range, live."""
+    out = []
+    for node, specs in node_specs().items():
+        out += [f'`{node}`', '', '| parameter | default | meaning [unit] | range | live |',
+                '|---|---|---|---|---|']
+        for s in specs:
+            out.append(f'| `{s.name}` | `{s.default!r}` | {s.description} | {_range(s)} | '
+                       f'{"no (read-only)" if s.read_only else "yes"} |')
+        out.append('')
+    return '\n'.join(out)
+
+
+if __name__ == '__main__':
+    print(markdown_table())
+    print()
+    print(parameter_tables())
