@@ -40,7 +40,24 @@ def parameter_tables() -> str:
     return '\n'.join(out)
 
 
+BEGIN = '<!-- parameter-tables:begin -->'
+END = '<!-- parameter-tables:end -->'
+
+
+def with_tables(readme: str) -> str:
+    """Return ``readme`` with the generated parameter tables between the markers."""
+    head, rest = readme.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    return f'{head}{BEGIN}\n{parameter_tables()}\n{END}{tail}'
+
+
 if __name__ == '__main__':
-    print(markdown_table())
-    print()
-    print(parameter_tables())
+    import sys
+    if len(sys.argv) == 3 and sys.argv[1] == '--write':
+        from pathlib import Path
+        path = Path(sys.argv[2])
+        path.write_text(with_tables(path.read_text()))
+    else:
+        print(markdown_table())
+        print()
+        print(parameter_tables())
