@@ -22,10 +22,10 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.node_base import (axis_values, GraphNode, ignore_signals, interrupt_on_signals,
-                                     joint_state, Periods, startup_error, stop_on_signals,
-                                     trajectory_arrays)
+from piezo_msgs_py.node_base import (GraphNode, ignore_signals, interrupt_on_signals,
+                                     joint_state, Periods, spin, startup_error)
 from piezo_msgs_py.params import ParameterSet
+from piezo_msgs_py.validation import check_reference, check_state, StampWindow
 
 from .closed_loop import ControlStack
 from .parameters import ADAPTIVE_SPECS, AdaptiveConfig, build_adaptive_config
@@ -44,6 +44,7 @@ class AdaptiveDitherNode(GraphNode):
         self.last_k = -1
         self._y: dict[int, np.ndarray] = {}
         self._r: dict[int, np.ndarray] = {}
+        self.window = StampWindow.for_period(self.cfg.period)
         self._amp_pub = self.topic_pub(tp.DITHER_AMPLITUDE)
         self._fb_pub = self.topic_pub(tp.FEEDBACK_COMMAND)
         self._state_sub = self.topic_sub(tp.STATE, self._on_state, depth=100)
@@ -62,20 +63,30 @@ class AdaptiveDitherNode(GraphNode):
             self.stack.pid.reset()  # a clean start of the loop
 
     def _on_state(self, msg) -> None:
-        y = axis_values(msg, 'position')
-        if y is None:
-            self.counters['refused_inputs'] += 1
+        y, reason = check_state(msg)
+        if reason:
+            self.refuse('state', reason)
             return
-        self._take(self._y, self.periods.index(msg.header.stamp), y)
+        self._take(self._y, self.periods.index(msg.header.stamp), y, 'state')
 
     def _on_reference(self, msg) -> None:
-        arrays = trajectory_arrays(msg)
-        if arrays is None:
-            self.counters['refused_inputs'] += 1
+        arrays, reason = check_reference(msg)
+        if reason:
+            self.refuse('reference', reason)
             return
-        self._take(self._r, self.periods.index(msg.header.stamp), arrays[0][0])
+        self._take(self._r, self.periods.index(msg.header.stamp), arrays[0][0], 'reference')
 
-    def _take(self, store: dict, k: int, value: np.ndarray) -> None:
+    def _take(self, store: dict, k: int, value: np.ndarray, topic: str) -> None:
+        ok, reason, resync = self.window.check(k)
+        if not ok:
+            self.refuse(topic, reason)
+            return
+        if resync:  # a restarted plant: a clean start on its new time line
+            self.get_logger().warning(f'plant time line restarted at period {k}')
+            self._y.clear()
+            self._r.clear()
+            self.last_k = -1
+            self.stack.pid.reset()
         if k <= self.last_k:
             return
         store[k] = value
@@ -123,8 +134,7 @@ def main(args=None) -> int:
             node = AdaptiveDitherNode()
         except ValueError as exc:  # invalid start-up parameters: one line, status 2
             return startup_error('adaptive_dither_pid', exc)
-        stop_on_signals(node)
-        rclpy.spin(node)
+        spin(node)  # EventsExecutor; stops on SIGINT/SIGTERM
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

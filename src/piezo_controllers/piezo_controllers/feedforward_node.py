@@ -1,17 +1,21 @@
-"""``inverse_dahl_feedforward``: the command u_k = u_ff(r + A_eff w) + u_fb of each period.
+"""``inverse_dahl_feedforward``: the feedforward u_ff,k = u_ff(r + A_eff w) of each period.
 
-For each period k it waits, matched by stamp, for ``reference`` (t_k), plus
-``dither_amplitude`` (t_k) when ``adaptive_amplitude`` is on and ``feedback_command`` (t_k)
-when ``feedback_enabled`` is on, then calls the core ``ControlStack`` as the batch loop does::
+For each period k, in order, it waits, matched by stamp, for ``reference`` (t_k), plus
+``dither_amplitude`` of the previous period (t_{k-1}) when ``adaptive_amplitude`` is on, then
+calls the core ``ControlStack`` as the batch loop does::
 
-    u_k = stack.command(t_k, r, r', r'', A_eff, u_fb)
+    u_ff,k = stack.command(t_k, r, r', r'', A_eff,k-1)
 
 and publishes ``command`` stamped t_k. Without ``adaptive_amplitude`` A_eff is the constant
-``dither_amplitude`` parameter; without ``feedback_enabled`` u_fb = 0 V.
+``dither_amplitude`` parameter; the first period uses it too (A_eff,-1). The position PID's
+u_fb,k (``feedback_command``) is added at the plant, so nothing here waits for y_k: with the
+reference published ahead, command(t_k) is out before the plant publishes state(t_k), and the
+per-period critical path is plant -> adaptive_dither_pid -> plant.
 
-Late inputs (realtime): when the reference of a later period arrives while period k still
-lacks an input, k is computed with the latest values received (counted in
-``late_inputs``), so the inverse model's Dahl state keeps following the reference path.
+Late inputs (realtime): when the amplitude of a later period arrives while period k still
+waits for A_eff,k-1, k is computed with the latest amplitude received (counted in
+``late_inputs``); a reference that never came is skipped (counted too), so the inverse model's
+Dahl state keeps following the reference path.
 """
 from __future__ import annotations
 
@@ -21,10 +25,10 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.node_base import (axis_values, GraphNode, ignore_signals, interrupt_on_signals,
-                                     joint_state, Periods, startup_error, stop_on_signals,
-                                     trajectory_arrays)
+from piezo_msgs_py.node_base import (GraphNode, ignore_signals, interrupt_on_signals,
+                                     joint_state, Periods, spin, startup_error)
 from piezo_msgs_py.params import ParameterSet
+from piezo_msgs_py.validation import check_dither_amplitude, check_reference, StampWindow
 
 from .closed_loop import ControlStack
 from .dither import DitherGenerator
@@ -32,7 +36,7 @@ from .parameters import build_feedforward_config, FEEDFORWARD_SPECS, Feedforward
 
 
 class FeedforwardNode(GraphNode):
-    """``reference`` (+ ``dither_amplitude``, ``feedback_command``) in, ``command`` out."""
+    """``reference`` (+ ``dither_amplitude`` of the previous period) in, ``command`` out."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__('inverse_dahl_feedforward', **kwargs)
@@ -45,14 +49,12 @@ class FeedforwardNode(GraphNode):
         self.last_k = -1
         self._ref: dict[int, tuple] = {}
         self._amp: dict[int, np.ndarray] = {}
-        self._fb: dict[int, np.ndarray] = {}
         self._latest_amp = np.zeros(2)
-        self._latest_fb = np.zeros(2)
-        self._latest_k = {'amp': -1, 'fb': -1}
+        self._latest_amp_k = -1
+        self.window = StampWindow.for_period(self.cfg.period)
         self._pub = self.topic_pub(tp.COMMAND)
         self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference, depth=100)
         self._amp_sub = self.topic_sub(tp.DITHER_AMPLITUDE, self._on_amplitude, depth=100)
-        self._fb_sub = self.topic_sub(tp.FEEDBACK_COMMAND, self._on_feedback, depth=100)
 
     def _apply(self, cfg: FeedforwardConfig, changed: set[str]) -> None:
         old = self.cfg.controller
@@ -66,75 +68,92 @@ class FeedforwardNode(GraphNode):
 
     # inputs --------------------------------------------------------------------------
 
+    def _stamp_ok(self, topic: str, k: int) -> bool:
+        ok, reason, resync = self.window.check(k)
+        if not ok:
+            self.refuse(topic, reason)
+            return False
+        if resync:  # a restarted plant: follow its new time line
+            self.get_logger().warning(f'plant time line restarted at period {k}')
+            for store in (self._ref, self._amp):
+                store.clear()
+            self.last_k = self._latest_amp_k = -1
+        return True
+
     def _on_reference(self, msg) -> None:
-        arrays = trajectory_arrays(msg)
-        if arrays is None:
-            self.counters['refused_inputs'] += 1
+        arrays, reason = check_reference(msg)
+        if reason:
+            self.refuse('reference', reason)
             return
         k = self.periods.index(msg.header.stamp)
+        if not self._stamp_ok('reference', k):
+            return
         if k <= self.last_k:
             return
-        for j in sorted(j for j in self._ref if j < k):
-            self.counters['late_inputs'] += 1
-            self._run(j, late=True)
         self._ref[k] = arrays
-        self._try(k)
+        self._next()
 
     def _on_amplitude(self, msg) -> None:
-        self._side(msg, 'position', self._amp, 'amp')
-
-    def _on_feedback(self, msg) -> None:
-        self._side(msg, 'effort', self._fb, 'fb')
-
-    def _side(self, msg, name: str, store: dict, key: str) -> None:
-        v = axis_values(msg, name)
-        if v is None:
-            self.counters['refused_inputs'] += 1
+        v, reason = check_dither_amplitude(msg)
+        if reason:
+            self.refuse('dither_amplitude', reason)
             return
         k = self.periods.index(msg.header.stamp)
-        if k > self._latest_k[key]:
-            self._latest_k[key] = k
-            if key == 'amp':
-                self._latest_amp = v
-            else:
-                self._latest_fb = v
-        if k <= self.last_k:
+        if not self._stamp_ok('dither_amplitude', k):
             return
-        store[k] = v
-        self._try(k)
+        if k > self._latest_amp_k:
+            self._latest_amp_k, self._latest_amp = k, v
+        if k + 1 <= self.last_k:
+            return
+        self._amp[k] = v
+        self._next()
 
     # one period ----------------------------------------------------------------------
 
-    def _try(self, k: int) -> None:
-        if k not in self._ref:
-            return
-        if self.cfg.adaptive_amplitude and k not in self._amp:
-            return
-        if self.cfg.feedback_enabled and k not in self._fb:
-            return
-        self._run(k)
+    def _next(self) -> None:
+        """Compute every period, in order, whose inputs are there."""
+        while self._ref:
+            k = self.last_k + 1
+            if k not in self._ref:
+                later = min(self._ref)
+                if later < k:
+                    del self._ref[later]  # stale
+                    continue
+                if self.last_k < 0:
+                    k = later  # the first period this node hears
+                elif not self.cfg.adaptive_amplitude or self._latest_amp_k >= later - 1:
+                    self.counters['late_inputs'] += later - k  # references that never came
+                    k = later
+                else:
+                    return
+            late = False
+            if not self.cfg.adaptive_amplitude:
+                a_eff = self.stack.initial_amplitude()  # the constant A_eff
+            elif self.last_k < 0 and k - 1 not in self._amp:
+                a_eff = self.stack.initial_amplitude()  # A_eff,-1 (first period)
+            elif k - 1 in self._amp:
+                a_eff = self._amp[k - 1]
+            elif self._latest_amp_k >= k - 1:
+                a_eff, late = self._latest_amp, True  # A_eff,k-1 never came
+            else:
+                return  # wait for A_eff,k-1
+            self._run(k, a_eff, late)
 
-    def _run(self, k: int, late: bool = False) -> None:
+    def _run(self, k: int, a_eff: np.ndarray, late: bool) -> None:
         r, rd, rdd = self._ref.pop(k)
-        if self.cfg.adaptive_amplitude:
-            a_eff = self._amp.get(k, self._latest_amp)
-        else:
-            _, a_eff = self.stack.dither_amplitude(np.zeros(2))  # the constant A_eff
-        u_fb = self._fb.get(k, self._latest_fb) if self.cfg.feedback_enabled else np.zeros(2)
-        for store in (self._amp, self._fb):
-            for j in [j for j in store if j <= k]:
-                del store[j]
+        for j in [j for j in self._amp if j < k]:
+            del self._amp[j]
         self.last_k = k
-        u = self.stack.command(self.periods.t(k), r, rd, rdd, a_eff, u_fb)
+        u = self.stack.command(self.periods.t(k), r, rd, rdd, a_eff)
         self._pub.publish(joint_state(self.periods.stamp(k), effort=u))
         self.periods_done.tick()
         if late:
+            self.counters['late_inputs'] += 1
             self.counters['deadline_misses'] += 1
 
     def health(self):
         """Which inputs the node waits for."""
         return 0, 'ok', dict(adaptive_amplitude=self.cfg.adaptive_amplitude,
-                             feedback_enabled=self.cfg.feedback_enabled,
                              dither_waveform=self.cfg.controller.dither.waveform,
                              last_period=self.last_k)
 
@@ -149,8 +168,7 @@ def main(args=None) -> int:
             node = FeedforwardNode()
         except ValueError as exc:  # invalid start-up parameters: one line, status 2
             return startup_error('inverse_dahl_feedforward', exc)
-        stop_on_signals(node)
-        rclpy.spin(node)
+        spin(node)  # EventsExecutor; stops on SIGINT/SIGTERM
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

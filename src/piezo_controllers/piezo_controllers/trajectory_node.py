@@ -1,15 +1,19 @@
-"""``trajectory_generator``: the reference r, r', r'' of each command period.
+"""``trajectory_generator``: the reference r, r', r'' of each command period, published ahead.
 
-Driven by the plant's ``state`` stamps in both modes: for each period t_k the plant announces
-(reliable QoS, unlike the best-effort /clock, so no period is skipped) it publishes
-``reference`` stamped t_k with three points at t_k, t_k + Ts/2 and t_k + Ts (the coming
-period, for the feedforward's average), evaluated by the core trajectory object
-(``trajectories.make_trajectory``) at the same float64 times as the batch loop.
+Driven by the plant's ``state`` stamps in both modes (reliable QoS, unlike the best-effort
+/clock, so no period is skipped): on state(t_k) it publishes ``reference`` for every period
+up to k + ``lookahead`` not yet published (at period 0: periods 0 .. lookahead), each stamped
+t_j with three points at t_j, t_j + Ts/2 and t_j + Ts (the coming period, for the
+feedforward's average), evaluated by the core trajectory object
+(``trajectories.make_trajectory``) at the same float64 times as the batch loop. The reference
+is a pure function of time, so publishing it ahead takes this node off the per-period critical
+path (plant -> adaptive_dither_pid -> plant): its consumers buffer it by stamp.
 
 ``enabled = false`` holds the reference at its last position with zero rate and stops the
 trajectory time; ``true`` resumes it where it stopped. Shape, amplitude, frequency, phase
 and offset are live (the next period uses them; the trajectory time is kept, so a change of
-frequency or amplitude may jump r).
+frequency or amplitude may jump r). A change takes effect on the first period published after
+it, i.e. ``lookahead`` periods after the plant's current one.
 """
 from __future__ import annotations
 
@@ -20,8 +24,9 @@ from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.node_base import (GraphNode, ignore_signals, interrupt_on_signals, Periods,
-                                     startup_error, stop_on_signals, trajectory_msg)
+                                     spin, startup_error, trajectory_msg)
 from piezo_msgs_py.params import ParameterSet
+from piezo_msgs_py.validation import check_state, StampWindow
 
 from .parameters import build_trajectory_config, TRAJECTORY_SPECS, TrajectoryConfig
 
@@ -37,8 +42,11 @@ class TrajectoryNode(GraphNode):
         self.periods = Periods(self.cfg.period)
         self.counters.update(duplicate_periods=0, paused_periods=0)
         self.last_k = -1
+        self.published = -1  # last period whose reference is out
         self.paused = 0  # periods spent disabled: trajectory time = (k - paused) Ts
         self.hold: np.ndarray | None = None
+        self.window = StampWindow.for_period(self.cfg.period)
+        self._times = (0.0, self.cfg.period / 2, self.cfg.period)
         self._pub = self.topic_pub(tp.REFERENCE)
         self._sub = self.topic_sub(tp.STATE, self._on_state, depth=100)
 
@@ -46,14 +54,32 @@ class TrajectoryNode(GraphNode):
         self.cfg = cfg
 
     def _on_state(self, msg) -> None:
+        _, reason = check_state(msg)
+        if reason:
+            self.refuse('state', reason)
+            return
         k = self.periods.index(msg.header.stamp)
+        ok, reason, resync = self.window.check(k)
+        if not ok:
+            self.refuse('state', reason)
+            return
+        if resync:  # a restarted plant: follow its new time line
+            self.get_logger().warning(f'plant time line restarted at period {k}')
+            self.last_k = self.published = -1
         if k <= self.last_k:
             self.counters['duplicate_periods'] += 1
             return
         self.last_k = k
+        for j in range(max(self.published + 1, k), k + self.cfg.lookahead + 1):
+            self._publish(j)
+        self.published = max(self.published, k + self.cfg.lookahead)
+        self.periods_done.tick()
+
+    def _publish(self, j: int) -> None:
+        """Publish the reference of period j."""
         ts = self.periods.period
         if self.cfg.enabled:
-            t = self.periods.t(k - self.paused)
+            t = self.periods.t(j - self.paused)
             r, rd, rdd = self.cfg.trajectory.evaluate(np.array([t, t + ts / 2, t + ts]))
             self.hold = r[0]
         else:
@@ -63,8 +89,7 @@ class TrajectoryNode(GraphNode):
             self.counters['paused_periods'] = self.paused
             r = np.tile(self.hold, (3, 1))
             rd = rdd = np.zeros((3, 2))
-        self._pub.publish(trajectory_msg(msg.header.stamp, (0.0, ts / 2, ts), r, rd, rdd))
-        self.periods_done.tick()
+        self._pub.publish(trajectory_msg(self.periods.stamp(j), self._times, r, rd, rdd))
 
     def health(self):
         """Shape and whether the reference moves."""
@@ -82,8 +107,7 @@ def main(args=None) -> int:
             node = TrajectoryNode()
         except ValueError as exc:  # invalid start-up parameters: one line, status 2
             return startup_error('trajectory_generator', exc)
-        stop_on_signals(node)
-        rclpy.spin(node)
+        spin(node)  # EventsExecutor; stops on SIGINT/SIGTERM
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

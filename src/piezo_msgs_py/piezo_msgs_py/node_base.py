@@ -144,11 +144,20 @@ class GraphNode(_node_base()):
                                          'clipped_commands': 0}
         self.periods_done = RateMeter()
         self.params = None
+        self.refused_by_topic: dict[str, int] = {}
+        self.last_refused_input = ''
         self._diag_pub = self.create_publisher(tp.message_type(tp.DIAGNOSTICS),
                                                tp.DIAGNOSTICS.name,
                                                tp.qos_profile(tp.DIAGNOSTICS))
         self._diag_timer = self.create_timer(diagnostics_period, self.publish_diagnostics,
                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def refuse(self, topic: str, reason: str) -> None:
+        """Count a refused input message (``piezo_msgs_py.validation``); it is dropped."""
+        self.counters['refused_inputs'] += 1
+        self.refused_by_topic[topic] = self.refused_by_topic.get(topic, 0) + 1
+        self.last_refused_input = f'{topic}: {reason}'
+        self.get_logger().warning(f'refused {topic}: {reason}', throttle_duration_sec=1.0)
 
     def health(self) -> tuple[int, str, dict[str, Any]]:
         """Return (level 0 OK / 1 WARN / 2 ERROR, message, extra key -> value)."""
@@ -165,6 +174,9 @@ class GraphNode(_node_base()):
             values['parameter_refusals'] = str(self.params.refusals)
             if self.params.last_refusal:
                 values['last_parameter_refusal'] = self.params.last_refusal
+        values.update({f'refused.{t}': str(n) for t, n in self.refused_by_topic.items()})
+        if self.last_refused_input:
+            values['last_refused_input'] = self.last_refused_input
         values.update({k: str(v) for k, v in extra.items()})
         if level == 0 and any(int(values[k]) for k in ('deadline_misses', 'refused_inputs')):
             level, message = 1, 'late or refused inputs (see values)'
@@ -218,6 +230,52 @@ def stop_on_signals(node) -> None:
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _on_signal)
+
+
+EXECUTOR_ENV = 'PIEZO_EXECUTOR'
+"""Environment variable choosing the nodes' executor: 'events' (default) or 'single'."""
+
+
+def make_executor(context=None):
+    """The executor the graph's nodes spin: rclpy's EventsExecutor (C++ event queue: no wait
+    set rebuilt over every entity per callback; half the per-hop cost of the
+    SingleThreadedExecutor measured here), or the SingleThreadedExecutor when
+    ``$PIEZO_EXECUTOR=single``. The EventsExecutor of Jazzy refuses guard conditions, so the
+    nodes stop through :func:`spin`'s flag, not :func:`stop_on_signals`."""
+    import os
+    if os.environ.get(EXECUTOR_ENV, 'events') == 'single':
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor(context=context)
+
+
+def spin(node, poll: float = 0.1) -> None:
+    """Spin ``node`` on :func:`make_executor` until SIGINT or SIGTERM (or shutdown).
+
+    The signal handler only sets a flag; the loop checks it between ``spin_once`` calls
+    (at most ``poll`` seconds apart when idle), so a callback is never interrupted, as with
+    :func:`stop_on_signals`, and no guard condition is needed. No busy wait: ``spin_once``
+    sleeps in the executor until an event or the timeout.
+    """
+    import rclpy
+    stop: list[int] = []
+
+    def _on_signal(signum: int, frame: Any) -> None:
+        ignore_signals()
+        stop.append(signum)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _on_signal)
+    exe = make_executor(node.context)
+    exe.add_node(node)
+    try:
+        while not stop and rclpy.ok(context=node.context):
+            exe.spin_once(timeout_sec=poll)
+    finally:
+        ignore_signals()
+        exe.remove_node(node)
+        exe.shutdown()
 
 
 def ignore_signals() -> None:

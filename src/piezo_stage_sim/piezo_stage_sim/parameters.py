@@ -7,7 +7,9 @@ core's ``StageParams`` (ValueError with a reason on any invalid combination).
 
 The plant's physics and timing are read-only while it runs (a simulated plant does not
 change its mass mid-run; change them with ``--params-file`` or ``-p`` at start-up). Live:
-``lockstep_timeout``.
+``lockstep_timeout``, the command guard (``safety.u_min``, ``safety.u_max``,
+``safety.max_slew``: their ranges are the profile's hardware limits, so a live change can
+narrow them, never widen them) and the watchdog (``watchdog.*``).
 """
 from __future__ import annotations
 
@@ -17,8 +19,10 @@ from piezo_msgs_py.params import ParamSpec, Value
 
 from .model import (AxisParams, DacParams, DAHL_FORMS, Disturbance, PROFILES, SensorParams,
                     StageParams, stage_profile)
+from .safety import GuardLimits, hardware_limits
 
 MODES = ('realtime', 'lockstep')
+WATCHDOG_ACTIONS = ('hold', 'ramp')
 START_COUNTS = (
     ('reference', 2, 'subscriptions to reference (adaptive_dither_pid, feedforward)'),
     ('dither_amplitude', 1, 'subscriptions to dither_amplitude (feedforward)'),
@@ -64,6 +68,10 @@ class PlantConfig:
     start_counts: tuple[tuple[str, int], ...] = ()
     start_delay: float = 0.5
     max_steps: int = 0
+    guard: GuardLimits = GuardLimits()
+    watchdog_periods: float = 5.0
+    watchdog_action: str = 'ramp'
+    watchdog_ramp_slew: float = 200.0
 
 
 def _axis_specs(axis: str, p: AxisParams) -> list[ParamSpec]:
@@ -132,7 +140,26 @@ def plant_specs(profile: str = 'paper') -> tuple[ParamSpec, ...]:
                   "for the rest of the graph's discovery [s]", 0.0, 60.0, read_only=ro),
         ParamSpec('max_steps', 0, 'stop after this many periods, 0 = never [count]', 0,
                   2**31 - 1, read_only=ro),
+        *guard_specs(hardware_limits(sp)),
     ])
+
+
+def guard_specs(hw: GuardLimits) -> list[ParamSpec]:
+    """Command guard and watchdog parameters; the guard's ranges are the hardware limits."""
+    return [
+        ParamSpec('safety.u_min', float(hw.u_min), 'command guard lower voltage limit, never '
+                  'below the hardware range [V]', hw.u_min, hw.u_max),
+        ParamSpec('safety.u_max', float(hw.u_max), 'command guard upper voltage limit, never '
+                  'above the hardware range [V]', hw.u_min, hw.u_max),
+        ParamSpec('safety.max_slew', float(hw.max_slew), 'command guard slew-rate limit, '
+                  'never above the hardware limit [V/s]', 1e-3, hw.max_slew),
+        ParamSpec('watchdog.timeout_periods', 5.0, 'realtime: command periods without a new '
+                  'command before the plant goes to its safe state [periods]', 1.0, 1e6),
+        ParamSpec('watchdog.action', 'ramp', "safe state: 'hold' the last command or 'ramp' "
+                  'it to 0 V at watchdog.ramp_slew', choices=WATCHDOG_ACTIONS),
+        ParamSpec('watchdog.ramp_slew', 200.0, 'safe-state ramp to 0 V [V/s]', 1e-3,
+                  hw.max_slew),
+    ]
 
 
 def stage_params_from(values: dict[str, Value]) -> StageParams:
@@ -157,7 +184,15 @@ def build_plant_config(values: dict[str, Value]) -> PlantConfig:
     """The plant node's one validation: build its PlantConfig (ValueError if invalid)."""
     if values['mode'] not in MODES:
         raise ValueError(f'mode must be one of {MODES}, got {values["mode"]!r}')
-    return PlantConfig(stage=stage_params_from(values), mode=values['mode'],
+    if values['watchdog.action'] not in WATCHDOG_ACTIONS:
+        raise ValueError(f'watchdog.action must be one of {WATCHDOG_ACTIONS}')
+    stage = stage_params_from(values)
+    guard = GuardLimits(values['safety.u_min'], values['safety.u_max'],
+                        values['safety.max_slew'])
+    return PlantConfig(stage=stage, mode=values['mode'], guard=guard,
+                       watchdog_periods=float(values['watchdog.timeout_periods']),
+                       watchdog_action=values['watchdog.action'],
+                       watchdog_ramp_slew=float(values['watchdog.ramp_slew']),
                        lockstep_timeout=values['lockstep_timeout'],
                        start_subscribers=values['start_subscribers'],
                        start_counts=tuple((t, values[f'start.{t}']) for t, _, _ in START_COUNTS),

@@ -14,6 +14,15 @@ Modes (read-only parameter ``mode``):
   as it can compute; it is the graph's clock (/clock). If no command for t_k arrives within
   ``lockstep_timeout`` of wall time, that is a counted fault and the latest command is held.
 
+Safety (issue 5): every command passes ``piezo_msgs_py.validation.check_command`` (names,
+lengths, finite, stamp not beyond ``STAMP_AHEAD_S`` in the future; refused ones are counted and
+the last accepted command is held), then the stage's always-on ``CommandGuard`` (live
+parameters ``safety.u_min``, ``safety.u_max``, ``safety.max_slew``, never wider than the
+hardware). Realtime watchdog: after ``watchdog.timeout_periods`` periods without a new command
+the plant enters its safe state (``watchdog.action``: hold the last command, or ramp it to 0 V
+at ``watchdog.ramp_slew``), counts ``watchdog_trips`` and reports ``watchdog_active``; the next
+command ends it. Lockstep keeps waiting for commands as before (``lockstep_timeout``).
+
 Both modes wait before period 0 until ``start_subscribers`` subscriptions to ``state`` are
 matched and the graph shows the ``start.<topic>`` subscriptions of the other topics (so every
 node, and a recorder, hears period 0), plus ``start_delay`` seconds for the rest of
@@ -31,8 +40,9 @@ from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.node_base import (GraphNode, ignore_signals, interrupt_on_signals, joint_state,
-                                     Periods, startup_error, stop_on_signals)
+                                     Periods, spin, startup_error)
 from piezo_msgs_py.params import ParameterSet, ParamSpec
+from piezo_msgs_py.validation import check_command, STAMP_AHEAD_S
 
 from .model import PROFILES
 from .parameters import build_plant_config, plant_specs, PlantConfig
@@ -58,9 +68,14 @@ class DahlPlantNode(GraphNode):
         cfg: PlantConfig = self.params.config
         self.cfg = cfg
         self.stage = DahlStage(cfg.stage)
+        self._set_guard(cfg)
         self.periods = Periods(cfg.stage.command_period)
         self.lockstep = cfg.mode == 'lockstep'
-        self.counters.update(lockstep_faults=0, stale_commands=0, dac_clips=0, adc_clips=0)
+        self.counters.update(lockstep_faults=0, stale_commands=0, dac_clips=0, adc_clips=0,
+                             guard_voltage_clips=0, guard_slew_clips=0, watchdog_trips=0)
+        self._ahead = max(10, int(STAMP_AHEAD_S / cfg.stage.command_period))
+        self._last_command_time = time.monotonic()
+        self.watchdog_active = False
         self._state_pub = self.topic_pub(tp.STATE)
         self._applied_pub = self.topic_pub(tp.APPLIED_COMMAND)
         self._clock_pub = self.topic_pub(tp.CLOCK) if self.lockstep else None
@@ -84,7 +99,14 @@ class DahlPlantNode(GraphNode):
     # parameters -------------------------------------------------------------------------
 
     def _apply(self, cfg: PlantConfig, changed: set[str]) -> None:
-        self.cfg = cfg  # only lockstep_timeout is live; the rest is read-only
+        self.cfg = cfg  # live: lockstep_timeout, safety.*, watchdog.*; the rest is read-only
+        self._set_guard(cfg)
+
+    def _set_guard(self, cfg: PlantConfig) -> None:
+        try:
+            self.stage.guard.narrow_to(cfg.guard)
+        except ValueError as exc:  # empty intersection with this stage's DAC range
+            self.get_logger().error(f'guard limits kept: {exc}')
 
     # period cycle -----------------------------------------------------------------------
 
@@ -103,9 +125,11 @@ class DahlPlantNode(GraphNode):
         """Hold ``u`` over the current period, publish what was applied, announce the next."""
         k = self.stage.k
         applied = self.stage.step(u)
-        c = self.stage.counters
+        c, g = self.stage.counters, self.stage.guard.counters
         self.counters.update(dac_clips=c.dac_clips, adc_clips=c.adc_clips,
-                             clipped_commands=c.dac_clips)
+                             guard_voltage_clips=g.voltage_clips,
+                             guard_slew_clips=g.slew_clips,
+                             clipped_commands=c.dac_clips + g.clips)
         self._applied_pub.publish(joint_state(self.periods.stamp(k), effort=applied))
         self.periods_done.tick()
         if self.cfg.max_steps and self.stage.k >= self.cfg.max_steps:
@@ -120,15 +144,24 @@ class DahlPlantNode(GraphNode):
         return self._latest if self._latest is not None else self.stage.last_command
 
     def _on_command(self, msg) -> None:
-        k = self.periods.index(msg.header.stamp)
-        if list(msg.name) != list(tp.AXES):
-            self.counters['refused_inputs'] += 1
+        u, reason = check_command(msg)
+        if reason:
+            self.refuse('command', reason)
             return
+        k = self.periods.index(msg.header.stamp)
         if not self.started or self.finished or k < self.stage.k:
             self.counters['stale_commands'] += 1
             return
+        if k > self.stage.k + self._ahead:
+            self.refuse('command', f'stamp period {k} beyond {self._ahead} periods ahead of '
+                        f'the plant ({self.stage.k})')
+            return
+        self._last_command_time = time.monotonic()
+        if self.watchdog_active:
+            self.watchdog_active = False
+            self.get_logger().info('commands are back: watchdog released')
         if k > self._latest_k:
-            self._latest, self._latest_k = np.asarray(msg.effort, dtype=np.float64), k
+            self._latest, self._latest_k = u, k
         if self.lockstep and k == self.stage.k:
             self._advance(self._latest)
 
@@ -153,7 +186,7 @@ class DahlPlantNode(GraphNode):
         if not self.started:
             if self._gate_open():
                 self.started = True
-                self._t_start = time.monotonic()
+                self._t_start = self._last_command_time = time.monotonic()
                 self.get_logger().info('period 0')
                 self._publish_period()
             return
@@ -171,18 +204,43 @@ class DahlPlantNode(GraphNode):
         self._last_tick = now
         if self._latest_k != self.stage.k:
             self.counters['deadline_misses'] += 1
+        silent = now - self._last_command_time
+        if silent > self.cfg.watchdog_periods * self.cfg.stage.command_period:
+            if not self.watchdog_active:
+                self.watchdog_active = True
+                self.counters['watchdog_trips'] += 1
+                self.get_logger().warning(
+                    f'watchdog: no command for {silent:.3f} s: safe state '
+                    f'({self.cfg.watchdog_action})')
+            self._advance(self._safe_command())
+            return
         self._advance(self._held())
+
+    def _safe_command(self) -> np.ndarray:
+        """Watchdog safe state: the last applied command, or it moved toward 0 V."""
+        last = self.stage.last_command
+        if self.cfg.watchdog_action == 'hold':
+            return last
+        step = self.cfg.watchdog_ramp_slew * self.cfg.stage.command_period
+        safe = np.sign(last) * np.maximum(np.abs(last) - step, 0.0)
+        self._latest = safe  # when commands stop for good, the ramp is what is held
+        return safe
 
     def health(self):
         """Mode, plant time and the stage's refusals."""
         extra = dict(mode=self.cfg.mode, period_index=self.stage.k,
                      plant_time_s=f'{self.stage.time:.6f}', started=self.started,
-                     finished=self.finished,
+                     finished=self.finished, watchdog_active=self.watchdog_active,
+                     guard_limits=(f'[{self.stage.guard.limits.u_min:g}, '
+                                   f'{self.stage.guard.limits.u_max:g}] V, '
+                                   f'{self.stage.guard.limits.max_slew:g} V/s'),
                      stage_refused_commands=self.stage.counters.refused_commands,
                      max_tick_gap_ms=f'{1e3 * self.max_tick_gap:.3f}')
         if self.started:
             end = self._t_end if self.finished else time.monotonic()
             extra['run_wall_time_s'] = f'{end - self._t_start:.6f}'
+        if self.watchdog_active:
+            return 2, 'watchdog: no commands, safe state', extra
         level = 1 if self.counters['lockstep_faults'] else 0
         return level, ('lockstep faults' if level else 'ok'), extra
 
@@ -197,8 +255,7 @@ def main(args=None) -> int:
             node = DahlPlantNode()
         except ValueError as exc:  # invalid start-up parameters: one line, status 2
             return startup_error('dahl_plant', exc)
-        stop_on_signals(node)
-        rclpy.spin(node)
+        spin(node)  # EventsExecutor; stops on SIGINT/SIGTERM
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -5,7 +5,10 @@
     y_k = stage.measure()        # sensor sample of x(t_k): coupling, noise, ADC
     stage.step(u_k)              # DAC (clip, quantise), hold u_k over [t_k, t_k + Ts)
 
-Every clip (DAC range, ADC range) is counted in ``stage.counters``, never silent.
+Every clip (DAC range, ADC range) is counted in ``stage.counters``, never silent. Every
+command first passes the always-on :class:`piezo_stage_sim.safety.CommandGuard`
+(``stage.guard``: voltage limits and slew-rate limit, its own counters), so no command
+outside the guard's limits reaches the model, in the batch engine and the node alike.
 """
 from __future__ import annotations
 
@@ -15,6 +18,7 @@ import numpy as np
 
 from .dahl import hysteresis_force, rk4_stage
 from .model import StageParams
+from .safety import CommandGuard, hardware_limits
 
 
 @dataclass
@@ -57,6 +61,7 @@ class DahlStage:
         self._dt = params.command_period / self._n
         self._coupling = np.array([[1.0, params.e_xy], [params.e_yx, 1.0]])
         self.counters = StageCounters()
+        self.guard = CommandGuard(hardware_limits(params))
         self.reset()
 
     def reset(self) -> None:
@@ -64,6 +69,7 @@ class DahlStage:
         self.state = np.zeros((2, 4))
         self.k = 0
         self.last_command = np.zeros(2)
+        self.guard.reset()
         seed = self.params.sensor.seed if self.params.sensor else 0
         self._rng = np.random.default_rng(seed)
 
@@ -121,7 +127,7 @@ class DahlStage:
         A non-finite or wrongly shaped command is refused (counted) and the last applied
         command is held instead. Returns the voltage applied [V].
         """
-        applied = self._accept(u)
+        applied = self._accept(u, self.params.command_period)
         f_d = self.disturbance_force(self.time)
         rk4_stage(self.state, applied, f_d, self._axis, self._literal, self._dt, self._n)
         self.k += 1
@@ -133,17 +139,20 @@ class DahlStage:
         open-loop simulation of recorded voltages). Does not move the period counter."""
         if not (np.isfinite(duration) and duration >= 0.0):
             raise ValueError(f'duration must be finite and >= 0, got {duration!r}')
-        applied = self._accept(u)
+        applied = self._accept(u, max(duration, self.params.command_period))
         if duration > 0.0:
             n = max(1, int(np.ceil(duration / self.params.max_substep - 1e-9)))
             rk4_stage(self.state, applied, self.disturbance_force(t), self._axis,
                       self._literal, duration / n, n)
         return applied
 
-    def _accept(self, u) -> np.ndarray:
+    def _accept(self, u, dt: float) -> np.ndarray:
         u = np.asarray(u, dtype=np.float64)
         if u.shape != (2,) or not np.all(np.isfinite(u)):
             self.counters.refused_commands += 1
-            return self.last_command
-        self.last_command = self.apply_limits(u)
+            u = self.last_command  # held, through the guard (its limits may have narrowed)
+        dac = self.params.dac
+        if dac is not None:  # a command beyond the DAC range counts as a DAC clip, as before
+            self.counters.dac_clips += int(np.count_nonzero((u < dac.u_min) | (u > dac.u_max)))
+        self.last_command = self.apply_limits(self.guard.apply(u, dt))
         return self.last_command

@@ -1,0 +1,197 @@
+"""Input checks of every node, in one place (pure Python + numpy, no rclpy).
+
+Each check returns ``(value, reason)``: the parsed arrays and None when the message is
+acceptable, else None and a one-line reason. The nodes count a refusal in
+``refused_inputs`` (and per reason in /diagnostics: ``last_refused_input``,
+``refused.<topic>``), drop the message and keep their last good inputs, so the plant keeps its
+last safe command.
+
+What is refused (issue 5):
+
+- joint names other than exactly ``topics.AXES`` (unknown, missing, reordered, duplicated);
+- arrays of the wrong length, NaN or inf in any field the message carries;
+- references (positions) beyond the stage's travel ``TRAVEL_M``; a feedback voltage or dither
+  amplitude outside its physical range;
+- stamps from the past or the far future: :class:`StampWindow` accepts period indices within
+  ``[latest - behind, latest + ahead]`` of the newest accepted one, and follows a new time line
+  (a restarted plant counts from 0 again) only after ``resync_after`` consecutive out-of-window
+  stamps that are consistent with each other.
+
+Messages are read by attribute (``msg.name``, ``msg.header.stamp.sec`` ...), so the tests pass
+plain objects (``types.SimpleNamespace``) without ROS.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .topics import AXES
+
+TRAVEL_M = 150e-6
+"""Stage travel +- [m] (the sensor's range; 100 V moves the stage about 180 um statically)."""
+VOLTAGE_RANGE_V = 100.0
+"""Largest |voltage| a controller may send (the amplifier's +-100 V) [V]."""
+DITHER_MAX_M = 1e-3
+"""Largest dither amplitude A_eff [m] (the feedforward's parameter range)."""
+STAMP_AHEAD_S = 1.0
+STAMP_BEHIND_S = 1.0
+RESYNC_AFTER = 5
+
+Result = tuple[Any, str | None]
+
+
+def _names(names, field: str = 'name') -> str | None:
+    try:
+        names = [str(n) for n in names]
+    except TypeError:
+        return f'{field} is not a list'
+    if names != list(AXES):
+        return f'{field} must be {list(AXES)}, got {names[:4]!r}'
+    return None
+
+
+def axis_array(values, field: str, low: float = -math.inf, high: float = math.inf,
+               required: bool = True) -> Result:
+    """(2,) finite float64 array of ``values`` within [low, high]; empty allowed unless
+    ``required`` (then the value is None)."""
+    try:
+        v = np.asarray(list(values), dtype=np.float64)
+    except (TypeError, ValueError):
+        return None, f'{field} is not numeric'
+    if v.size == 0 and not required:
+        return None, None
+    if v.shape != (len(AXES),):
+        return None, f'{field} must have {len(AXES)} values, got {v.size}'
+    if not np.all(np.isfinite(v)):
+        return None, f'{field} must be finite, got {v.tolist()!r}'
+    if np.any(v < low) or np.any(v > high):
+        return None, f'{field} outside [{low:g}, {high:g}]: {v.tolist()!r}'
+    return v, None
+
+
+def check_stamp(stamp) -> str | None:
+    """Why a builtin_interfaces/Time is malformed (negative, nanosec >= 1e9), or None."""
+    try:
+        sec, nsec = int(stamp.sec), int(stamp.nanosec)
+    except (AttributeError, TypeError, ValueError):
+        return 'stamp is not a Time'
+    if sec < 0 or not 0 <= nsec < 1_000_000_000:
+        return f'stamp invalid: sec={sec}, nanosec={nsec}'
+    return None
+
+
+def check_joint_state(msg, required: str, low: float = -math.inf,
+                      high: float = math.inf) -> Result:
+    """A JointState of the graph: names ``AXES``, ``required`` field (2 finite values within
+    [low, high]); the other arrays empty or 2 finite values. Returns the required array."""
+    reason = check_stamp(msg.header.stamp) or _names(msg.name)
+    if reason:
+        return None, reason
+    out = None
+    for field in ('position', 'velocity', 'effort'):
+        if field == required:
+            out, reason = axis_array(getattr(msg, field), field, low, high)
+        else:
+            _, reason = axis_array(getattr(msg, field), field, required=False)
+        if reason:
+            return None, reason
+    return out, None
+
+
+def check_state(msg) -> Result:
+    """``state``: measured positions, finite (not range-checked: a stage beyond its travel
+    must still be measured to be brought back)."""
+    return check_joint_state(msg, 'position')
+
+
+def check_command(msg) -> Result:
+    """``command``: voltages, finite (the plant's CommandGuard clips the range, counted)."""
+    return check_joint_state(msg, 'effort')
+
+
+def check_feedback(msg) -> Result:
+    """``feedback_command``: PID voltages within +-VOLTAGE_RANGE_V."""
+    return check_joint_state(msg, 'effort', -VOLTAGE_RANGE_V, VOLTAGE_RANGE_V)
+
+
+def check_dither_amplitude(msg) -> Result:
+    """``dither_amplitude``: A_eff in [0, DITHER_MAX_M]."""
+    return check_joint_state(msg, 'position', 0.0, DITHER_MAX_M)
+
+
+def check_reference(msg, travel: float = TRAVEL_M) -> Result:
+    """``reference``: names, three points at 0, Ts/2, Ts (increasing), each with 2 finite
+    positions within +-travel and 2 finite velocities and accelerations.
+
+    Returns (r, rd, rdd), each (3, 2).
+    """
+    reason = check_stamp(msg.header.stamp) or _names(msg.joint_names, 'joint_names')
+    if reason:
+        return None, reason
+    points = list(msg.points)
+    if len(points) != 3:
+        return None, f'reference must have 3 points, got {len(points)}'
+    out = {f: [] for f in ('positions', 'velocities', 'accelerations')}
+    times = []
+    for i, p in enumerate(points):
+        for f in out:
+            lim = travel if f == 'positions' else math.inf
+            v, reason = axis_array(getattr(p, f), f'points[{i}].{f}', -lim, lim)
+            if reason:
+                return None, reason
+            out[f].append(v)
+        d = p.time_from_start
+        times.append(int(d.sec) * 1_000_000_000 + int(d.nanosec))
+    if not (0 <= times[0] < times[1] < times[2]):
+        return None, f'time_from_start must increase from 0, got {times} ns'
+    return tuple(np.array(out[f]) for f in out), None
+
+
+class StampWindow:
+    """Accepts period indices near the newest accepted one (see the module docstring).
+
+    Parameters
+    ----------
+    ahead, behind : accepted window [periods] around the newest accepted index
+    resync_after : consecutive mutually consistent out-of-window indices that start a new
+        time line (0: never)
+    """
+
+    def __init__(self, ahead: int, behind: int, resync_after: int = RESYNC_AFTER) -> None:
+        self.ahead = int(ahead)
+        self.behind = int(behind)
+        self.resync_after = int(resync_after)
+        self.latest: int | None = None
+        self.resyncs = 0
+        self._candidates: list[int] = []
+
+    @classmethod
+    def for_period(cls, period: float, ahead_s: float = STAMP_AHEAD_S,
+                   behind_s: float = STAMP_BEHIND_S) -> 'StampWindow':
+        """Window of ``ahead_s`` / ``behind_s`` seconds at command period ``period``."""
+        return cls(max(10, math.ceil(ahead_s / period)), max(10, math.ceil(behind_s / period)))
+
+    def check(self, k: int) -> tuple[bool, str | None, bool]:
+        """Judge period index ``k``: (accepted, reason if refused, True if this started a
+        new time line)."""
+        if self.latest is None:
+            self.latest = k
+            return True, None, False
+        if self.latest - self.behind <= k <= self.latest + self.ahead:
+            self._candidates.clear()
+            self.latest = max(self.latest, k)
+            return True, None, False
+        c = self._candidates
+        if c and not (c[-1] <= k <= c[-1] + self.ahead):
+            c.clear()
+        c.append(k)
+        if self.resync_after and len(c) >= self.resync_after:
+            self.latest = k
+            self.resyncs += 1
+            c.clear()
+            return True, None, True
+        where = 'future' if k > self.latest else 'past'
+        return False, (f'stamp period {k} in the {where} of the newest {self.latest} '
+                       f'(window -{self.behind}/+{self.ahead})'), False

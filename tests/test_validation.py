@@ -1,0 +1,195 @@
+"""The pure input checks (piezo_msgs_py.validation) and parameter validation, without ROS.
+
+Property-based (hypothesis): any JointState / reference built from hostile values is either
+refused with a reason or, when accepted, carries exactly two finite values within the range;
+any parameter value the ParamSpec layer accepts passes the node's builder or is refused by it
+with a ValueError, never anything else, and an accepted value is finite and within range.
+"""
+import math
+from types import SimpleNamespace as NS
+
+from hypothesis import given, settings, strategies as st
+import numpy as np
+import pytest
+
+from piezo_msgs_py import validation as v
+from piezo_msgs_py.params import defaults
+from piezo_controllers import parameters as cp
+from piezo_stage_sim.parameters import build_plant_config, plant_specs
+
+FLOATS = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                   st.sampled_from([0.0, 1e-6, -1e-6, 1e300, -1e300, 150e-6, 151e-6]))
+ARRAYS = st.lists(FLOATS, min_size=0, max_size=4)
+NAMES = st.one_of(st.just(['x', 'y']), st.lists(st.sampled_from(['x', 'y', 'z', '', 'X']),
+                                               max_size=3))
+STAMPS = st.builds(lambda s, n: NS(sec=s, nanosec=n), st.integers(-5, 2**31),
+                   st.integers(-1, 2 * 10**9))
+
+
+def js(name=('x', 'y'), position=(), velocity=(), effort=(), stamp=None):
+    return NS(header=NS(stamp=stamp or NS(sec=1, nanosec=0)), name=list(name),
+              position=list(position), velocity=list(velocity), effort=list(effort))
+
+
+def ref(positions, velocities=((0, 0),) * 3, accelerations=((0, 0),) * 3, names=('x', 'y'),
+        times=(0, 500_000, 1_000_000)):
+    pts = [NS(positions=list(p), velocities=list(vv), accelerations=list(a),
+              time_from_start=NS(sec=0, nanosec=t))
+           for p, vv, a, t in zip(positions, velocities, accelerations, times)]
+    return NS(header=NS(stamp=NS(sec=0, nanosec=0)), joint_names=list(names), points=pts)
+
+
+def test_good_messages_pass():
+    u, reason = v.check_command(js(effort=[1.0, -2.0]))
+    assert reason is None and u.tolist() == [1.0, -2.0]
+    y, reason = v.check_state(js(position=[1e-6, 0.0], velocity=[0, 0], effort=[0, 0]))
+    assert reason is None
+    arrays, reason = v.check_reference(ref([(1e-6, 0)] * 3))
+    assert reason is None and arrays[0].shape == (3, 2)
+
+
+@pytest.mark.parametrize('msg, check, word', [
+    (js(effort=[math.nan, 0.0]), v.check_command, 'finite'),
+    (js(effort=[math.inf, 0.0]), v.check_command, 'finite'),
+    (js(effort=[1.0]), v.check_command, '2 values'),
+    (js(effort=[1.0, 2.0, 3.0]), v.check_command, '2 values'),
+    (js(name=['x'], effort=[1.0, 2.0]), v.check_command, 'name'),
+    (js(name=['y', 'x'], effort=[1.0, 2.0]), v.check_command, 'name'),
+    (js(name=['x', 'z'], effort=[1.0, 2.0]), v.check_command, 'name'),
+    (js(effort=[1.0, 2.0], velocity=[math.nan, 0]), v.check_command, 'velocity'),
+    (js(effort=[1.0, 2.0], stamp=NS(sec=-1, nanosec=0)), v.check_command, 'stamp'),
+    (js(effort=[500.0, 0.0]), v.check_feedback, 'outside'),
+    (js(position=[-1e-9, 0.0]), v.check_dither_amplitude, 'outside'),
+    (ref([(1e-3, 0)] * 3), v.check_reference, 'outside'),
+    (ref([(0, 0)] * 2), v.check_reference, '3 points'),
+    (ref([(0, 0)] * 3, names=('x',)), v.check_reference, 'joint_names'),
+    (ref([(0, 0)] * 3, velocities=((math.nan, 0),) * 3), v.check_reference, 'finite'),
+    (ref([(0, 0)] * 3, times=(0, 0, 0)), v.check_reference, 'time_from_start'),
+])
+def test_bad_messages_are_refused_with_a_reason(msg, check, word):
+    value, reason = check(msg)
+    assert value is None and word in reason
+
+
+@settings(max_examples=400, deadline=None)
+@given(name=NAMES, position=ARRAYS, velocity=ARRAYS, effort=ARRAYS, stamp=STAMPS)
+def test_any_joint_state_is_refused_or_sane(name, position, velocity, effort, stamp):
+    msg = js(name, position, velocity, effort, stamp)
+    for check, field, lim in ((v.check_command, effort, math.inf),
+                              (v.check_feedback, effort, v.VOLTAGE_RANGE_V),
+                              (v.check_state, position, math.inf)):
+        value, reason = check(msg)
+        if reason is None:
+            assert name == ['x', 'y'] and value.shape == (2,)
+            assert np.all(np.isfinite(value)) and np.all(np.abs(value) <= lim)
+            assert value.tolist() == [float(f) for f in field]
+        else:
+            assert value is None and isinstance(reason, str) and reason
+
+
+@settings(max_examples=300, deadline=None)
+@given(pos=st.lists(st.lists(FLOATS, min_size=2, max_size=2), min_size=3, max_size=3),
+       vel=st.lists(st.lists(FLOATS, min_size=1, max_size=3), min_size=3, max_size=3))
+def test_any_reference_is_refused_or_within_travel(pos, vel):
+    arrays, reason = v.check_reference(ref(pos, vel))
+    if reason is None:
+        r, rd, _ = arrays
+        assert np.all(np.abs(r) <= v.TRAVEL_M) and np.all(np.isfinite(rd))
+    else:
+        assert arrays is None
+
+
+def test_stamp_window_refuses_past_and_future_and_follows_a_restart():
+    w = v.StampWindow(ahead=100, behind=100, resync_after=5)
+    assert w.check(1000)[0]
+    assert w.check(1001)[0]
+    ok, reason, _ = w.check(10**9)
+    assert not ok and 'future' in reason
+    ok, reason, _ = w.check(10)
+    assert not ok and 'past' in reason
+    assert w.check(1002)[0] and w.latest == 1002   # the window is unchanged by refusals
+    # a restarted plant: 0, 1, 2, ... is followed after 5 consistent stamps
+    results = [w.check(k) for k in range(5)]
+    assert [r[0] for r in results] == [False] * 4 + [True] and results[-1][2]
+    assert w.latest == 4 and w.check(5)[0]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.integers(-10**12, 10**12), max_size=30))
+def test_random_stamps_never_move_the_window_without_consistency(ks):
+    w = v.StampWindow(ahead=50, behind=50, resync_after=5)
+    w.check(10**6)
+    for k in ks:
+        before = w.latest
+        ok, reason, resync = w.check(k)
+        if ok and not resync:
+            assert before - 50 <= k <= before + 50
+        assert ok or reason
+
+
+# parameters: the pure validation layer (ParamSpec.check + the node's builder) -------------
+
+NODE_SPECS = {'dahl_plant': (plant_specs('lab'), build_plant_config),
+              'trajectory_generator': (cp.TRAJECTORY_SPECS, cp.build_trajectory_config),
+              'adaptive_dither_pid': (cp.ADAPTIVE_SPECS, cp.build_adaptive_config),
+              'inverse_dahl_feedforward': (cp.FEEDFORWARD_SPECS, cp.build_feedforward_config)}
+HOSTILE = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-2**63, 2**63),
+                    st.booleans(), st.text(max_size=8), st.sampled_from(
+                        [0.0, -0.0, 1e308, -1e308, 5e-324, 0, -1, 2**31, 'ramp', 'hold',
+                         'sine', 'x']))
+
+
+def judge(specs, build, changes):
+    """What ParameterSet.validate does (without a node): (reason, config)."""
+    by_name = {s.name: s for s in specs}
+    values = defaults(specs)
+    for name, value in changes.items():
+        spec = by_name.get(name)
+        if spec is None:
+            return 'unknown', None
+        if spec.read_only:
+            return 'read-only', None
+        reason = spec.check(value)
+        if reason:
+            return reason, None
+    values.update({n: (float(x) if by_name[n].kind == 'double' else x)
+                   for n, x in changes.items()})
+    try:
+        return None, build(values)
+    except ValueError as exc:
+        return str(exc), None
+
+
+@settings(max_examples=600, deadline=None)
+@given(node=st.sampled_from(sorted(NODE_SPECS)), data=st.data())
+def test_hostile_parameter_sets_never_land_an_invalid_value(node, data):
+    specs, build = NODE_SPECS[node]
+    names = [s.name for s in specs] + ['no_such_param', 'safety.u_mx']
+    changes = data.draw(st.dictionaries(st.sampled_from(names), HOSTILE, min_size=1,
+                                        max_size=3))
+    reason, config = judge(specs, build, changes)
+    if reason is None:
+        by_name = {s.name: s for s in specs}
+        for n, x in changes.items():
+            assert by_name[n].check(x) is None
+            if by_name[n].kind == 'double':
+                assert math.isfinite(float(x))
+        if node == 'dahl_plant':
+            g = config.guard
+            assert -100.0 <= g.u_min < g.u_max <= 100.0 and 0 < g.max_slew <= 1e5
+    else:
+        assert config is None and isinstance(reason, str)
+
+
+@pytest.mark.parametrize('changes', [
+    {'safety.u_min': 50.0, 'safety.u_max': 40.0},        # contradictory pair
+    {'safety.u_max': 150.0},                              # wider than the hardware
+    {'safety.max_slew': 2e5},
+    {'safety.max_slew': 0.0},
+    {'safety.u_min': math.nan},
+    {'watchdog.action': 'explode'},
+])
+def test_guard_parameters_cannot_be_widened_or_contradict(changes):
+    specs, build = NODE_SPECS['dahl_plant']
+    reason, config = judge(specs, build, changes)
+    assert reason and config is None
