@@ -247,7 +247,9 @@ def cmd_bench(args) -> int:
 
 def cmd_main(args) -> int:
     from .report import main_job
-    return main_job(Path(args.out), args.profiles, _runner(args.engine), args.engine, _say)
+    from .report import FULL, QUICK
+    return main_job(Path(args.out), args.profiles, _runner(args.engine), args.engine, _say,
+                    args.workers, QUICK if args.quick else FULL)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -333,7 +335,15 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     m.add_argument('--out', default='results', help='output directory')
     m.add_argument('--profiles', nargs='+', choices=PROFILES, default=list(PROFILES))
-    m.add_argument('--engine', choices=('batch',), default='batch')
+    m.add_argument('--engine', choices=('batch', 'ros'), default='ros',
+                   help='ros: every run through the real node graph (lockstep, recorded by '
+                        'bag_recorder); batch: in-process')
+    m.add_argument('--quick', action='store_true',
+                   help='a short version: 5 sweep points, 2.5 s tracking/contour runs, the '
+                        'first 4.5 s of multi, 3 hysteresis cycles')
+    m.add_argument('--workers', type=int, default=2,
+                   help='runs computed side by side (ros: concurrent graphs, each on its own '
+                        'ROS_DOMAIN_ID from $PIEZO_ROS_DOMAIN_ID, default 200)')
     m.set_defaults(func=cmd_main)
 
     from .graph import add_up_parser

@@ -105,6 +105,8 @@ def switch_metrics(run: RunResult, traj: MultiSine, half_window: float = 0.25) -
     out = []
     for ts in traj.switch_times()[1:]:
         m = np.abs(run.t - ts) <= half_window
+        if not np.any(m):  # a shortened run ends before this switch
+            continue
         e = (run.r - run.y)[m, 0]
         out.append(dict(t_switch_s=float(ts), rms_error_nm=mt.nm(mt.rms(e)),
                         max_error_nm=mt.nm(mt.max_abs(e))))
@@ -243,7 +245,7 @@ def run_experiment(name: str, profile: str, controller: str, runner: Runner = ru
             base_run = run
         else:
             base_run = _run(runner, on_run, dict(meta, baseline=True), plant, exp.trajectory,
-                            replace(base, name='pfc'), exp.duration)
+                            replace(base, name='pfc', dither_amplitude=0.0), exp.duration)
             runs['pfc'] = base_run
         ref = hysteresis_metrics(base_run)
         result['undithered_loop_area'] = ref['loop_area']
@@ -257,21 +259,23 @@ def run_experiment(name: str, profile: str, controller: str, runner: Runner = ru
 def table2(profile: str, runner: Runner = run_closed_loop, engine: str = 'batch',
            settling: float = mt.DEFAULT_SETTLING_S,
            progress: Callable[[str], None] | None = None,
-           on_run: OnRun | None = None) -> tuple[dict, dict]:
+           on_run: OnRun | None = None, amplitudes=SWEEP_AMPLITUDES,
+           duration: float | None = None) -> tuple[dict, dict]:
     """Our Table II: tracking and contour RMS for pfc, best dither, adaptive (and feedback).
 
-    Returns (table, runs) with ``table['rows']`` one per controller.
+    Returns (table, runs) with ``table['rows']`` one per controller. ``amplitudes`` of the
+    sweep and ``duration`` [s] of each run may be reduced for a quick run.
     """
-    s = sweep(profile, controller_config('pfc'), runner, settling=settling, progress=progress,
-              on_run=on_run, engine=engine)
+    s = sweep(profile, controller_config('pfc'), runner, amplitudes, settling=settling,
+              progress=progress, on_run=on_run, engine=engine)
     best = s['best_amplitude_m']
     rows, runs = [], {}
     for ctrl in ('pfc', 'dither', 'adaptive', 'feedback'):
         amp = best if ctrl == 'dither' else None
         tr, r1 = run_experiment('tracking', profile, ctrl, runner, engine, amp, settling,
-                                progress=progress, on_run=on_run)
+                                progress=progress, on_run=on_run, duration=duration)
         co, r2 = run_experiment('contour', profile, ctrl, runner, engine, amp, settling,
-                                progress=progress, on_run=on_run)
+                                progress=progress, on_run=on_run, duration=duration)
         runs[f'tracking/{ctrl}'] = r1[ctrl]
         runs[f'contour/{ctrl}'] = r2[ctrl]
         rows.append(dict(controller=ctrl, rms_error_nm=tr['rms_error_nm'],

@@ -2,23 +2,86 @@
 profile, Table II, the figures, and a Markdown report that embeds them."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+import os
 from pathlib import Path
 import platform
 import time
 
 from . import plotting as pl
-from .experiments import SEED_TABLE2, run_experiment, table2, table2_markdown
+from .experiments import (SEED_TABLE2, SWEEP_AMPLITUDES, controller_config, run_experiment,
+                          sweep, table2, table2_markdown)
+from .parallel import PrefetchRunner, dry_jobs
 
 CONTROLLERS = ('pfc', 'dither', 'adaptive', 'feedback')
 
 
-def main_job(out: Path, profiles, runner, engine: str, say) -> int:
-    """Run everything into ``out``; return the exit status."""
+@dataclass(frozen=True)
+class Plan:
+    """How long the main job's runs are: ``full`` (the spec's experiments) or ``quick``."""
+
+    amplitudes: tuple = SWEEP_AMPLITUDES
+    duration: float | None = None  # tracking and contour; None: the experiment's own 4 s
+    multi_duration: float | None = None  # None: the whole 12 s schedule
+    cycles: int = 30  # hysteresis
+
+    def experiment_kwargs(self, name: str) -> dict:
+        """Keyword arguments of run_experiment for experiment ``name``."""
+        if name == 'multi':
+            return dict(duration=self.multi_duration)
+        if name == 'hysteresis':
+            return dict(hysteresis_cycles=self.cycles)
+        return dict(duration=self.duration)
+
+
+FULL = Plan()
+QUICK = Plan(amplitudes=SWEEP_AMPLITUDES[::4], duration=2.5, multi_duration=4.5, cycles=3)
+
+
+def _experiments(profile, runner, engine, best, plan: Plan, on_run=None, say=None):
+    """multi and hysteresis for every controller: {(name, ctrl): (metrics, runs)}."""
+    out = {}
+    for name in ('multi', 'hysteresis'):
+        for ctrl in CONTROLLERS:
+            if say:
+                say(f'== profile {profile}: {name} / {ctrl}')
+            out[(name, ctrl)] = run_experiment(name, profile, ctrl, runner, engine,
+                                               best if ctrl == 'dither' else None,
+                                               on_run=on_run, **plan.experiment_kwargs(name))
+    return out
+
+
+def prefetch_profile(runner: PrefetchRunner, profile: str, engine: str, plan: Plan,
+                     say) -> None:
+    """Run every run the main job needs for ``profile``, ``runner.workers`` at a time: first
+    the sr-sweep (the best dither amplitude depends on it), then the rest."""
+    base = controller_config('pfc')
+    runner.prefetch(dry_jobs(lambda r: sweep(profile, base, r, plan.amplitudes)), say)
+    best = sweep(profile, base, runner, plan.amplitudes)['best_amplitude_m']
+    runner.prefetch(dry_jobs(lambda r: (
+        table2(profile, r, engine, amplitudes=plan.amplitudes, duration=plan.duration),
+        _experiments(profile, r, engine, best, plan)), runner.cache), say)
+
+
+def main_job(out: Path, profiles, runner, engine: str, say, workers: int = 1,
+             plan: Plan = FULL) -> int:
+    """Run everything into ``out``; return the exit status.
+
+    With ``workers > 1`` the runs of each profile are computed that many at a time first
+    (for the node graph: concurrent graphs on their own ROS_DOMAIN_IDs) and then served to
+    the same sequential code, so the results do not depend on ``workers``.
+    """
     from .cli import bag_recorder, write_json
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    if workers > 1:
+        base_id = int(os.environ.get('PIEZO_ROS_DOMAIN_ID', '200'))
+        runner = PrefetchRunner(runner, workers,
+                                (lambda i: {'domain_id': base_id + i}) if engine == 'ros'
+                                else None)
     lines = ['# Piezo stage suite: the seed\'s experiments, reproduced', '',
-             f'Engine `{engine}`; Python {platform.python_version()}. Every figure below is '
+             f'Engine `{engine}`' + (' (the real node graph: separate processes over DDS, '
+                                     'lockstep)' if engine == 'ros' else '') + '; Python {platform.python_version()}. Every figure below is '
              'computed by this run; the seed paper\'s figures appear only in columns labelled '
              '"seed". Metrics leave out the first 0.5 s (settling window).', '',
              f'Every run is recorded as a rosbag2 MCAP bag under `{out / "bags"}`; '
@@ -28,9 +91,13 @@ def main_job(out: Path, profiles, runner, engine: str, say) -> int:
     for profile in profiles:
         pdir = out / profile
         pdir.mkdir(exist_ok=True)
+        if isinstance(runner, PrefetchRunner):
+            say(f'== profile {profile}: running the graph, {runner.workers} runs at a time')
+            prefetch_profile(runner, profile, engine, plan, say)
         record = bag_recorder(out / 'bags' / profile)
         say(f'== profile {profile}: Table II (sr-sweep, tracking, contour)')
-        table, runs = table2(profile, runner, engine, progress=say, on_run=record)
+        table, runs = table2(profile, runner, engine, progress=say, on_run=record,
+                             amplitudes=plan.amplitudes, duration=plan.duration)
         write_json(pdir / 'table2.json', table)
         (pdir / 'table2.md').write_text(table2_markdown(table))
         best = table['best_amplitude_m']
@@ -42,12 +109,11 @@ def main_job(out: Path, profiles, runner, engine: str, say) -> int:
                            pdir / 'contour.png', 0.5),
                 pl.dither_level({'adaptive': runs['tracking/adaptive']},
                                 pdir / 'dither_level.png')]
+        done = _experiments(profile, runner, engine, best, plan, record, say)
         for name in ('multi', 'hysteresis'):
             exp_runs = {}
             for ctrl in CONTROLLERS:
-                say(f'== profile {profile}: {name} / {ctrl}')
-                m, r = run_experiment(name, profile, ctrl, runner, engine,
-                                      best if ctrl == 'dither' else None, on_run=record)
+                m, r = done[(name, ctrl)]
                 results[f'{name}/{ctrl}'] = m
                 exp_runs[ctrl] = r[ctrl]
             if name == 'multi':
