@@ -61,7 +61,7 @@ class Collector:
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id,
                    signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node('piezo_ros_engine', context=self.context)
+        self.node = rclpy.create_node(f'piezo_ros_engine_{domain_id}', context=self.context)
         self.data: dict[str, dict] = {name: {} for name in ('r', 'rd', 'y', 'v', 'f_h', 'u',
                                                             'amp')}
         self.plant_diag: dict[str, str] = {}
