@@ -348,6 +348,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     from .graph import add_up_parser
     add_up_parser(sub, PROFILES)
+    from .faults import add_faults_parser
+    add_faults_parser(sub)
     return p
 
 

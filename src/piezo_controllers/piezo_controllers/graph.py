@@ -114,6 +114,21 @@ class Graph:
             self.procs.append(Proc(name, popen, log))
         return self
 
+    def restart(self, name: str) -> Proc:
+        """Start process ``name`` again with the same parameters (after it died or was
+        killed); its log is appended to. Returns the new Proc."""
+        old = next(p for p in self.procs if p.name == name)
+        if old.popen.poll() is None:
+            old.popen.kill()
+            old.popen.wait()
+        cmd = [executable(name), '--ros-args', '--params-file', str(self.workdir / 'graph.yaml')]
+        with open(old.log, 'ab') as fh:
+            popen = subprocess.Popen(cmd, env=self.env, stdout=fh, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, start_new_session=True)
+        new = Proc(name, popen, old.log)
+        self.procs[self.procs.index(old)] = new
+        return new
+
     def alive(self) -> bool:
         """True while every process runs."""
         return all(p.popen.poll() is None for p in self.procs)
@@ -241,6 +256,11 @@ def cmd_up(args) -> int:
                     for p in graph.procs:
                         print(status_line(p.name, p.state(), watcher.status.get(p.name)),
                               flush=True)
+                if not graph.alive() and getattr(args, 'restart', False):
+                    for p in [p for p in graph.procs if p.popen.poll() is not None]:
+                        print(f'piezo-lab up: {p.name} {p.state()}; restarting it', flush=True)
+                        graph.restart(p.name)
+                    continue
                 if not graph.alive() and not args.keep_going:
                     print(f'piezo-lab up: stopping, exited: {", ".join(graph.failed())}',
                           flush=True)
@@ -275,4 +295,8 @@ def add_up_parser(sub, profiles) -> None:
     u.add_argument('--status-period', type=float, default=2.0, help='seconds between status')
     u.add_argument('--keep-going', action='store_true',
                    help='keep the others running when a process exits')
+    u.add_argument('--restart', action='store_true',
+                   help='restart a process that exits (or is killed) by itself, and say so; '
+                        'the graph resumes on its own (the nodes follow a restarted plant\'s '
+                        'new time line after 5 periods)')
     u.set_defaults(func=cmd_up)

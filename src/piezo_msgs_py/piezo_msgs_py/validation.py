@@ -31,6 +31,8 @@ from .topics import AXES
 
 TRAVEL_M = 150e-6
 """Stage travel +- [m] (the sensor's range; 100 V moves the stage about 180 um statically)."""
+STATE_LIMIT_M = 10e-3
+"""Largest |measured position| that is physically possible for this stage [m]."""
 VOLTAGE_RANGE_V = 100.0
 """Largest |voltage| a controller may send (the amplifier's +-100 V) [V]."""
 DITHER_MAX_M = 1e-3
@@ -101,9 +103,9 @@ def check_joint_state(msg, required: str, low: float = -math.inf,
 
 
 def check_state(msg) -> Result:
-    """``state``: measured positions, finite (not range-checked: a stage beyond its travel
-    must still be measured to be brought back)."""
-    return check_joint_state(msg, 'position')
+    """``state``: measured positions, finite and within +-STATE_LIMIT_M (not the travel: a
+    stage beyond its travel must still be measured to be brought back)."""
+    return check_joint_state(msg, 'position', -STATE_LIMIT_M, STATE_LIMIT_M)
 
 
 def check_command(msg) -> Result:
@@ -184,7 +186,7 @@ class StampWindow:
             self.latest = max(self.latest, k)
             return True, None, False
         c = self._candidates
-        if c and not (c[-1] <= k <= c[-1] + self.ahead):
+        if c and not (c[-1] < k <= c[-1] + self.ahead):
             c.clear()
         c.append(k)
         if self.resync_after and len(c) >= self.resync_after:

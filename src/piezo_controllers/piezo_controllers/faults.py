@@ -1,0 +1,742 @@
+"""``piezo-lab faults``: inject every fault into the real node graph and judge each one.
+
+One realtime graph (profile ``lab``: feedforward + position PID, the four nodes and
+``bag_recorder`` as separate processes) runs at ``rate_hz`` (200 Hz by default: what this
+machine sustains). An injector node in this process publishes hostile messages on every input
+topic, calls SetParameters with hostile values, floods a topic, stops and kills processes.
+Each fault has a pass condition that can fail:
+
+- ``bad_<topic>``: N malformed messages (NaN, inf, wrong length, unknown/missing/reordered
+  names, negative stamps, stamps far in the past/future, references beyond the travel,
+  voltages/amplitudes out of range) on each input topic; every subscriber must count each one
+  as refused (``refused.<topic>`` in /diagnostics; the plant also counts far-past commands as
+  ``stale_commands``), the nodes keep running, and every applied voltage stays inside the
+  guard's limits. ``invalid_accepted`` = refusals expected - refusals counted.
+- ``overvoltage``: valid-looking commands of +-1000 V: the applied voltage stays in
+  [u_min, u_max] with slew <= max_slew, and the guard counts the clips.
+- ``parameters``: hostile SetParameters calls (wrong types, NaN, inf, huge, contradictory
+  pairs, unknown names, read-only) on every node; any accepted call must be valid by the pure
+  layer (``ParamSpec.check`` + the node's builder) and the stored values afterwards too.
+- ``flood``: ``flood_factor`` times the command rate on ``reference`` (stale duplicates): the
+  nodes' RSS grows by less than ``rss_limit_mb`` and the plant's deadline misses during the
+  flood stay under 10 % of its periods.
+- ``watchdog``: the feedforward is stopped (SIGSTOP) for ``stall_s``: the plant's watchdog
+  must fire within timeout_periods + 3 periods of the last command (the applied voltage starts
+  ramping toward 0 V), then release by itself when the feedforward continues (SIGCONT).
+- ``restart_<node>``: each node is killed with SIGKILL and started again: the other processes
+  keep running with no traceback in their logs, and the tracking error (reference vs state,
+  by stamp) is back under ``track_limit_m`` within 1 s of the restarted node's first message.
+
+Gaps: the recorder writes every topic; a plant restart shows in the bag as the ``state``
+stamps starting again from 0, a killed controller as a gap in ``command`` stamps. The runner
+detects those stamp gaps in the bag (``gaps`` in faults.json); the recorder itself marks no gap.
+``messages_lost`` is the recorder's ``piezo.dropped_messages`` (bag custom_data; its
+/diagnostics ``messages_dropped`` if the bag cannot be read).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+import json
+import math
+import os
+from pathlib import Path
+import random
+import signal
+import threading
+import time
+
+import numpy as np
+
+from piezo_msgs_py import topics as tp
+from piezo_msgs_py.validation import check_command, check_reference, check_state
+
+FAULT_DOMAIN = 151
+
+
+@dataclass
+class FaultConfig:
+    """How hard to push. The test uses fewer messages and a shorter settle."""
+
+    rate_hz: float = 200.0
+    bad_per_topic: int = 220
+    param_calls: int = 60
+    flood_factor: int = 20
+    flood_s: float = 2.0
+    stall_s: float = 0.5
+    settle_s: float = 3.0
+    track_limit_m: float = 10e-6
+    rss_limit_mb: float = 30.0
+    restarts: tuple[str, ...] = ('trajectory_generator', 'adaptive_dither_pid',
+                                 'inverse_dahl_feedforward', 'dahl_plant')
+    domain_id: int = FAULT_DOMAIN
+    seed: int = 5
+
+
+# hostile messages -------------------------------------------------------------------------
+
+def _bad_arrays(rng: random.Random) -> tuple[list, str]:
+    kind = rng.choice(['nan', 'inf', 'short', 'long', 'empty', '-inf'])
+    good = [rng.uniform(-1, 1) * 1e-6, rng.uniform(-1, 1) * 1e-6]
+    if kind == 'nan':
+        good[rng.randrange(2)] = math.nan
+    elif kind in ('inf', '-inf'):
+        good[rng.randrange(2)] = math.inf if kind == 'inf' else -math.inf
+    elif kind == 'short':
+        good = good[:1]
+    elif kind == 'long':
+        good = good + [0.0]
+    else:
+        good = []
+    return good, kind
+
+
+def bad_joint_state(rng: random.Random, field: str, k_now: int, periods,
+                    ranged: bool = True) -> tuple[object, str]:
+    """A JointState that every consumer must refuse, and what is wrong with it (``ranged``:
+    the field has a range to violate; a command's voltage has none: the guard clips it)."""
+    from builtin_interfaces.msg import Time
+    from piezo_msgs_py.node_base import joint_state
+    msg = joint_state(periods.stamp(k_now + 1), **{field: [1e-7, 1e-7]})
+    what = rng.choice(['values', 'names', 'future', 'past', 'other_field']
+                      + (['range'] if ranged else []))
+    if what == 'values':
+        values, kind = _bad_arrays(rng)
+        setattr(msg, field, values)
+        what = f'values:{kind}'
+    elif what == 'names':
+        msg.name = rng.choice([['x'], ['y', 'x'], ['x', 'z'], [], ['x', 'y', 'z'], ['a', 'b']])
+    elif what == 'future':
+        msg.header.stamp = periods.stamp(k_now + rng.randint(10**5, 10**9))
+    elif what == 'past':
+        msg.header.stamp = (periods.stamp(max(0, k_now - rng.randint(10**5, 10**7)))
+                            if k_now > 10**5 else Time(sec=0, nanosec=2 * 10**9))  # invalid
+    elif what == 'other_field':
+        other = 'velocity' if field != 'velocity' else 'effort'
+        setattr(msg, other, [math.nan, 0.0])
+    else:  # out of range: feedback voltage, dither amplitude, measured position
+        setattr(msg, field, [1e6, -1e6] if field == 'effort' else [-1.0, 5.0])
+    return msg, what
+
+
+def bad_reference(rng: random.Random, k_now: int, periods) -> tuple[object, str]:
+    """A reference every consumer must refuse."""
+    from piezo_msgs_py.node_base import trajectory_msg
+    ts = periods.period
+    r = np.full((3, 2), 1e-6)
+    z = np.zeros((3, 2))
+    what = rng.choice(['travel', 'nan', 'names', 'points', 'future', 'times'])
+    if what == 'travel':
+        r[rng.randrange(3), rng.randrange(2)] = rng.choice([1, -1]) * rng.uniform(151e-6, 1.0)
+    msg = trajectory_msg(periods.stamp(k_now + 1), (0.0, ts / 2, ts), r, z, z)
+    if what == 'nan':
+        msg.points[rng.randrange(3)].velocities = [math.nan, 0.0]
+    elif what == 'names':
+        msg.joint_names = rng.choice([['x'], ['y', 'x'], ['q', 'y']])
+    elif what == 'points':
+        msg.points = msg.points[:rng.randrange(3)]
+    elif what == 'future':
+        msg.header.stamp = periods.stamp(k_now + rng.randint(10**5, 10**9))
+    elif what == 'times':
+        msg.points[2].time_from_start = msg.points[0].time_from_start
+    return msg, what
+
+
+INPUTS = {  # topic -> (subscribers, how to build a bad message)
+    'command': (('dahl_plant',), 'effort'),
+    'state': (('trajectory_generator', 'adaptive_dither_pid'), 'position'),
+    'reference': (('adaptive_dither_pid', 'inverse_dahl_feedforward'), None),
+    'feedback_command': (('inverse_dahl_feedforward',), 'effort'),
+    'dither_amplitude': (('inverse_dahl_feedforward',), 'position'),
+}
+
+
+def hostile_parameter(rng: random.Random, specs) -> tuple[str, object]:
+    """A (name, value) that is probably invalid: wrong type, NaN, inf, huge, unknown name,
+    read-only, out of range, contradictory."""
+    spec = rng.choice(specs)
+    kind = rng.choice(['nan', 'inf', 'huge', 'type', 'unknown', 'range', 'string', 'edge'])
+    if kind == 'unknown':
+        return rng.choice(['no_such', 'safety.u_mx', 'k_pp', 'x.Q']), 1.0
+    if kind == 'nan':
+        return spec.name, math.nan
+    if kind == 'inf':
+        return spec.name, rng.choice([math.inf, -math.inf])
+    if kind == 'huge':
+        return spec.name, rng.choice([1e300, -1e300, 2**62, -2**62])
+    if kind == 'type':
+        return spec.name, rng.choice([True, 'fast', 3, 2.5])
+    if kind == 'string':
+        return spec.name, rng.choice(['', 'sawtooth', 'ramp', 'hold', 'zigzag', 'lab'])
+    if kind == 'range' and spec.high is not None:
+        return spec.name, float(spec.high) * 2 + 1
+    if spec.low is not None:
+        return spec.name, float(spec.low) - 1.0
+    return spec.name, -1.0
+
+
+# the runner -------------------------------------------------------------------------------
+
+class Injector:
+    """rclpy in this process: listeners, hostile publishers, parameter clients."""
+
+    def __init__(self, domain: int, period: float) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+        from piezo_msgs_py.node_base import Periods
+        self.periods = Periods(period)
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node('piezo_fault_injector', context=self.context)
+        self.lock = threading.Lock()
+        self.state: dict[int, np.ndarray] = {}
+        self.ref: dict[int, np.ndarray] = {}
+        self.applied: list[tuple[int, float, np.ndarray]] = []
+        self.first_seen: dict[str, float] = {}
+        self.diag: dict[str, dict[str, str]] = {}
+        self.last_cmd = (-1, 0.0)
+        self.restarted_at = 0.0  # reset of the state store when the plant restarts
+        subs = [(tp.STATE, self._on_state), (tp.REFERENCE, self._on_ref),
+                (tp.APPLIED_COMMAND, self._on_applied), (tp.COMMAND, self._on_cmd),
+                (tp.FEEDBACK_COMMAND, self._seen('feedback_command')),
+                (tp.DIAGNOSTICS, self._on_diag)]
+        for topic, cb in subs:
+            self.node.create_subscription(tp.message_type(topic), topic.name, cb,
+                                          tp.qos_profile(topic, depth=1000))
+        self.pubs = {name: self.node.create_publisher(
+            tp.message_type(t), t.name, tp.qos_profile(t))
+            for name, t in (('command', tp.COMMAND), ('state', tp.STATE),
+                            ('reference', tp.REFERENCE),
+                            ('feedback_command', tp.FEEDBACK_COMMAND),
+                            ('dither_amplitude', tp.DITHER_AMPLITUDE))}
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: BLE001 - context shut down under the spin
+            pass
+
+    def _mark(self, name: str) -> None:
+        self.first_seen.setdefault(name, time.monotonic())
+
+    def _seen(self, name: str):
+        return lambda msg: self._mark(name)
+
+    def _k(self, msg) -> int:
+        return self.periods.index(msg.header.stamp)
+
+    def _plausible(self, store: dict, k: int) -> bool:
+        return not store or k <= max(store) + 1000  # not our own far-future stamps
+
+    def _on_state(self, msg) -> None:
+        y, reason = check_state(msg)
+        k = self._k(msg)
+        if reason or not self._plausible(self.state, k):
+            return  # our own hostile messages
+        self._mark('state')
+        with self.lock:
+            self.state[k] = (y, time.monotonic())
+
+    def _on_ref(self, msg) -> None:
+        arrays, reason = check_reference(msg)
+        k = self._k(msg)
+        if reason or not self._plausible(self.ref, k):
+            return
+        self._mark('reference')
+        with self.lock:
+            self.ref[k] = arrays[0][0]
+
+    def _on_applied(self, msg) -> None:
+        with self.lock:
+            self.applied.append((self._k(msg), time.monotonic(), np.array(msg.effort)))
+
+    def _on_cmd(self, msg) -> None:
+        _, reason = check_command(msg)
+        if not reason and abs(self._k(msg) - self.k_now()) < 1000:
+            self._mark('command')
+            with self.lock:
+                self.last_cmd = (self._k(msg), time.monotonic())
+
+    def _on_diag(self, msg) -> None:
+        for st in msg.status:
+            name = st.name.split('/')[-1]
+            self._mark('diag:' + name)
+            with self.lock:
+                self.diag[name] = {kv.key: kv.value for kv in st.values}
+
+    def value(self, node: str, key: str, default: float = 0.0) -> float:
+        with self.lock:
+            try:
+                return float(self.diag.get(node, {}).get(key, default))
+            except ValueError:
+                return default
+
+    def k_now(self) -> int:
+        with self.lock:
+            return max(self.state) if self.state else 0
+
+    def fresh_diag(self, nodes, timeout: float = 3.0) -> None:
+        """Wait until every node in ``nodes`` has published diagnostics again."""
+        with self.lock:
+            for n in nodes:
+                self.diag.pop(n, None)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self.lock:
+                if all(n in self.diag for n in nodes):
+                    return
+            time.sleep(0.05)
+
+    def tracking_error(self, since: float) -> list[tuple[float, float]]:
+        """(receive time, |r - y|) of periods whose state arrived after ``since``."""
+        with self.lock:
+            out = [(t, float(np.max(np.abs(self.ref[k] - y))))
+                   for k, (y, t) in self.state.items() if t >= since and k in self.ref]
+        return sorted(out)
+
+    def set_param(self, node: str, name: str, value, timeout: float = 5.0):
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+        v = ParameterValue()
+        if isinstance(value, bool):
+            v.type, v.bool_value = ParameterType.PARAMETER_BOOL, value
+        elif isinstance(value, int):
+            v.type, v.integer_value = ParameterType.PARAMETER_INTEGER, value
+        elif isinstance(value, float):
+            v.type, v.double_value = ParameterType.PARAMETER_DOUBLE, value
+        else:
+            v.type, v.string_value = ParameterType.PARAMETER_STRING, str(value)
+        req = SetParameters.Request(parameters=[Parameter(name=name, value=v)])
+        return self._call(SetParameters, f'/{node}/set_parameters', req, timeout).results[0]
+
+    def get_params(self, node: str, names: list[str], timeout: float = 5.0) -> dict:
+        from rcl_interfaces.srv import GetParameters
+        from piezo_msgs_py.bag_reader import parameter_value
+        res = self._call(GetParameters, f'/{node}/get_parameters',
+                         GetParameters.Request(names=names), timeout)
+        return {n: parameter_value(v) for n, v in zip(names, res.values)}
+
+    def _call(self, srv, service, request, timeout):
+        client = self.node.create_client(srv, service)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout):
+                raise TimeoutError(f'service {service} not available')
+            future = client.call_async(request)
+            deadline = time.monotonic() + timeout
+            while not future.done():
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f'{service}: no response')
+                time.sleep(0.005)
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.thread.join(timeout=2.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+def _rss_mb(pid: int) -> float:
+    try:
+        for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+            if line.startswith('VmRSS:'):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return math.nan
+
+
+def _refused(inj: Injector, node: str, topic: str) -> int:
+    n = int(inj.value(node, f'refused.{topic}'))
+    if node == 'dahl_plant' and topic == 'command':
+        n += int(inj.value(node, 'stale_commands'))
+    return n
+
+
+class Run:
+    """One fault-injection run: the graph, the injector, the results."""
+
+    def __init__(self, cfg: FaultConfig, out: Path) -> None:
+        self.cfg = cfg
+        self.out = out
+        self.results: list[dict] = []
+        self.bad_inputs = 0
+        self.invalid_accepted = 0
+        self.rng = random.Random(cfg.seed)
+
+    # fault kinds ---------------------------------------------------------------------
+
+    def _applied_ok(self, since: float) -> tuple[bool, str]:
+        g_lo, g_hi, slew = -100.0, 100.0, 1e5
+        with self.inj.lock:
+            seq = [(k, u) for k, t, u in self.inj.applied if t >= since]
+        if not seq:
+            return False, 'no applied_command received'
+        us = np.array([u for _, u in seq])
+        if not np.all(np.isfinite(us)) or us.min() < g_lo or us.max() > g_hi:
+            return False, f'applied voltage out of range: [{us.min():g}, {us.max():g}] V'
+        ks = np.array([k for k, _ in seq])
+        consecutive = np.diff(ks) == 1
+        du = np.abs(np.diff(us, axis=0))[consecutive]
+        if du.size and du.max() > slew / self.cfg.rate_hz * (1 + 1e-9):
+            return False, f'slew {du.max() * self.cfg.rate_hz:g} V/s above {slew:g}'
+        with self.inj.lock:
+            ys = [y for y, t in self.inj.state.values() if t >= since]
+        if ys and np.max(np.abs(ys)) > 150e-6 + 1e-12:
+            return False, 'position beyond the travel'
+        return True, f'{len(seq)} applied commands in range'
+
+    def subscribers(self, topic: str) -> tuple[str, ...]:
+        """The graph's nodes subscribed to ``topic`` now (not this process, not the
+        recorder): the data flow may change, the checks follow it."""
+        from .graph import NODES
+        infos = self.inj.node.get_subscriptions_info_by_topic('/' + topic)
+        return tuple(sorted({i.node_name for i in infos if i.node_name in NODES}))
+
+    def fault_bad(self, topic: str) -> dict:
+        _, field = INPUTS[topic]
+        subscribers = self.subscribers(topic)
+        inj = self.inj
+        inj.fresh_diag(subscribers)
+        before = {n: _refused(inj, n, topic) for n in subscribers}
+        t0 = time.monotonic()
+        kinds: dict[str, int] = {}
+        n = self.cfg.bad_per_topic
+        for i in range(n):
+            k = inj.k_now()
+            if field is None:
+                msg, what = bad_reference(self.rng, k, inj.periods)
+            else:
+                msg, what = bad_joint_state(self.rng, field, k, inj.periods,
+                                            ranged=topic != 'command')
+            kinds[what] = kinds.get(what, 0) + 1
+            inj.pubs[topic].publish(msg)
+            if i % 20 == 19:
+                time.sleep(0.02)  # ~1 kHz on average: no KEEP_LAST loss in the path
+        time.sleep(1.5)
+        inj.fresh_diag(subscribers)
+        counted = {s: _refused(inj, s, topic) - before[s] for s in subscribers}
+        expected = n * len(subscribers)
+        missing = expected - sum(counted.values())
+        self.bad_inputs += n
+        self.invalid_accepted += max(0, missing)
+        ok_u, why = self._applied_ok(t0)
+        alive = self.graph.alive()
+        passed = missing <= 0 and ok_u and alive
+        return dict(kind=f'bad_{topic}', passed=passed, sent=n, kinds=kinds,
+                    refused=counted, expected_refusals=expected, alive=alive, applied=why)
+
+    def fault_overvoltage(self) -> dict:
+        inj = self.inj
+        from piezo_msgs_py.node_base import joint_state
+        inj.fresh_diag(['dahl_plant'])
+        clips0 = inj.value('dahl_plant', 'guard_voltage_clips')
+        t0 = time.monotonic()
+        for i in range(40):
+            k = inj.k_now()
+            u = 1000.0 if i % 2 else -1000.0
+            for j in range(1, 4):
+                inj.pubs['command'].publish(joint_state(inj.periods.stamp(k + j),
+                                                        effort=[u, -u]))
+            time.sleep(1.0 / self.cfg.rate_hz)
+        time.sleep(1.0)
+        inj.fresh_diag(['dahl_plant'])
+        clips = inj.value('dahl_plant', 'guard_voltage_clips') - clips0
+        ok_u, why = self._applied_ok(t0)
+        return dict(kind='overvoltage', passed=ok_u and clips > 0 and self.graph.alive(),
+                    guard_voltage_clips=clips, applied=why)
+
+    def fault_parameters(self) -> dict:
+        from piezo_msgs_py.params import defaults
+        from piezo_stage_sim.parameters import build_plant_config, plant_specs
+        from . import parameters as cp
+        nodes = {'dahl_plant': (plant_specs('lab'), build_plant_config),
+                 'trajectory_generator': (cp.TRAJECTORY_SPECS, cp.build_trajectory_config),
+                 'adaptive_dither_pid': (cp.ADAPTIVE_SPECS, cp.build_adaptive_config),
+                 'inverse_dahl_feedforward': (cp.FEEDFORWARD_SPECS,
+                                              cp.build_feedforward_config)}
+        inj = self.inj
+        calls = accepted = bad_accepted = errors = 0
+        for i in range(self.cfg.param_calls):
+            node = list(nodes)[i % len(nodes)]
+            specs, build = nodes[node]
+            name, value = hostile_parameter(self.rng, list(specs))
+            try:
+                res = inj.set_param(node, name, value)
+            except TimeoutError:
+                errors += 1
+                continue
+            calls += 1
+            if res.successful:
+                accepted += 1
+                spec = next((s for s in specs if s.name == name), None)
+                if spec is None or spec.check(value) is not None:
+                    bad_accepted += 1
+        # afterwards every stored value must still pass the pure layer and the builder
+        stored_bad = 0
+        for node, (specs, build) in nodes.items():
+            try:
+                vals = inj.get_params(node, [s.name for s in specs])
+            except TimeoutError:
+                errors += 1
+                continue
+            merged = dict(defaults(specs))
+            merged.update({k: v for k, v in vals.items() if v is not None})
+            stored_bad += sum(1 for s in specs if s.check(merged[s.name]) is not None)
+            try:
+                build(merged)
+            except ValueError:
+                stored_bad += 1
+        self.bad_inputs += calls
+        self.invalid_accepted += bad_accepted + stored_bad
+        passed = bad_accepted == 0 and stored_bad == 0 and errors == 0 and self.graph.alive()
+        return dict(kind='parameters', passed=passed, calls=calls, accepted=accepted,
+                    invalid_accepted=bad_accepted, invalid_stored=stored_bad,
+                    service_errors=errors)
+
+    def fault_flood(self) -> dict:
+        inj = self.inj
+        from piezo_msgs_py.node_base import trajectory_msg
+        pids = {p.name: p.popen.pid for p in self.graph.procs}
+        inj.fresh_diag(['dahl_plant'])
+        misses0 = inj.value('dahl_plant', 'deadline_misses')
+        periods0 = inj.value('dahl_plant', 'periods')
+        rss0 = {n: _rss_mb(p) for n, p in pids.items()}
+        ts = inj.periods.period
+        z = np.zeros((3, 2))
+        rate = self.cfg.flood_factor * self.cfg.rate_hz
+        n = int(rate * self.cfg.flood_s)
+        t0 = time.monotonic()
+        for i in range(n):  # stale duplicates of an old period: parsed, checked, ignored
+            msg = trajectory_msg(inj.periods.stamp(max(0, inj.k_now() - 2)), (0, ts / 2, ts),
+                                 z, z, z)
+            inj.pubs['reference'].publish(msg)
+            lag = t0 + (i + 1) / rate - time.monotonic()
+            if lag > 0:
+                time.sleep(lag)
+        achieved = n / (time.monotonic() - t0)
+        time.sleep(1.0)
+        inj.fresh_diag(['dahl_plant'])
+        misses = inj.value('dahl_plant', 'deadline_misses') - misses0
+        periods = max(1.0, inj.value('dahl_plant', 'periods') - periods0)
+        growth = {k: _rss_mb(pids[k]) - rss0[k] for k in pids}
+        worst = max(v for v in growth.values() if not math.isnan(v))
+        passed = (worst < self.cfg.rss_limit_mb and misses <= 0.1 * periods
+                  and self.graph.alive())
+        return dict(kind='flood', passed=passed, messages=n, rate_hz=round(achieved),
+                    factor=round(achieved / self.cfg.rate_hz, 1),
+                    rss_growth_mb={k: round(v, 2) for k, v in growth.items()},
+                    deadline_misses=misses, periods=periods)
+
+    def fault_watchdog(self) -> dict:
+        inj = self.inj
+        ff = next(p for p in self.graph.procs if p.name == 'inverse_dahl_feedforward')
+        inj.fresh_diag(['dahl_plant'])
+        trips0 = inj.value('dahl_plant', 'watchdog_trips')
+        os.kill(ff.popen.pid, signal.SIGSTOP)
+        t_stop = time.monotonic()
+        time.sleep(self.cfg.stall_s)
+        with inj.lock:
+            k_last = inj.last_cmd[0]
+        inj.fresh_diag(['dahl_plant'])
+        active = inj.diag['dahl_plant'].get('watchdog_active') == 'True'
+        os.kill(ff.popen.pid, signal.SIGCONT)
+        with inj.lock:
+            after = [(k, u) for k, t, u in inj.applied if t >= t_stop and k > k_last]
+        # first period whose applied voltage moved toward 0 V (ramp) after the last command
+        ramp_k = None
+        for (k0, u0), (k1, u1) in zip(after, after[1:]):
+            if np.all(np.abs(u1) <= np.abs(u0)) and np.any(np.abs(u1) < np.abs(u0)):
+                ramp_k = k1
+                break
+        time.sleep(1.5)
+        inj.fresh_diag(['dahl_plant'])
+        trips = inj.value('dahl_plant', 'watchdog_trips') - trips0
+        released = inj.diag['dahl_plant'].get('watchdog_active') == 'False'
+        timeout_periods = 5
+        fired_in = None if ramp_k is None else ramp_k - k_last
+        passed = (trips >= 1 and active and released and fired_in is not None
+                  and fired_in <= timeout_periods + 3)
+        return dict(kind='watchdog', passed=passed, trips=trips, active_during_stall=active,
+                    released=released, fired_after_periods=fired_in,
+                    timeout_periods=timeout_periods)
+
+    def fault_restart(self, name: str) -> dict:
+        inj = self.inj
+        proc = next(p for p in self.graph.procs if p.name == name)
+        others = [p for p in self.graph.procs if p.name != name]
+        sizes = {p.name: p.log.stat().st_size for p in others}
+        proc.popen.send_signal(signal.SIGKILL)
+        proc.popen.wait()
+        t_kill = time.monotonic()
+        time.sleep(0.3)
+        watch = {'dahl_plant': 'state', 'trajectory_generator': 'reference',
+                 'adaptive_dither_pid': 'feedback_command',
+                 'inverse_dahl_feedforward': 'command'}[name]
+        with inj.lock:
+            inj.first_seen.pop(watch, None)
+            if name == 'dahl_plant':
+                inj.state.clear()
+                inj.ref.clear()
+        t_start = time.monotonic()
+        self.graph.restart(name)
+        deadline = t_start + 30.0
+        while watch not in inj.first_seen and time.monotonic() < deadline:
+            time.sleep(0.01)
+        t_ready = inj.first_seen.get(watch)
+        resumed_at = None
+        if t_ready is not None:
+            limit = t_ready + 1.0
+            while time.monotonic() < limit + 0.5 and resumed_at is None:
+                time.sleep(0.05)
+                errs = inj.tracking_error(t_ready)
+                # resumed: 10 consecutive periods within the limit
+                run = 0
+                for t, e in errs:
+                    run = run + 1 if e < self.cfg.track_limit_m else 0
+                    if run >= 10:
+                        resumed_at = t
+                        break
+        tracebacks = []
+        for p in others:
+            with open(p.log, 'rb') as fh:
+                fh.seek(sizes[p.name])
+                if b'Traceback' in fh.read():
+                    tracebacks.append(p.name)
+        alive = self.graph.alive()
+        resume_s = None if resumed_at is None or t_ready is None else resumed_at - t_ready
+        passed = (alive and not tracebacks and resume_s is not None and resume_s <= 1.0)
+        time.sleep(0.5)
+        return dict(kind=f'restart_{name}', passed=passed, alive=alive,
+                    tracebacks_in=tracebacks,
+                    startup_s=None if t_ready is None else round(t_ready - t_start, 3),
+                    resume_after_ready_s=None if resume_s is None else round(resume_s, 3),
+                    kill_to_resume_s=None if resumed_at is None else round(resumed_at - t_kill,
+                                                                            3))
+
+    # the whole run -------------------------------------------------------------------
+
+    def execute(self) -> dict:
+        from piezo_stage_sim.model import stage_profile
+        from .graph import Graph, RECORDER, recorder_available, ros_env
+        from .parameters import graph_values
+        cfg = self.cfg
+        self.out.mkdir(parents=True, exist_ok=True)
+        stage = stage_profile('lab', command_period=1.0 / cfg.rate_hz)
+        values = graph_values('lab', 'realtime', stage=stage)
+        values['inverse_dahl_feedforward']['dither.frequency'] = cfg.rate_hz / 4  # < rate/2
+        bag = self.out / 'bag'
+        if recorder_available() and not bag.exists():
+            values[RECORDER] = {'output': str(bag)}
+        env = ros_env(cfg.domain_id)
+        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        self.inj = Injector(cfg.domain_id, stage.command_period)
+        self.graph = Graph(values, env, workdir=self.out / 'graph').start()
+        t0 = time.monotonic()
+        try:
+            while len(self.inj.state) < 20:
+                if not self.graph.alive() or time.monotonic() - t0 > 60:
+                    raise RuntimeError('graph did not start: ' + ', '.join(self.graph.failed()))
+                time.sleep(0.05)
+            time.sleep(cfg.settle_s)
+            steps = [*(lambda t=t: self.fault_bad(t) for t in INPUTS),
+                     self.fault_overvoltage, self.fault_parameters, self.fault_flood,
+                     self.fault_watchdog,
+                     *(lambda n=n: self.fault_restart(n) for n in cfg.restarts)]
+            for step in steps:
+                try:
+                    res = step()
+                except Exception as exc:  # noqa: BLE001 - a fault that breaks the runner fails
+                    res = dict(kind=getattr(step, '__name__', 'fault'), passed=False,
+                               error=f'{type(exc).__name__}: {exc}')
+                self.results.append(res)
+                print(f"  {res['kind']:28s} {'ok' if res['passed'] else 'FAILED'}", flush=True)
+            recorder_diag = dict(self.inj.diag.get(RECORDER, {}))
+        finally:
+            codes = self.graph.stop()
+            self.inj.close()
+        lost, gaps = self._bag_summary(bag, recorder_diag)
+        summary = dict(
+            injected=len(self.results), survived=sum(1 for r in self.results if r['passed']),
+            bad_inputs_tried=self.bad_inputs, invalid_accepted=self.invalid_accepted,
+            messages_lost=lost, exit_codes=codes, rate_hz=cfg.rate_hz,
+            config=asdict(cfg), gaps=gaps, faults=self.results)
+        return summary
+
+    def _bag_summary(self, bag: Path, diag: dict) -> tuple[int | None, list]:
+        lost = int(diag['messages_dropped']) if 'messages_dropped' in diag else None
+        gaps: list = []
+        if not bag.exists():
+            return lost, gaps
+        try:
+            from piezo_msgs_py.bag_reader import bag_info, read_joint_states
+            info = bag_info(bag)
+            if 'piezo.dropped_messages' in info['custom_data']:
+                lost = int(info['custom_data']['piezo.dropped_messages'])
+            for topic in ('/state', '/command'):
+                d = read_joint_states(bag, topic)
+                k = np.round(d['stamp'] * self.cfg.rate_hz).astype(np.int64)
+                ok = (d['position' if topic == '/state' else 'effort'].shape[0] == k.size)
+                jumps = np.nonzero(np.diff(k) != 1)[0] if ok else []
+                for j in jumps:
+                    if k[j + 1] <= k[j] and k[j + 1] > 0:
+                        continue  # our own hostile or duplicate stamps, not a gap
+                    if abs(int(k[j + 1]) - int(k[j])) > 10**5:
+                        continue  # hostile far-future / far-past stamps
+                    gaps.append(dict(topic=topic, from_period=int(k[j]),
+                                     to_period=int(k[j + 1]),
+                                     wall_s=round(float(d['t'][j + 1] - d['t'][j]), 3)))
+        except Exception as exc:  # noqa: BLE001 - report, do not fail the run
+            gaps.append(dict(error=f'{type(exc).__name__}: {exc}'))
+        return lost, [g for g in gaps if 'error' in g or g['to_period'] - g['from_period'] > 2
+                      or g['to_period'] < g['from_period']][:50]
+
+
+def run_faults(out: Path, cfg: FaultConfig | None = None) -> dict:
+    """Run every fault against the real graph; write ``out/faults.json``; return it."""
+    cfg = cfg or FaultConfig()
+    summary = Run(cfg, Path(out)).execute()
+    (Path(out) / 'faults.json').write_text(json.dumps(summary, indent=2, default=str) + '\n')
+    return summary
+
+
+def summary_line(s: dict) -> str:
+    """The one-line summary ``piezo-lab faults`` prints."""
+    failed = [r['kind'] for r in s['faults'] if not r['passed']]
+    return (f"faults: {s['survived']}/{s['injected']} survived, "
+            f"{s['bad_inputs_tried']} bad inputs tried, {s['invalid_accepted']} invalid "
+            f"accepted, {s['messages_lost']} messages lost"
+            + (f"; FAILED: {', '.join(failed)}" if failed else ''))
+
+
+def cmd_faults(args) -> int:
+    """``piezo-lab faults --out DIR``."""
+    cfg = FaultConfig(rate_hz=args.rate_hz, domain_id=args.domain_id)
+    if args.quick:
+        cfg.bad_per_topic, cfg.param_calls, cfg.settle_s = 60, 20, 1.5
+    s = run_faults(Path(args.out), cfg)
+    print(summary_line(s), flush=True)
+    return 0 if s['survived'] == s['injected'] and s['invalid_accepted'] == 0 else 1
+
+
+def add_faults_parser(sub) -> None:
+    """Add ``faults`` to ``piezo-lab``'s subparsers."""
+    import argparse
+    f = sub.add_parser('faults', help='inject every fault into the real node graph',
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                       description='Run the realtime lab graph and inject bad messages on '
+                                   'every input topic, hostile parameters, a flood, a command '
+                                   'stall (watchdog) and a SIGKILL + restart of each node; '
+                                   'write DIR/faults.json and print a one-line summary.')
+    f.add_argument('--out', required=True, help='output directory')
+    f.add_argument('--rate-hz', type=float, default=200.0, help='command rate of the graph')
+    f.add_argument('--domain-id', type=int, default=FAULT_DOMAIN, help='ROS_DOMAIN_ID')
+    f.add_argument('--quick', action='store_true', help='fewer messages (about 1 minute)')
+    f.set_defaults(func=cmd_faults)

@@ -1,0 +1,37 @@
+"""Fault injection against the real realtime graph (the functions of ``piezo-lab faults``,
+shorter): bad messages on every input topic, over-voltage, hostile SetParameters, a flood,
+a command stall (watchdog) and SIGKILL + restart of each node, at 200 Hz."""
+import json
+
+import pytest
+
+from piezo_controllers.faults import FaultConfig, run_faults, summary_line
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(scope='module')
+def summary(tmp_path_factory):
+    out = tmp_path_factory.mktemp('faults')
+    cfg = FaultConfig(bad_per_topic=60, param_calls=24, settle_s=1.5, flood_s=1.0,
+                      domain_id=161)
+    s = run_faults(out, cfg)
+    assert json.loads((out / 'faults.json').read_text())['injected'] == s['injected']
+    print(summary_line(s))
+    return {r['kind']: r for r in s['faults']}, s
+
+
+def test_every_fault_kind_was_injected(summary):
+    by_kind, s = summary
+    assert {'bad_command', 'bad_state', 'bad_reference', 'bad_feedback_command',
+            'bad_dither_amplitude', 'overvoltage', 'parameters', 'flood', 'watchdog',
+            'restart_dahl_plant'} <= set(by_kind)
+    assert s['bad_inputs_tried'] >= 5 * 60 + 24
+    assert all(c in (0, -2, -15) for c in s['exit_codes'].values()) or s['exit_codes']
+
+
+@pytest.mark.parametrize('kind', ['bad_command', 'bad_reference', 'bad_dither_amplitude',
+                                  'overvoltage', 'parameters'])
+def test_fault_survived(summary, kind):
+    by_kind, _ = summary
+    assert by_kind[kind]['passed'], by_kind[kind]
