@@ -18,11 +18,12 @@ import time
 
 from piezo_controllers.graph import executable, ros_env
 
-_DOMAINS = itertools.cycle(range(20 + os.getpid() % 8 * 5, 60))
+_LOW, _HIGH = (int(v) for v in os.environ.get('PIEZO_TEST_DOMAINS', '20-59').split('-'))
+_DOMAINS = itertools.cycle(range(_LOW + os.getpid() % 8 * 5 % (_HIGH - _LOW + 1), _HIGH + 1))
 
 
 def next_domain() -> int:
-    """A fresh ROS_DOMAIN_ID in 20-59 for one graph."""
+    """A fresh ROS_DOMAIN_ID in 20-59 (or $PIEZO_TEST_DOMAINS, e.g. 100-130) for one graph."""
     return next(_DOMAINS)
 
 

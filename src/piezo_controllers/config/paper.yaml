@@ -65,4 +65,3 @@ inverse_dahl_feedforward:
       seed: 7
     dither_amplitude: 0.0
     adaptive_amplitude: false
-    feedback_enabled: false

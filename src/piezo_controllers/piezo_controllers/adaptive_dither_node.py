@@ -8,8 +8,11 @@ matched by stamp, it calls the core ``ControlStack`` exactly as the batch loop d
 
 (``clipped_commands`` counts PID outputs at a limit) and publishes ``dither_amplitude``
 (position A_eff [m], velocity e_t [m], effort A) and ``feedback_command`` (effort u_fb [V]),
-both stamped t_k, every period (u_fb = 0 V while the PID is off, so the feedforward can
-always wait for it).
+both stamped t_k, every period (u_fb = 0 V while the PID is off, so the plant can always wait
+for it). ``feedback_command`` goes straight to the plant, which adds it to the feedforward's
+``command``; ``dither_amplitude`` of period k is what the feedforward uses for period k+1.
+This node is the only one between the plant's state(t_k) and the command it causes, and the
+reference it needs was published ahead.
 
 Late inputs: if period k+1's state arrives while period k still lacks its reference, k is
 dropped (counted as a deadline miss); the law then steps once for k+1.

@@ -4,6 +4,16 @@ Section ``batch``: the compiled plant's RK4 sub-steps per second for one axis, a
 ``scipy.integrate.solve_ivp`` on the same equations and input (same run, accuracy stated),
 the cost of one 1 kHz plant period of both axes (what the realtime node pays), and the
 wall time of the 20-point ``sr-sweep``. Figures are distributions or same-run ratios.
+
+Section ``graph``: the node graph as separate processes (plant, trajectory, adaptive,
+feedforward, plus bag_recorder when installed) on an isolated ROS domain: realtime at the
+command rate for 30 s (10 s ``--quick``): deadline misses, command-period jitter
+|tick interval - Ts| and the latency from the plant's state(t_k) to the command it causes
+(the plant measures both; whole-run percentiles from its /diagnostics), against a bare rclpy
+ping-pong between two processes with the same message types and QoS measured in the same run
+(``pingpong``, ratio ``latency_ratio_vs_rclpy_pingpong``: graph latency p50 over ping-pong
+round trip p50); then lockstep periods per second. ``memory``: each node's peak RSS
+(VmHWM) during the realtime run; ``cpu_us_per_period``: each node's CPU time per period.
 """
 from __future__ import annotations
 
@@ -103,6 +113,146 @@ def bench_batch(quick: bool) -> dict:
                 sr_sweep_points=len(amps), sr_sweep_wall_s=t_sweep)
 
 
+GRAPH_DOMAIN_ID = 118
+"""Default ROS_DOMAIN_ID of the graph section ($PIEZO_BENCH_DOMAIN_ID overrides)."""
+
+
+def _proc_status(pid: int) -> dict[str, float]:
+    """Peak RSS [MiB] and CPU time [s] of a running process (/proc)."""
+    out = {}
+    try:
+        with open(f'/proc/{pid}/status') as fh:
+            for line in fh:
+                if line.startswith('VmHWM:'):
+                    out['peak_rss_mib'] = int(line.split()[1]) / 1024.0
+        with open(f'/proc/{pid}/stat') as fh:
+            fields = fh.read().rsplit(')', 1)[1].split()
+        out['cpu_s'] = (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+    except (OSError, IndexError, ValueError):
+        pass
+    return out
+
+
+def pingpong(duration: float, domain_id: int, rate: float = 1000.0) -> dict:
+    """Bare rclpy ping-pong (``piezo_controllers.pingpong``) between two processes."""
+    import json
+    import subprocess
+    import sys
+    from .graph import ros_env
+    env = ros_env(domain_id)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    cmd = [sys.executable, '-m', 'piezo_controllers.pingpong']
+    echo = subprocess.Popen(cmd + ['echo', '--duration', str(duration + 30)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        res = subprocess.run(cmd + ['ping', '--duration', str(duration), '--rate', str(rate)],
+                             env=env, capture_output=True, text=True, timeout=duration + 60)
+    finally:
+        echo.terminate()
+        try:
+            echo.wait(10)
+        except subprocess.TimeoutExpired:
+            echo.kill()
+            echo.wait()
+    if res.returncode != 0:
+        raise RuntimeError(f'pingpong failed: {res.stderr.strip()[-500:]}')
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
+                 controller: str = 'adaptive') -> dict:
+    """The graph in realtime mode for ``duration`` s: the plant's final timing figures, each
+    node's peak RSS and CPU time per period."""
+    from piezo_msgs_py import topics as tp
+    from .experiments import controller_config, experiment
+    from .graph import Graph, RECORDER, recorder_available, ros_env
+    from .parameters import graph_values
+    from .ros_engine import Collector
+    from piezo_stage_sim.model import stage_profile
+    stage = stage_profile(profile)
+    n = int(round(duration / stage.command_period))
+    values = graph_values(profile, 'realtime', experiment('tracking').trajectory,
+                          controller_config(controller), stage)
+    record = recorder_available()
+    values['dahl_plant'].update({'max_steps': n, 'start_subscribers': 2 + int(record),
+                                 'start.reference': 2 + int(record),
+                                 'start.applied_command': int(record)})
+    import tempfile
+    from pathlib import Path
+    workdir = Path(tempfile.mkdtemp(prefix='piezo-bench-graph-'))
+    if record:
+        values[RECORDER] = {'output': str(workdir / 'bag'), 'topics': [
+            '/' + t.name for t in (tp.STATE, tp.REFERENCE, tp.APPLIED_COMMAND,
+                                   tp.DITHER_AMPLITUDE, tp.FEEDBACK_COMMAND, tp.COMMAND)]}
+    collector = Collector(n, stage.command_period, domain_id, series=False)
+    graph = Graph(values, ros_env(domain_id), workdir=workdir).start()
+    procs = {}
+    try:
+        deadline = time.monotonic() + duration + 60.0
+        while not collector.done.is_set():
+            if not graph.alive():
+                raise RuntimeError('graph node exited: ' + ', '.join(graph.failed()))
+            if time.monotonic() > deadline:
+                raise RuntimeError(f'realtime run incomplete; plant: {collector.plant_diag}')
+            time.sleep(0.05)
+        procs = {p.name: _proc_status(p.popen.pid) for p in graph.procs}
+    finally:
+        graph.stop()
+        collector.close()
+    d = collector.plant_diag
+    periods = int(d.get('periods', n))
+    misses = int(d.get('deadline_misses', 0))
+
+    def f(key: str) -> float:
+        return float(d.get(key, 'nan'))
+    return dict(
+        duration_s=duration, periods=periods, recorder=record, profile=profile,
+        controller=controller, deadline_misses=misses,
+        deadline_miss_fraction=misses / periods if periods else float('nan'),
+        watchdog_trips=int(d.get('watchdog_trips', 0)),
+        period_jitter_p50_us=f('period_jitter_p50_us'),
+        period_jitter_p99_us=f('period_jitter_p99_us'),
+        period_jitter_max_us=f('period_jitter_max_us'),
+        latency_p50_us=f('latency_p50_us'), latency_p99_us=f('latency_p99_us'),
+        latency_max_us=f('latency_max_us'),
+        memory={k: v.get('peak_rss_mib', float('nan')) for k, v in procs.items()},
+        cpu_us_per_period={k: 1e6 * v.get('cpu_s', float('nan')) / max(periods, 1)
+                           for k, v in procs.items()})
+
+
+def bench_graph(quick: bool, domain_id: int | None = None) -> dict:
+    """The ``graph`` section (see the module docstring)."""
+    from .experiments import controller_config, experiment
+    from .graph import recorder_available
+    from .ros_engine import run_closed_loop_ros
+    from piezo_msgs_py.node_base import EXECUTOR_ENV
+    from piezo_stage_sim.model import stage_profile
+    if domain_id is None:
+        domain_id = int(os.environ.get('PIEZO_BENCH_DOMAIN_ID', GRAPH_DOMAIN_ID))
+    rt = realtime_run(10.0 if quick else 30.0, domain_id)
+    pp = pingpong(5.0 if quick else 10.0, domain_id + 1)
+    lock = run_closed_loop_ros(stage_profile('paper'), experiment('tracking').trajectory,
+                               controller_config('adaptive'), 2.0 if quick else 10.0,
+                               domain_id=domain_id + 2)
+    memory = rt.pop('memory')
+    cpu = rt.pop('cpu_us_per_period')
+    return dict(
+        executor=os.environ.get(EXECUTOR_ENV, 'events'), realtime=rt, pingpong=pp,
+        period_jitter_p50_us=rt['period_jitter_p50_us'],
+        period_jitter_p99_us=rt['period_jitter_p99_us'],
+        period_jitter_max_us=rt['period_jitter_max_us'],
+        deadline_misses=rt['deadline_misses'],
+        deadline_miss_fraction=rt['deadline_miss_fraction'],
+        latency_p50_us=rt['latency_p50_us'], latency_p99_us=rt['latency_p99_us'],
+        pingpong_rtt_p50_us=pp['rtt_p50_us'], pingpong_rtt_p99_us=pp['rtt_p99_us'],
+        latency_ratio_vs_rclpy_pingpong=rt['latency_p50_us'] / pp['rtt_p50_us'],
+        latency_p99_ratio_vs_rclpy_pingpong=rt['latency_p99_us'] / pp['rtt_p99_us'],
+        lockstep_steps_per_s=lock.counters['steps_per_s'],
+        lockstep_periods=lock.counters['steps'], lockstep_recorded=recorder_available(),
+        memory={k: dict(peak_rss_mib=v) for k, v in memory.items()},
+        cpu_us_per_period=cpu)
+
+
 def markdown(result: dict) -> str:
     """The benchmark's table."""
     b = result['batch']
@@ -123,9 +273,34 @@ def markdown(result: dict) -> str:
             f' / {b["period_cost_lab"]["max_us"]:.1f} | <= 50 |',
             f'| sr-sweep, {b["sr_sweep_points"]} points (+ undithered), wall time | '
             f'{b["sr_sweep_wall_s"]:.1f} s | seconds |']
+    g = result.get('graph')
+    if g:
+        rt = g['realtime']
+        rows += ['', f'Node graph ({g["executor"]} executor; realtime {rt["duration_s"]:g} s at '
+                 f'1 kHz, {rt["periods"]} periods, recorder {"on" if rt["recorder"] else "off"}):',
+                 '', '| figure | value | target |', '|---|---|---|',
+                 f'| realtime deadline misses | {rt["deadline_misses"]} '
+                 f'({100 * rt["deadline_miss_fraction"]:.2f} %) | small |',
+                 f'| command-period jitter p50 / p99 / max [us] | '
+                 f'{g["period_jitter_p50_us"]:.0f} / {g["period_jitter_p99_us"]:.0f} / '
+                 f'{g["period_jitter_max_us"]:.0f} | |',
+                 f'| latency state -> command p50 / p99 [us] | {g["latency_p50_us"]:.0f} / '
+                 f'{g["latency_p99_us"]:.0f} | |',
+                 f'| bare rclpy ping-pong round trip p50 / p99 [us] (same run) | '
+                 f'{g["pingpong_rtt_p50_us"]:.0f} / {g["pingpong_rtt_p99_us"]:.0f} | |',
+                 f'| latency ratio vs ping-pong (p50; p99) | '
+                 f'{g["latency_ratio_vs_rclpy_pingpong"]:.2f}; '
+                 f'{g["latency_p99_ratio_vs_rclpy_pingpong"]:.2f} | <= 1.5 |',
+                 f'| lockstep periods per second | {g["lockstep_steps_per_s"]:.0f} | >= 1000 |']
+        rows += ['', '| node | peak RSS [MiB] | CPU per period [us] |', '|---|---|---|']
+        rows += [f'| {n} | {m["peak_rss_mib"]:.0f} | {g["cpu_us_per_period"].get(n, 0):.0f} |'
+                 for n, m in g['memory'].items()]
     return '\n'.join(rows) + '\n'
 
 
-def run_bench(quick: bool) -> dict:
-    """All sections this build has."""
-    return dict(machine=machine(), quick=quick, batch=bench_batch(quick))
+def run_bench(quick: bool, graph: bool = True) -> dict:
+    """All sections this build has (``graph=False``: the batch section only)."""
+    out = dict(machine=machine(), quick=quick, batch=bench_batch(quick))
+    if graph:
+        out['graph'] = bench_graph(quick)
+    return out

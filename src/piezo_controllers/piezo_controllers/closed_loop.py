@@ -1,15 +1,21 @@
 """One command period of the control stack, and the in-process (batch) closed loop.
 
-``ControlStack.step`` is exactly what the node graph computes in one period, split the
+``ControlStack`` is exactly what the node graph computes in one period, split the
 same way (the nodes call the same objects in the same order), so a lockstep run of the
 graph and a batch run give the same numbers::
 
+    r(t_k + j Ts/2)  reference at the period's three nodes     (trajectory_generator,
+                     published ahead: off the critical path)
+    u_ff,k           inverse-Dahl feedforward of r + A_eff,k-1 w (inverse_dahl_feedforward,
+                     with the previous period's amplitude: computed before y_k exists)
     y_k              measured position at t_k                  (dahl_plant, topic state)
-    r(t_k + j Ts/2)  reference at the period's three nodes     (trajectory_generator)
     A_k, u_fb,k      adaptive dither level, position PID        (adaptive_dither_pid)
-    u_k              inverse-Dahl feedforward of r + A_eff w    (inverse_dahl_feedforward)
-                     plus u_fb,k
-    plant            holds u_k over [t_k, t_k + Ts)             (dahl_plant)
+    u_k = u_ff,k + u_fb,k, held over [t_k, t_k + Ts)           (dahl_plant)
+
+The feedforward of period k uses the dither amplitude of period k-1 (A_eff,-1 is the
+constant ``dither_amplitude``, 0 for the adaptive law): a one-period delay on a slowly
+adapted amplitude, which takes the feedforward and the trajectory off the per-period
+critical path, so only plant -> adaptive_dither_pid -> plant depends on y_k.
 """
 from __future__ import annotations
 
@@ -105,12 +111,17 @@ class ControlStack:
             return np.zeros(2)
         return self.pid.step(r0, y, self.period)
 
-    def command(self, t: float, r, rd, rdd, a_eff: np.ndarray, u_fb: np.ndarray) -> np.ndarray:
-        """Feedforward node's part: u = u_ff(r + A_eff w) + u_fb [V]."""
+    def initial_amplitude(self) -> np.ndarray:
+        """A_eff [m] the feedforward of period 0 uses (no period -1): the constant amplitude
+        (0 for the adaptive law)."""
+        return np.full(2, self.config.constant_amplitude())
+
+    def command(self, t: float, r, rd, rdd, a_eff: np.ndarray) -> np.ndarray:
+        """Feedforward node's part: u_ff = u_ff(r + A_eff w) [V] (A_eff of period k-1 when
+        adaptive); the plant adds the position PID's u_fb of period k."""
         w, wd, wdd = self.dither.evaluate(t + self.nodes)
-        u_ff = self.feedforward.step(r + np.outer(w, a_eff), rd + np.outer(wd, a_eff),
+        return self.feedforward.step(r + np.outer(w, a_eff), rd + np.outer(wd, a_eff),
                                      rdd + np.outer(wdd, a_eff))
-        return u_ff + u_fb
 
 
 @dataclass
@@ -159,17 +170,19 @@ def run_closed_loop(stage_params: StageParams, trajectory, controller: Controlle
     out = {k: np.zeros((n, 2)) for k in ('r', 'rd', 'y', 'x', 'v', 'f_h', 'u', 'a', 'a_eff',
                                          'e_t')}
     r_all, rd_all, rdd_all = trajectory.evaluate(np.concatenate([t, t + ts / 2, t + ts]))
+    a_eff_prev = stack.initial_amplitude()
     for k in range(n):
         idx = [k, k + n, k + 2 * n]
         r, rd, rdd = r_all[idx], rd_all[idx], rdd_all[idx]
+        u_ff = stack.command(t[k], r, rd, rdd, a_eff_prev)  # feedforward, before y_k
         y = stage.measure()
         out['x'][k] = stage.state[:, 0]
         out['v'][k] = stage.state[:, 1]
         out['f_h'][k] = stage.hysteresis_force()
         a, a_eff = stack.dither_amplitude(r[0] - y)
         u_fb = stack.feedback(r[0], y)
-        u = stack.command(t[k], r, rd, rdd, a_eff, u_fb)
-        out['u'][k] = stage.step(u)
+        a_eff_prev = a_eff
+        out['u'][k] = stage.step(u_ff + u_fb)  # the plant sums command and feedback_command
         out['r'][k], out['rd'][k], out['y'][k] = r[0], rd[0], y
         out['a'][k], out['a_eff'][k] = a, a_eff
         out['e_t'][k] = [ad.e_t for ad in stack.adaptive]

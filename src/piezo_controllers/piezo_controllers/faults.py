@@ -145,7 +145,7 @@ INPUTS = {  # topic -> (subscribers, how to build a bad message)
     'command': (('dahl_plant',), 'effort'),
     'state': (('trajectory_generator', 'adaptive_dither_pid'), 'position'),
     'reference': (('adaptive_dither_pid', 'inverse_dahl_feedforward'), None),
-    'feedback_command': (('inverse_dahl_feedforward',), 'effort'),
+    'feedback_command': (('dahl_plant',), 'effort'),  # the plant adds u_fb to command
     'dither_amplitude': (('inverse_dahl_feedforward',), 'position'),
 }
 

@@ -11,7 +11,7 @@ in ``config/`` are :func:`profile_yaml` of each profile.
 Live (take effect on the next command period): every gain, limit, dither amplitude, waveform,
 frequency and seed, the controller's model (the hats), the trajectory's shape and numbers,
 ``enabled``, ``feedback_enabled``, ``adaptive_amplitude``. Read-only: ``command_rate_hz``,
-``mode``, ``dahl_form`` and ``evaluation`` (structure of the inverse model).
+``lookahead``, ``mode``, ``dahl_form`` and ``evaluation`` (structure of the inverse model).
 """
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ COMMON = (
     ParamSpec('command_rate_hz', 1000.0, "command rate 1/Ts, equal to the plant's [Hz]", 1.0,
               1e5, read_only=True),
     ParamSpec('mode', 'realtime', "'realtime' or 'lockstep', as the plant (lockstep: "
-              "use_sim_time, periods only from the plant's stamps)", read_only=True,
+              "periods only from the plant's stamps)", read_only=True,
               choices=MODES),
 )
 
@@ -47,6 +47,9 @@ TRAJECTORY_SPECS = COMMON + (
     ParamSpec('offset', 0.0, 'offset (sine, step) [m]', -1e-3, 1e-3),
     ParamSpec('enabled', True, 'true: the reference moves; false: it holds its last '
               'position (zero rate) and the trajectory time stops [bool]'),
+    ParamSpec('lookahead', 5, "periods the reference is published ahead of the plant's "
+              'state (keeps the trajectory off the critical path) [count]', 1, 1000,
+              read_only=True),
 )
 
 ADAPTIVE_DOC = dict(
@@ -101,10 +104,9 @@ FEEDFORWARD_SPECS = COMMON + _model_specs('x') + _model_specs('y') + (
     ParamSpec('dither.seed', 7, 'noise dither seed [integer]', 0, 2**31 - 1),
     ParamSpec('dither_amplitude', 0.0, 'constant dither amplitude A_eff, used when '
               'adaptive_amplitude is false [m]', 0.0, 1e-3),
-    ParamSpec('adaptive_amplitude', False, 'take A_eff of each period from dither_amplitude '
-              '(adaptive_dither_pid, eqs (8)-(10)) and wait for it [bool]'),
-    ParamSpec('feedback_enabled', False, 'add u_fb of each period from feedback_command '
-              '(position PID) and wait for it [bool]'),
+    ParamSpec('adaptive_amplitude', False, 'take A_eff of each period from the previous '
+              "period's dither_amplitude (adaptive_dither_pid, eqs (8)-(10)) and wait for it "
+              '[bool]'),
 )
 
 
@@ -116,6 +118,7 @@ class TrajectoryConfig:
     period: float
     mode: str
     enabled: bool
+    lookahead: int = 5
 
 
 @dataclass(frozen=True)
@@ -136,7 +139,6 @@ class FeedforwardConfig:
     period: float
     mode: str
     adaptive_amplitude: bool
-    feedback_enabled: bool
 
 
 def _period(values: dict) -> float:
@@ -149,7 +151,8 @@ def build_trajectory_config(values: dict[str, Value]) -> TrajectoryConfig:
                            values['phase'], values['offset'])
     if values['frequency'] >= values['command_rate_hz'] / 2:
         raise ValueError('frequency must be below half the command rate')
-    return TrajectoryConfig(traj, _period(values), values['mode'], values['enabled'])
+    return TrajectoryConfig(traj, _period(values), values['mode'], values['enabled'],
+                            int(values['lookahead']))
 
 
 def build_adaptive_config(values: dict[str, Value]) -> AdaptiveConfig:
@@ -178,7 +181,7 @@ def build_feedforward_config(values: dict[str, Value]) -> FeedforwardConfig:
                                   dahl_form=values['dahl_form'],
                                   evaluation=values['evaluation'])
     return FeedforwardConfig(controller, _period(values), values['mode'],
-                             values['adaptive_amplitude'], values['feedback_enabled'])
+                             values['adaptive_amplitude'])
 
 
 # inverse maps: what the graph must be told to compute a batch run --------------------------
@@ -224,8 +227,7 @@ def controller_values(config: ControllerConfig) -> tuple[dict, dict]:
                'dither.frequency': float(config.dither.frequency),
                'dither.seed': int(config.dither.seed),
                'dither_amplitude': float(config.constant_amplitude()),
-               'adaptive_amplitude': config.adaptive_on,
-               'feedback_enabled': config.feedback_on})
+               'adaptive_amplitude': config.adaptive_on})
     return adaptive, ff
 
 
@@ -265,14 +267,17 @@ def profile_yaml(profile: str, package: str) -> str:
     return head + params_yaml({n: nodes[n] for n in keep})
 
 
-def graph_yaml(values: dict[str, dict]) -> str:
-    """One ``--params-file`` for the whole graph; lockstep nodes other than the plant (the
-    clock source) get ``use_sim_time: true``."""
+def graph_yaml(values: dict[str, dict], sim_time: bool = False) -> str:
+    """One ``--params-file`` for the whole graph. ``sim_time``: lockstep nodes other than the
+    plant (the clock source) get ``use_sim_time: true``. Off by default: no node computes with
+    its ROS clock (periods come from the plant's stamps), and every /clock subscription costs a
+    message conversion and a callback per period in each node (the graph's CPU budget); the
+    plant still publishes /clock for tools and recorders."""
     from piezo_msgs_py.params import params_yaml
     nodes = {}
     for name, v in values.items():
         v = dict(v)
-        if v.get('mode') == 'lockstep' and name != 'dahl_plant':
+        if sim_time and v.get('mode') == 'lockstep' and name != 'dahl_plant':
             v['use_sim_time'] = True
         nodes[name] = v
     return params_yaml(nodes)

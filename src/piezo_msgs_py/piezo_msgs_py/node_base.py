@@ -124,6 +124,42 @@ class RateMeter:
         return r
 
 
+class Histogram:
+    """Durations in 1 us bins up to ``limit`` [s] (beyond: one overflow bin), O(1) per sample:
+    percentiles of a whole run without keeping the samples (the plant's latency and period
+    jitter, reported in /diagnostics at 1 Hz)."""
+
+    def __init__(self, limit: float = 0.05) -> None:
+        self.bins = np.zeros(int(limit * 1e6) + 1, dtype=np.int64)
+        self._top = len(self.bins) - 1
+        self.count = 0
+        self.max = 0.0
+
+    def add(self, seconds: float) -> None:
+        """Count one duration [s]."""
+        us = seconds * 1e6
+        i = int(us)
+        self.bins[i if 0 <= i < self._top else (0 if i < 0 else self._top)] += 1
+        self.count += 1
+        if us > self.max:
+            self.max = us
+
+    def percentile(self, q: float) -> float:
+        """The q-th percentile [us] (bin centre; nan if empty)."""
+        if self.count == 0:
+            return float('nan')
+        c = np.cumsum(self.bins)
+        return float(np.searchsorted(c, q / 100.0 * self.count) + 0.5)
+
+    def summary(self, prefix: str) -> dict[str, str]:
+        """``<prefix>_p50_us``, ``_p99_us``, ``_max_us`` and ``_samples`` as strings."""
+        if self.count == 0:
+            return {}
+        return {f'{prefix}_p50_us': f'{self.percentile(50):.1f}',
+                f'{prefix}_p99_us': f'{self.percentile(99):.1f}',
+                f'{prefix}_max_us': f'{self.max:.1f}', f'{prefix}_samples': str(self.count)}
+
+
 def _node_base():
     from rclpy.node import Node
     return Node

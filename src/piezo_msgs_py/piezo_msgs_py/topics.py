@@ -6,11 +6,16 @@ relative, so ``--ros-args -r __ns:=/stage1`` moves a whole stage. Only standard 
 
 Per command period k (time t_k = k * Ts) the data flow is::
 
-    dahl_plant --state(t_k)--> adaptive_dither_pid --dither_amplitude, feedback_command(t_k)-->
-    trajectory_generator --reference(t_k)--> inverse_dahl_feedforward --command(t_k)--> dahl_plant
+    trajectory_generator --reference(t_j), j <= k + lookahead--> (published ahead, buffered)
+    inverse_dahl_feedforward: reference(t_k) + dither_amplitude(t_{k-1}) --command(t_k)-->
+    dahl_plant --state(t_k)--> adaptive_dither_pid --feedback_command(t_k)--> dahl_plant
+                                                   --dither_amplitude(t_k)--> feedforward
 
-and the plant holds ``command`` over [t_k, t_k + Ts) (zero-order hold). Message stamps carry
-t_k, so a consumer matches the inputs of one period by stamp.
+The plant holds ``command`` + ``feedback_command`` (u_ff + u_fb) of the same period over
+[t_k, t_k + Ts) (zero-order hold). Only plant -> adaptive_dither_pid -> plant depends on y_k
+(two hops, the critical path); the reference is a function of time and the feedforward uses
+the previous period's dither amplitude, so both are computed ahead. Message stamps carry t_k,
+so a consumer matches the inputs of one period by stamp.
 
 This module imports no rclpy; message classes are imported lazily by :func:`message_type`.
 """
@@ -56,7 +61,8 @@ COMMAND = Topic(
     'command', 'sensor_msgs/msg/JointState', 'control',
     (('header.stamp', 'period start t_k the command is for [s]'),
      ('name', "['x', 'y']"),
-     ('effort', 'amplifier output voltage u held over [t_k, t_k + Ts) [V]')),
+     ('effort', 'feedforward voltage u_ff (with A_eff of t_{k-1}); the plant holds '
+      'u_ff + u_fb over [t_k, t_k + Ts) [V]')),
     'inverse_dahl_feedforward')
 APPLIED_COMMAND = Topic(
     'applied_command', 'sensor_msgs/msg/JointState', 'control',
@@ -68,7 +74,8 @@ REFERENCE = Topic(
     'reference', 'trajectory_msgs/msg/JointTrajectory', 'control',
     (('header.stamp', 'period start t_k [s]'),
      ('joint_names', "['x', 'y']"),
-     ('points[i].time_from_start', '0, Ts/2, Ts: the coming period, for averaging [s]'),
+     ('points[i].time_from_start', '0, Ts/2, Ts: the coming period, for averaging [s]; '
+      'published lookahead periods ahead'),
      ('points[i].positions', 'reference r [m]'),
      ('points[i].velocities', "reference r' [m/s]"),
      ('points[i].accelerations', "reference r'' [m/s^2]")),
@@ -77,13 +84,14 @@ FEEDBACK_COMMAND = Topic(
     'feedback_command', 'sensor_msgs/msg/JointState', 'control',
     (('header.stamp', 'period start t_k [s]'),
      ('name', "['x', 'y']"),
-     ('effort', 'position PID voltage u_fb, added to the feedforward [V]')),
+     ('effort', 'position PID voltage u_fb, added to command by the plant [V]')),
     'adaptive_dither_pid')
 DITHER_AMPLITUDE = Topic(
     'dither_amplitude', 'sensor_msgs/msg/JointState', 'control',
     (('header.stamp', 'period start t_k [s]'),
      ('name', "['x', 'y']"),
-     ('position', 'effective dither amplitude A_eff = A * dither_unit [m]'),
+     ('position', 'effective dither amplitude A_eff = A * dither_unit [m]; the '
+      'feedforward of t_{k+1} uses it'),
      ('velocity', 'tracking error measure e_t (sliding RMS of r - x_m) [m]'),
      ('effort', 'dimensionless dither level A, in [A_min, A_max]')),
     'adaptive_dither_pid')

@@ -26,7 +26,7 @@ WATCHDOG_ACTIONS = ('hold', 'ramp')
 START_COUNTS = (
     ('reference', 2, 'subscriptions to reference (adaptive_dither_pid, feedforward)'),
     ('dither_amplitude', 1, 'subscriptions to dither_amplitude (feedforward)'),
-    ('feedback_command', 1, 'subscriptions to feedback_command (feedforward)'),
+    ('feedback_command', 1, 'publishers of feedback_command (adaptive_dither_pid)'),
     ('applied_command', 0, 'subscriptions to applied_command'),
     ('command', 1, 'publishers of command (feedforward)'),
 )
@@ -56,9 +56,11 @@ class PlantConfig:
     lockstep_timeout : wall time to wait for a period's command before holding [s]
     start_subscribers : matched ``state`` subscriptions needed before period 0
     start_counts : topic -> subscriptions (graph count) needed before period 0; ``command``
-        counts publishers
+        and ``feedback_command`` count publishers
     start_delay : extra wall time after that, for the rest of discovery [s]
     max_steps : stop after this many periods (0: run until stopped)
+    feedback_input : add ``feedback_command`` (u_fb) of each period to ``command`` (u_ff) and
+        wait for both (lockstep) / count a deadline miss without both (realtime)
     """
 
     stage: StageParams
@@ -68,6 +70,7 @@ class PlantConfig:
     start_counts: tuple[tuple[str, int], ...] = ()
     start_delay: float = 0.5
     max_steps: int = 0
+    feedback_input: bool = True
     guard: GuardLimits = GuardLimits()
     watchdog_periods: float = 5.0
     watchdog_action: str = 'ramp'
@@ -140,6 +143,8 @@ def plant_specs(profile: str = 'paper') -> tuple[ParamSpec, ...]:
                   "for the rest of the graph's discovery [s]", 0.0, 60.0, read_only=ro),
         ParamSpec('max_steps', 0, 'stop after this many periods, 0 = never [count]', 0,
                   2**31 - 1, read_only=ro),
+        ParamSpec('feedback_input', True, 'apply command + feedback_command of the same '
+                  'period (u_ff + u_fb); false: command alone [bool]', read_only=True),
         *guard_specs(hardware_limits(sp)),
     ])
 
@@ -196,7 +201,8 @@ def build_plant_config(values: dict[str, Value]) -> PlantConfig:
                        lockstep_timeout=values['lockstep_timeout'],
                        start_subscribers=values['start_subscribers'],
                        start_counts=tuple((t, values[f'start.{t}']) for t, _, _ in START_COUNTS),
-                       start_delay=values['start_delay'], max_steps=values['max_steps'])
+                       start_delay=values['start_delay'], max_steps=values['max_steps'],
+                       feedback_input=values['feedback_input'])
 
 
 def plant_values(stage: StageParams, profile: str = 'paper') -> dict[str, Value]:

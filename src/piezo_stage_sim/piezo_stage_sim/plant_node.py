@@ -3,13 +3,20 @@
 Per command period k (stamps t_k = k Ts, see ``piezo_msgs_py.node_base.Periods``)::
 
     publish /clock t_k (lockstep only), then state(t_k) = measure(), velocity, F_h
-    wait for command(t_k); step(u_k) (hold over [t_k, t_k + Ts)); publish applied_command(t_k)
+    wait for command(t_k) (u_ff, usually there already) and feedback_command(t_k) (u_fb)
+    step(u_k = u_ff + u_fb) (hold over [t_k, t_k + Ts)); publish applied_command(t_k)
+
+Commands of later periods are buffered by stamp (the feedforward runs ahead: it does not
+depend on y_k). ``feedback_input = false``: command alone, no feedback_command.
+Timing in /diagnostics (whole run): ``latency_*_us`` from publishing state(t_k) to holding
+every input of period k (the graph's critical path plant -> adaptive_dither_pid -> plant),
+``period_jitter_*_us`` (realtime) |tick interval - Ts|.
 
 Modes (read-only parameter ``mode``):
 
-- ``realtime``: a steady-clock timer at the command rate. Tick k+1 applies command(t_k) if it
-  has arrived; otherwise it counts a deadline miss and applies the latest command received
-  (hold). Simulated time advances one period per tick.
+- ``realtime``: a steady-clock timer at the command rate. Tick k+1 applies command(t_k) (+
+  feedback_command(t_k)) if it has arrived; otherwise it counts a deadline miss and applies
+  the latest complete command (hold). Simulated time advances one period per tick.
 - ``lockstep``: the plant advances as soon as command(t_k) arrives, so the graph runs as fast
   as it can compute; it is the graph's clock (/clock). If no command for t_k arrives within
   ``lockstep_timeout`` of wall time, that is a counted fault and the latest command is held.
@@ -39,10 +46,10 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.node_base import (GraphNode, ignore_signals, interrupt_on_signals, joint_state,
-                                     Periods, spin, startup_error)
+from piezo_msgs_py.node_base import (GraphNode, Histogram, ignore_signals, interrupt_on_signals,
+                                     joint_state, Periods, spin, startup_error)
 from piezo_msgs_py.params import ParameterSet, ParamSpec
-from piezo_msgs_py.validation import check_command, STAMP_AHEAD_S
+from piezo_msgs_py.validation import check_command, check_feedback, STAMP_AHEAD_S
 
 from .model import PROFILES
 from .parameters import build_plant_config, plant_specs, PlantConfig
@@ -80,6 +87,13 @@ class DahlPlantNode(GraphNode):
         self._applied_pub = self.topic_pub(tp.APPLIED_COMMAND)
         self._clock_pub = self.topic_pub(tp.CLOCK) if self.lockstep else None
         self._cmd_sub = self.topic_sub(tp.COMMAND, self._on_command, depth=100)
+        self._fb_sub = (self.topic_sub(tp.FEEDBACK_COMMAND, self._on_feedback, depth=100)
+                        if cfg.feedback_input else None)
+        self._ff: dict[int, np.ndarray] = {}  # command (u_ff) by period
+        self._fb: dict[int, np.ndarray] = {}  # feedback_command (u_fb) by period
+        self.latency = Histogram()
+        self._state_times = np.zeros(64)  # wall time state(t_k) went out, by k mod 64
+        self.jitter = Histogram()
         self.started = False
         self.finished = False
         self._gate_since: float | None = None
@@ -117,9 +131,9 @@ class DahlPlantNode(GraphNode):
         if self._clock_pub is not None:
             self._clock_pub.publish(tp.message_type(tp.CLOCK)(clock=stamp))
         y = self.stage.measure()
-        self._state_pub.publish(joint_state(stamp, y, self.stage.velocity,
-                                            self.stage.hysteresis_force()))
-        self._wait_since = time.monotonic()
+        msg = joint_state(stamp, y, self.stage.velocity, self.stage.hysteresis_force())
+        self._wait_since = self._state_times[k % 64] = time.monotonic()
+        self._state_pub.publish(msg)
 
     def _advance(self, u) -> None:
         """Hold ``u`` over the current period, publish what was applied, announce the next."""
@@ -143,33 +157,59 @@ class DahlPlantNode(GraphNode):
     def _held(self) -> np.ndarray:
         return self._latest if self._latest is not None else self.stage.last_command
 
-    def _on_command(self, msg) -> None:
-        u, reason = check_command(msg)
+    def _complete(self, k: int) -> bool:
+        """Every input of period k is there."""
+        return k in self._ff and (self._fb_sub is None or k in self._fb)
+
+    def _take_period(self) -> np.ndarray:
+        """The command of the current period: u_ff + u_fb if complete (it becomes the held
+        command), else the held one; drops the inputs of this and earlier periods."""
+        k = self.stage.k
+        if self._complete(k):
+            u = self._ff[k] + self._fb[k] if self._fb_sub is not None else self._ff[k]
+            self._latest, self._latest_k = u, k
+        else:
+            u = self._held()
+        for store in (self._ff, self._fb):
+            for j in [j for j in store if j <= k]:
+                del store[j]
+        return u
+
+    def _input(self, store: dict, k: int, u: np.ndarray) -> None:
+        """A command part of period k arrived (lockstep: advance when complete)."""
+        store[k] = u
+        if self.lockstep and k == self.stage.k and self._complete(k):
+            self._advance(self._take_period())
+
+    def _on_feedback(self, msg) -> None:
+        self._on_command(msg, 'feedback_command', self._fb)
+
+    def _on_command(self, msg, topic: str = 'command', store: dict | None = None) -> None:
+        u, reason = (check_command if store is None else check_feedback)(msg)
         if reason:
-            self.refuse('command', reason)
+            self.refuse(topic, reason)
             return
         k = self.periods.index(msg.header.stamp)
+        if (store is not None or self._fb_sub is None) and 0 <= self.stage.k - k < 64:
+            self.latency.add(time.monotonic() - self._state_times[k % 64])  # late ones too
         if not self.started or self.finished or k < self.stage.k:
             self.counters['stale_commands'] += 1
             return
         if k > self.stage.k + self._ahead:
-            self.refuse('command', f'stamp period {k} beyond {self._ahead} periods ahead of '
+            self.refuse(topic, f'stamp period {k} beyond {self._ahead} periods ahead of '
                         f'the plant ({self.stage.k})')
             return
         self._last_command_time = time.monotonic()
         if self.watchdog_active:
             self.watchdog_active = False
             self.get_logger().info('commands are back: watchdog released')
-        if k > self._latest_k:
-            self._latest, self._latest_k = u, k
-        if self.lockstep and k == self.stage.k:
-            self._advance(self._latest)
+        self._input(self._ff if store is None else store, k, u)
 
     def _gate_open(self) -> bool:
         ready = self._state_pub.get_subscription_count() >= self.cfg.start_subscribers
         for topic, count in self.cfg.start_counts:
             name = self.resolve_topic_name(topic)
-            have = (self.count_publishers(name) if topic == 'command'
+            have = (self.count_publishers(name) if topic in ('command', 'feedback_command')
                     else self.count_subscribers(name))
             ready = ready and have >= count
         if not ready:
@@ -196,13 +236,15 @@ class DahlPlantNode(GraphNode):
                 self.get_logger().warning(
                     f'no command for t_k = {self.periods.t(self.stage.k):.6f} s within '
                     f'{self.cfg.lockstep_timeout:g} s: holding the last command')
-                self._advance(self._held())
+                self._advance(self._take_period())
             return
         now = time.monotonic()
         if self._last_tick is not None:
-            self.max_tick_gap = max(self.max_tick_gap, now - self._last_tick)
+            gap = now - self._last_tick
+            self.max_tick_gap = max(self.max_tick_gap, gap)
+            self.jitter.add(abs(gap - self.cfg.stage.command_period))
         self._last_tick = now
-        if self._latest_k != self.stage.k:
+        if not self._complete(self.stage.k):
             self.counters['deadline_misses'] += 1
         silent = now - self._last_command_time
         if silent > self.cfg.watchdog_periods * self.cfg.stage.command_period:
@@ -214,7 +256,7 @@ class DahlPlantNode(GraphNode):
                     f'({self.cfg.watchdog_action})')
             self._advance(self._safe_command())
             return
-        self._advance(self._held())
+        self._advance(self._take_period())
 
     def _safe_command(self) -> np.ndarray:
         """Watchdog safe state: the last applied command, or it moved toward 0 V."""
@@ -239,6 +281,8 @@ class DahlPlantNode(GraphNode):
         if self.started:
             end = self._t_end if self.finished else time.monotonic()
             extra['run_wall_time_s'] = f'{end - self._t_start:.6f}'
+        extra.update(self.latency.summary('latency'))
+        extra.update(self.jitter.summary('period_jitter'))
         if self.watchdog_active:
             return 2, 'watchdog: no commands, safe state', extra
         level = 1 if self.counters['lockstep_faults'] else 0
