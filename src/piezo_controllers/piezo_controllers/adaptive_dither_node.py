@@ -26,7 +26,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.node_base import (GraphNode, ignore_signals, interrupt_on_signals,
-                                     joint_state, Periods, spin, startup_error)
+                                     joint_state_bytes, Periods, spin, startup_error)
 from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.validation import check_reference, check_state, StampWindow
 
@@ -115,8 +115,8 @@ class AdaptiveDitherNode(GraphNode):
             u_fb = np.zeros(2)
         stamp = self.periods.stamp(k)
         e_t = [law.e_t for law in self.stack.adaptive]
-        self._amp_pub.publish(joint_state(stamp, a_eff, e_t, a))
-        self._fb_pub.publish(joint_state(stamp, effort=u_fb))
+        self._amp_pub.publish(joint_state_bytes(stamp, a_eff, e_t, a))
+        self._fb_pub.publish(joint_state_bytes(stamp, effort=u_fb))
         self.periods_done.tick()
 
     def health(self):

@@ -160,7 +160,7 @@ def pingpong(duration: float, domain_id: int, rate: float = 1000.0) -> dict:
 
 
 def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
-                 controller: str = 'adaptive') -> dict:
+                 controller: str = 'adaptive', record: bool | None = None) -> dict:
     """The graph in realtime mode for ``duration`` s: the plant's final timing figures, each
     node's peak RSS and CPU time per period."""
     from piezo_msgs_py import topics as tp
@@ -173,7 +173,7 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
     n = int(round(duration / stage.command_period))
     values = graph_values(profile, 'realtime', experiment('tracking').trajectory,
                           controller_config(controller), stage)
-    record = recorder_available()
+    record = recorder_available() if record is None else record
     values['dahl_plant'].update({'max_steps': n, 'start_subscribers': 2 + int(record),
                                  'start.reference': 2 + int(record),
                                  'start.applied_command': int(record)})
@@ -187,9 +187,15 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
     collector = Collector(n, stage.command_period, domain_id, series=False)
     graph = Graph(values, ros_env(domain_id), workdir=workdir).start()
     procs = {}
+    cpu0: dict[str, float] | None = None
+    k0 = 0
     try:
         deadline = time.monotonic() + duration + 60.0
         while not collector.done.is_set():
+            if cpu0 is None and collector.plant_diag.get('started') == 'True':
+                k0 = int(collector.plant_diag.get('periods', 0))  # CPU of the run, not start-up
+                cpu0 = {p.name: _proc_status(p.popen.pid).get('cpu_s', 0.0)
+                        for p in graph.procs}
             if not graph.alive():
                 raise RuntimeError('graph node exited: ' + ', '.join(graph.failed()))
             if time.monotonic() > deadline:
@@ -201,6 +207,8 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
         collector.close()
     d = collector.plant_diag
     periods = int(d.get('periods', n))
+    cpu0 = cpu0 or {}
+    run_periods = max(periods - k0, 1)
     misses = int(d.get('deadline_misses', 0))
 
     def f(key: str) -> float:
@@ -216,8 +224,8 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
         latency_p50_us=f('latency_p50_us'), latency_p99_us=f('latency_p99_us'),
         latency_max_us=f('latency_max_us'),
         memory={k: v.get('peak_rss_mib', float('nan')) for k, v in procs.items()},
-        cpu_us_per_period={k: 1e6 * v.get('cpu_s', float('nan')) / max(periods, 1)
-                           for k, v in procs.items()})
+        cpu_us_per_period={k: 1e6 * (v.get('cpu_s', float('nan')) - cpu0.get(k, 0.0))
+                           / run_periods for k, v in procs.items()})
 
 
 def bench_graph(quick: bool, domain_id: int | None = None) -> dict:

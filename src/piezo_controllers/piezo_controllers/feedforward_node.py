@@ -26,7 +26,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.node_base import (GraphNode, ignore_signals, interrupt_on_signals,
-                                     joint_state, Periods, spin, startup_error)
+                                     joint_state_bytes, Periods, spin, startup_error)
 from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.validation import check_dither_amplitude, check_reference, StampWindow
 
@@ -145,7 +145,7 @@ class FeedforwardNode(GraphNode):
             del self._amp[j]
         self.last_k = k
         u = self.stack.command(self.periods.t(k), r, rd, rdd, a_eff)
-        self._pub.publish(joint_state(self.periods.stamp(k), effort=u))
+        self._pub.publish(joint_state_bytes(self.periods.stamp(k), effort=u))
         self.periods_done.tick()
         if late:
             self.counters['late_inputs'] += 1

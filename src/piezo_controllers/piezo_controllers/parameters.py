@@ -47,9 +47,9 @@ TRAJECTORY_SPECS = COMMON + (
     ParamSpec('offset', 0.0, 'offset (sine, step) [m]', -1e-3, 1e-3),
     ParamSpec('enabled', True, 'true: the reference moves; false: it holds its last '
               'position (zero rate) and the trajectory time stops [bool]'),
-    ParamSpec('lookahead', 5, "periods the reference is published ahead of the plant's "
-              'state (keeps the trajectory off the critical path) [count]', 1, 1000,
-              read_only=True),
+    ParamSpec('lookahead', 10, "periods the reference is published ahead of the plant's "
+              'state, in bursts of about half of it (keeps the trajectory off the critical '
+              'path) [count]', 1, 1000, read_only=True),
 )
 
 ADAPTIVE_DOC = dict(
@@ -118,7 +118,7 @@ class TrajectoryConfig:
     period: float
     mode: str
     enabled: bool
-    lookahead: int = 5
+    lookahead: int = 10
 
 
 @dataclass(frozen=True)

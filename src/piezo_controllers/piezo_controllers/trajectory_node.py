@@ -1,8 +1,11 @@
 """``trajectory_generator``: the reference r, r', r'' of each command period, published ahead.
 
 Driven by the plant's ``state`` stamps in both modes (reliable QoS, unlike the best-effort
-/clock, so no period is skipped): on state(t_k) it publishes ``reference`` for every period
-up to k + ``lookahead`` not yet published (at period 0: periods 0 .. lookahead), each stamped
+/clock, so no period is skipped): on state(t_k), when fewer than half of ``lookahead``
+periods ahead are out, it publishes ``reference`` for every period up to k + ``lookahead``
+not yet published (at period 0: periods 0 .. lookahead), in one burst (one wake-up of each
+subscriber per burst instead of per period: on this machine a DDS wake-up costs more than
+the message), each stamped
 t_j with three points at t_j, t_j + Ts/2 and t_j + Ts (the coming period, for the
 feedforward's average), evaluated by the core trajectory object
 (``trajectories.make_trajectory``) at the same float64 times as the batch loop. The reference
@@ -24,7 +27,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.node_base import (GraphNode, ignore_signals, interrupt_on_signals, Periods,
-                                     spin, startup_error, trajectory_msg)
+                                     spin, startup_error, trajectory_bytes)
 from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.validation import check_state, StampWindow
 
@@ -70,9 +73,10 @@ class TrajectoryNode(GraphNode):
             self.counters['duplicate_periods'] += 1
             return
         self.last_k = k
-        for j in range(max(self.published + 1, k), k + self.cfg.lookahead + 1):
-            self._publish(j)
-        self.published = max(self.published, k + self.cfg.lookahead)
+        if self.published - k < (self.cfg.lookahead + 1) // 2:  # in bursts: fewer wake-ups
+            for j in range(max(self.published + 1, k), k + self.cfg.lookahead + 1):
+                self._publish(j)
+            self.published = max(self.published, k + self.cfg.lookahead)
         self.periods_done.tick()
 
     def _publish(self, j: int) -> None:
@@ -89,7 +93,7 @@ class TrajectoryNode(GraphNode):
             self.counters['paused_periods'] = self.paused
             r = np.tile(self.hold, (3, 1))
             rd = rdd = np.zeros((3, 2))
-        self._pub.publish(trajectory_msg(self.periods.stamp(j), self._times, r, rd, rdd))
+        self._pub.publish(trajectory_bytes(self.periods.stamp(j), self._times, r, rd, rdd))
 
     def health(self):
         """Shape and whether the reference moves."""

@@ -62,6 +62,33 @@ def joint_state(stamp, position: Sequence[float] = (), velocity: Sequence[float]
     return msg
 
 
+def joint_state_bytes(stamp, position: Sequence[float] = (), velocity: Sequence[float] = (),
+                      effort: Sequence[float] = ()) -> bytes:
+    """:func:`joint_state` serialized (:mod:`piezo_msgs_py.cdr`; publish it as raw bytes)."""
+    from .cdr import joint_state_bytes as pack
+    return pack(stamp.sec, stamp.nanosec, tp.AXES, position, velocity, effort)
+
+
+def trajectory_bytes(stamp, times: Sequence[float], r: np.ndarray, rd: np.ndarray,
+                     rdd: np.ndarray) -> bytes:
+    """:func:`trajectory_msg` serialized (:mod:`piezo_msgs_py.cdr`)."""
+    from .cdr import trajectory_bytes as pack
+    points = []
+    for j, dt in enumerate(times):
+        ns = int(round(dt * 1e9))
+        points.append((r[j], rd[j], rdd[j], (ns // 1_000_000_000, ns % 1_000_000_000)))
+    return pack(stamp.sec, stamp.nanosec, tp.AXES, points)
+
+
+def _parsers() -> dict:
+    from .cdr import parse_joint_state, parse_trajectory
+    return {'sensor_msgs/msg/JointState': parse_joint_state,
+            'trajectory_msgs/msg/JointTrajectory': parse_trajectory}
+
+
+_PARSERS = _parsers()
+
+
 def axis_values(msg, name: str) -> np.ndarray | None:
     """Return ``msg.<name>`` as a (2,) float64 array, or None if it is not two finite values."""
     v = np.asarray(getattr(msg, name), dtype=np.float64)
@@ -234,9 +261,19 @@ class GraphNode(_node_base()):
         return self.create_publisher(tp.message_type(topic), topic.name, tp.qos_profile(topic))
 
     def topic_sub(self, topic: tp.Topic, callback: Callable, depth: int | None = None):
-        """Create a subscription to a contract topic (depth: queue for bursts)."""
-        return self.create_subscription(tp.message_type(topic), topic.name, callback,
-                                        tp.qos_profile(topic, depth))
+        """Create a subscription to a contract topic (depth: queue for bursts).
+
+        JointState and JointTrajectory topics are taken as serialized bytes and parsed by
+        :mod:`piezo_msgs_py.cdr` (the callback gets a light view with the same fields)."""
+        parse = _PARSERS.get(topic.type)
+        if parse is None:
+            return self.create_subscription(tp.message_type(topic), topic.name, callback,
+                                            tp.qos_profile(topic, depth))
+
+        def on_raw(buf: bytes) -> None:
+            callback(parse(buf))
+        return self.create_subscription(tp.message_type(topic), topic.name, on_raw,
+                                        tp.qos_profile(topic, depth), raw=True)
 
 
 def interrupt_on_signals() -> None:

@@ -335,7 +335,7 @@ class BagRecorder(Node):
             if stopping and not queue:
                 return
             if n == 0:
-                time.sleep(0.002)
+                time.sleep(0.01)  # batches; fewer wake-ups and GIL hand-overs than 2 ms
 
     def close(self) -> None:
         """Stop the writer thread, write everything queued and finish the bag."""

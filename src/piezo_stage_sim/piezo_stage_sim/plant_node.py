@@ -47,7 +47,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.node_base import (GraphNode, Histogram, ignore_signals, interrupt_on_signals,
-                                     joint_state, Periods, spin, startup_error)
+                                     joint_state_bytes, Periods, spin, startup_error)
 from piezo_msgs_py.params import ParameterSet, ParamSpec
 from piezo_msgs_py.validation import check_command, check_feedback, STAMP_AHEAD_S
 
@@ -131,7 +131,7 @@ class DahlPlantNode(GraphNode):
         if self._clock_pub is not None:
             self._clock_pub.publish(tp.message_type(tp.CLOCK)(clock=stamp))
         y = self.stage.measure()
-        msg = joint_state(stamp, y, self.stage.velocity, self.stage.hysteresis_force())
+        msg = joint_state_bytes(stamp, y, self.stage.velocity, self.stage.hysteresis_force())
         self._wait_since = self._state_times[k % 64] = time.monotonic()
         self._state_pub.publish(msg)
 
@@ -144,7 +144,7 @@ class DahlPlantNode(GraphNode):
                              guard_voltage_clips=g.voltage_clips,
                              guard_slew_clips=g.slew_clips,
                              clipped_commands=c.dac_clips + g.clips)
-        self._applied_pub.publish(joint_state(self.periods.stamp(k), effort=applied))
+        self._applied_pub.publish(joint_state_bytes(self.periods.stamp(k), effort=applied))
         self.periods_done.tick()
         if self.cfg.max_steps and self.stage.k >= self.cfg.max_steps:
             self.finished = True
