@@ -65,3 +65,4 @@ inverse_dahl_feedforward:
       seed: 7
     dither_amplitude: 0.0
     adaptive_amplitude: false
+    amplitude_delay: 10

@@ -10,7 +10,9 @@ matched by stamp, it calls the core ``ControlStack`` exactly as the batch loop d
 (position A_eff [m], velocity e_t [m], effort A) and ``feedback_command`` (effort u_fb [V]),
 both stamped t_k, every period (u_fb = 0 V while the PID is off, so the plant can always wait
 for it). ``feedback_command`` goes straight to the plant, which adds it to the feedforward's
-``command``; ``dither_amplitude`` of period k is what the feedforward uses for period k+1.
+``command``; ``dither_amplitude`` of period k is what the feedforward uses for period k + d; it is
+published in bursts of ``publish_burst`` periods (an incomplete burst after 20 ms), so its
+subscribers wake once per burst.
 This node is the only one between the plant's state(t_k) and the command it causes, and the
 reference it needs was published ahead.
 
@@ -18,6 +20,8 @@ Late inputs: if period k+1's state arrives while period k still lacks its refere
 dropped (counted as a deadline miss); the law then steps once for k+1.
 """
 from __future__ import annotations
+
+import time
 
 import numpy as np
 import rclpy
@@ -32,6 +36,10 @@ from piezo_msgs_py.validation import check_reference, check_state, StampWindow
 
 from .closed_loop import ControlStack
 from .parameters import ADAPTIVE_SPECS, AdaptiveConfig, build_adaptive_config
+
+
+FLUSH_PERIOD = 0.02
+"""An incomplete burst of dither_amplitude is published after this wall time [s]."""
 
 
 class AdaptiveDitherNode(GraphNode):
@@ -52,6 +60,11 @@ class AdaptiveDitherNode(GraphNode):
         self._fb_pub = self.topic_pub(tp.FEEDBACK_COMMAND)
         self._state_sub = self.topic_sub(tp.STATE, self._on_state, depth=100)
         self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference, depth=100)
+        self._amp_out: list[bytes] = []  # dither_amplitude messages not yet published
+        self._amp_since = 0.0
+        from rclpy.clock import Clock, ClockType
+        self._flush_timer = self.create_timer(
+            FLUSH_PERIOD, self._flush_stale, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _apply(self, cfg: AdaptiveConfig, changed: set[str]) -> None:
         old = self.cfg
@@ -114,10 +127,25 @@ class AdaptiveDitherNode(GraphNode):
         else:
             u_fb = np.zeros(2)
         stamp = self.periods.stamp(k)
+        self._fb_pub.publish(joint_state_bytes(stamp, effort=u_fb))  # the critical path first
         e_t = [law.e_t for law in self.stack.adaptive]
-        self._amp_pub.publish(joint_state_bytes(stamp, a_eff, e_t, a))
-        self._fb_pub.publish(joint_state_bytes(stamp, effort=u_fb))
+        if not self._amp_out:
+            self._amp_since = time.monotonic()
+        self._amp_out.append(joint_state_bytes(stamp, a_eff, e_t, a))
+        if (k + 1) % self.cfg.publish_burst == 0:
+            self._flush()
         self.periods_done.tick()
+
+    def _flush(self) -> None:
+        """Publish the buffered dither_amplitude messages in one burst."""
+        out, self._amp_out = self._amp_out, []
+        for raw in out:
+            self._amp_pub.publish(raw)
+
+    def _flush_stale(self) -> None:
+        """Timer: a burst left incomplete (the plant stopped) goes out after FLUSH_PERIOD."""
+        if self._amp_out and time.monotonic() - self._amp_since >= FLUSH_PERIOD:
+            self._flush()
 
     def health(self):
         """Current A and e_t of x, and whether the PID runs."""

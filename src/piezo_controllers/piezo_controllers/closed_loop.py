@@ -6,16 +6,18 @@ graph and a batch run give the same numbers::
 
     r(t_k + j Ts/2)  reference at the period's three nodes     (trajectory_generator,
                      published ahead: off the critical path)
-    u_ff,k           inverse-Dahl feedforward of r + A_eff,k-1 w (inverse_dahl_feedforward,
-                     with the previous period's amplitude: computed before y_k exists)
+    u_ff,k           inverse-Dahl feedforward of r + A_eff,k-d w (inverse_dahl_feedforward,
+                     with an earlier period's amplitude: computed before y_k exists)
     y_k              measured position at t_k                  (dahl_plant, topic state)
     A_k, u_fb,k      adaptive dither level, position PID        (adaptive_dither_pid)
     u_k = u_ff,k + u_fb,k, held over [t_k, t_k + Ts)           (dahl_plant)
 
-The feedforward of period k uses the dither amplitude of period k-1 (A_eff,-1 is the
-constant ``dither_amplitude``, 0 for the adaptive law): a one-period delay on a slowly
-adapted amplitude, which takes the feedforward and the trajectory off the per-period
-critical path, so only plant -> adaptive_dither_pid -> plant depends on y_k.
+The feedforward of period k uses the dither amplitude of period k-d, d =
+``amplitude_delay`` (default 10 periods; A_eff of periods before 0 is the constant
+``dither_amplitude``, 0 for the adaptive law): a short delay on an amplitude adapted over a
+1 s window, which takes the feedforward and the trajectory off the per-period critical path,
+so only plant -> adaptive_dither_pid -> plant depends on y_k, and lets the amplitude,
+feedforward and reference messages travel in bursts (fewer wake-ups per period).
 """
 from __future__ import annotations
 
@@ -50,6 +52,7 @@ class ControllerConfig:
     model_x, model_y : the controller's model (the hats)
     dahl_form : Dahl form of the inverse model
     evaluation : 'mean' or 'start' (see feedforward)
+    amplitude_delay : d >= 1: the feedforward of period k uses A_eff of period k - d
     """
 
     name: str = 'pfc'
@@ -61,8 +64,11 @@ class ControllerConfig:
     model_y: AxisParams = field(default_factory=AxisParams)
     dahl_form: str = 'path'
     evaluation: str = 'mean'
+    amplitude_delay: int = 10
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.amplitude_delay, int) and self.amplitude_delay >= 1):
+            raise ValueError('amplitude_delay must be an integer >= 1 [periods]')
         if self.name not in CONTROLLERS:
             raise ValueError(f'unknown controller {self.name!r}; choose one of {CONTROLLERS}')
         if not (np.isfinite(self.dither_amplitude) and self.dither_amplitude >= 0.0):
@@ -112,13 +118,13 @@ class ControlStack:
         return self.pid.step(r0, y, self.period)
 
     def initial_amplitude(self) -> np.ndarray:
-        """A_eff [m] the feedforward of period 0 uses (no period -1): the constant amplitude
-        (0 for the adaptive law)."""
+        """A_eff [m] the feedforward uses while k - amplitude_delay < 0: the constant
+        amplitude (0 for the adaptive law)."""
         return np.full(2, self.config.constant_amplitude())
 
     def command(self, t: float, r, rd, rdd, a_eff: np.ndarray) -> np.ndarray:
-        """Feedforward node's part: u_ff = u_ff(r + A_eff w) [V] (A_eff of period k-1 when
-        adaptive); the plant adds the position PID's u_fb of period k."""
+        """Feedforward node's part: u_ff = u_ff(r + A_eff w) [V] (A_eff of period
+        k - amplitude_delay when adaptive); the plant adds the position PID's u_fb of period k."""
         w, wd, wdd = self.dither.evaluate(t + self.nodes)
         return self.feedforward.step(r + np.outer(w, a_eff), rd + np.outer(wd, a_eff),
                                      rdd + np.outer(wdd, a_eff))
@@ -170,18 +176,18 @@ def run_closed_loop(stage_params: StageParams, trajectory, controller: Controlle
     out = {k: np.zeros((n, 2)) for k in ('r', 'rd', 'y', 'x', 'v', 'f_h', 'u', 'a', 'a_eff',
                                          'e_t')}
     r_all, rd_all, rdd_all = trajectory.evaluate(np.concatenate([t, t + ts / 2, t + ts]))
-    a_eff_prev = stack.initial_amplitude()
+    a0 = stack.initial_amplitude()
+    d = controller.amplitude_delay
     for k in range(n):
         idx = [k, k + n, k + 2 * n]
         r, rd, rdd = r_all[idx], rd_all[idx], rdd_all[idx]
-        u_ff = stack.command(t[k], r, rd, rdd, a_eff_prev)  # feedforward, before y_k
+        u_ff = stack.command(t[k], r, rd, rdd, out['a_eff'][k - d] if k >= d else a0)
         y = stage.measure()
         out['x'][k] = stage.state[:, 0]
         out['v'][k] = stage.state[:, 1]
         out['f_h'][k] = stage.hysteresis_force()
         a, a_eff = stack.dither_amplitude(r[0] - y)
         u_fb = stack.feedback(r[0], y)
-        a_eff_prev = a_eff
         out['u'][k] = stage.step(u_ff + u_fb)  # the plant sums command and feedback_command
         out['r'][k], out['rd'][k], out['y'][k] = r[0], rd[0], y
         out['a'][k], out['a_eff'][k] = a, a_eff

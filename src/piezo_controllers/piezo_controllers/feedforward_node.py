@@ -1,19 +1,20 @@
 """``inverse_dahl_feedforward``: the feedforward u_ff,k = u_ff(r + A_eff w) of each period.
 
 For each period k, in order, it waits, matched by stamp, for ``reference`` (t_k), plus
-``dither_amplitude`` of the previous period (t_{k-1}) when ``adaptive_amplitude`` is on, then
-calls the core ``ControlStack`` as the batch loop does::
+``dither_amplitude`` of period k - d (d = ``amplitude_delay``) when ``adaptive_amplitude`` is
+on, then calls the core ``ControlStack`` as the batch loop does::
 
-    u_ff,k = stack.command(t_k, r, r', r'', A_eff,k-1)
+    u_ff,k = stack.command(t_k, r, r', r'', A_eff,k-d)
 
 and publishes ``command`` stamped t_k. Without ``adaptive_amplitude`` A_eff is the constant
-``dither_amplitude`` parameter; the first period uses it too (A_eff,-1). The position PID's
+``dither_amplitude`` parameter; periods k < d use it too. Its inputs come in bursts
+(references, amplitudes), so its commands go out in bursts, ahead of the plant. The PID's
 u_fb,k (``feedback_command``) is added at the plant, so nothing here waits for y_k: with the
 reference published ahead, command(t_k) is out before the plant publishes state(t_k), and the
 per-period critical path is plant -> adaptive_dither_pid -> plant.
 
 Late inputs (realtime): when the amplitude of a later period arrives while period k still
-waits for A_eff,k-1, k is computed with the latest amplitude received (counted in
+waits for A_eff,k-d, k is computed with the latest amplitude received (counted in
 ``late_inputs``); a reference that never came is skipped (counted too), so the inverse model's
 Dahl state keeps following the reference path.
 """
@@ -103,7 +104,7 @@ class FeedforwardNode(GraphNode):
             return
         if k > self._latest_amp_k:
             self._latest_amp_k, self._latest_amp = k, v
-        if k + 1 <= self.last_k:
+        if k + self.stack.config.amplitude_delay <= self.last_k:
             return
         self._amp[k] = v
         self._next()
@@ -112,6 +113,7 @@ class FeedforwardNode(GraphNode):
 
     def _next(self) -> None:
         """Compute every period, in order, whose inputs are there."""
+        d = self.stack.config.amplitude_delay
         while self._ref:
             k = self.last_k + 1
             if k not in self._ref:
@@ -121,7 +123,7 @@ class FeedforwardNode(GraphNode):
                     continue
                 if self.last_k < 0:
                     k = later  # the first period this node hears
-                elif not self.cfg.adaptive_amplitude or self._latest_amp_k >= later - 1:
+                elif not self.cfg.adaptive_amplitude or self._latest_amp_k >= later - d:
                     self.counters['late_inputs'] += later - k  # references that never came
                     k = later
                 else:
@@ -129,19 +131,19 @@ class FeedforwardNode(GraphNode):
             late = False
             if not self.cfg.adaptive_amplitude:
                 a_eff = self.stack.initial_amplitude()  # the constant A_eff
-            elif self.last_k < 0 and k - 1 not in self._amp:
-                a_eff = self.stack.initial_amplitude()  # A_eff,-1 (first period)
-            elif k - 1 in self._amp:
-                a_eff = self._amp[k - 1]
-            elif self._latest_amp_k >= k - 1:
-                a_eff, late = self._latest_amp, True  # A_eff,k-1 never came
+            elif k < d or (self.last_k < 0 and k - d not in self._amp):
+                a_eff = self.stack.initial_amplitude()  # before period 0 (or before us)
+            elif k - d in self._amp:
+                a_eff = self._amp[k - d]
+            elif self._latest_amp_k >= k - d:
+                a_eff, late = self._latest_amp, True  # A_eff,k-d never came
             else:
-                return  # wait for A_eff,k-1
+                return  # wait for A_eff,k-d
             self._run(k, a_eff, late)
 
     def _run(self, k: int, a_eff: np.ndarray, late: bool) -> None:
         r, rd, rdd = self._ref.pop(k)
-        for j in [j for j in self._amp if j < k]:
+        for j in [j for j in self._amp if j <= k - self.stack.config.amplitude_delay]:
             del self._amp[j]
         self.last_k = k
         u = self.stack.command(self.periods.t(k), r, rd, rdd, a_eff)

@@ -81,6 +81,8 @@ def _dataclass_specs(prefix: str, default, doc: dict) -> tuple[ParamSpec, ...]:
 
 ADAPTIVE_SPECS = COMMON + _dataclass_specs('', AdaptiveDitherParams(), ADAPTIVE_DOC) + \
     _dataclass_specs('pid.', PidGains(), PID_DOC) + (
+        ParamSpec('publish_burst', 5, 'dither_amplitude is published in bursts of this many '
+                  'periods (feedback_command every period) [count]', 1, 100, read_only=True),
         ParamSpec('feedback_enabled', False, 'run the position PID (spec section 5) and '
                   'publish its voltage on feedback_command; false: publish 0 V [bool]'),)
 
@@ -104,9 +106,12 @@ FEEDFORWARD_SPECS = COMMON + _model_specs('x') + _model_specs('y') + (
     ParamSpec('dither.seed', 7, 'noise dither seed [integer]', 0, 2**31 - 1),
     ParamSpec('dither_amplitude', 0.0, 'constant dither amplitude A_eff, used when '
               'adaptive_amplitude is false [m]', 0.0, 1e-3),
-    ParamSpec('adaptive_amplitude', False, 'take A_eff of each period from the previous '
-              "period's dither_amplitude (adaptive_dither_pid, eqs (8)-(10)) and wait for it "
-              '[bool]'),
+    ParamSpec('adaptive_amplitude', False, 'take A_eff of each period k from dither_amplitude '
+              'of period k - amplitude_delay (adaptive_dither_pid, eqs (8)-(10)) and wait for '
+              'it [bool]'),
+    ParamSpec('amplitude_delay', 10, 'periods d between the adaptive amplitude and the '
+              'feedforward that uses it (off the critical path, in bursts) [count]', 1, 1000,
+              read_only=True),
 )
 
 
@@ -129,6 +134,7 @@ class AdaptiveConfig:
     period: float
     mode: str
     feedback_enabled: bool
+    publish_burst: int = 5
 
 
 @dataclass(frozen=True)
@@ -164,7 +170,7 @@ def build_adaptive_config(values: dict[str, Value]) -> AdaptiveConfig:
     dither = DitherParams(frequency=values['command_rate_hz'] / 4)
     controller = ControllerConfig(name='adaptive', adaptive=adaptive, pid=pid, dither=dither)
     return AdaptiveConfig(controller, _period(values), values['mode'],
-                          values['feedback_enabled'])
+                          values['feedback_enabled'], int(values['publish_burst']))
 
 
 def build_feedforward_config(values: dict[str, Value]) -> FeedforwardConfig:
@@ -179,7 +185,8 @@ def build_feedforward_config(values: dict[str, Value]) -> FeedforwardConfig:
     controller = ControllerConfig(name='dither', dither_amplitude=values['dither_amplitude'],
                                   dither=dither, model_x=models['x'], model_y=models['y'],
                                   dahl_form=values['dahl_form'],
-                                  evaluation=values['evaluation'])
+                                  evaluation=values['evaluation'],
+                                  amplitude_delay=int(values['amplitude_delay']))
     return FeedforwardConfig(controller, _period(values), values['mode'],
                              values['adaptive_amplitude'])
 
@@ -227,7 +234,8 @@ def controller_values(config: ControllerConfig) -> tuple[dict, dict]:
                'dither.frequency': float(config.dither.frequency),
                'dither.seed': int(config.dither.seed),
                'dither_amplitude': float(config.constant_amplitude()),
-               'adaptive_amplitude': config.adaptive_on})
+               'adaptive_amplitude': config.adaptive_on,
+               'amplitude_delay': int(config.amplitude_delay)})
     return adaptive, ff
 
 

@@ -55,6 +55,9 @@ from .model import PROFILES
 from .parameters import build_plant_config, plant_specs, PlantConfig
 from .stage import DahlStage
 
+APPLIED_BURST = 5
+"""applied_command goes out in bursts of this many periods (its subscribers, recorders, wake
+once per burst); the last, incomplete one when the run finishes."""
 WATCHDOG_PERIOD = 0.01
 """Lockstep: how often the start gate and the timeout are checked [s]."""
 
@@ -92,6 +95,7 @@ class DahlPlantNode(GraphNode):
         self._ff: dict[int, np.ndarray] = {}  # command (u_ff) by period
         self._fb: dict[int, np.ndarray] = {}  # feedback_command (u_fb) by period
         self.latency = Histogram()
+        self._applied_out: list[bytes] = []  # applied_command messages not yet published
         self._state_times = np.zeros(64)  # wall time state(t_k) went out, by k mod 64
         self.jitter = Histogram()
         self.started = False
@@ -144,15 +148,23 @@ class DahlPlantNode(GraphNode):
                              guard_voltage_clips=g.voltage_clips,
                              guard_slew_clips=g.slew_clips,
                              clipped_commands=c.dac_clips + g.clips)
-        self._applied_pub.publish(joint_state_bytes(self.periods.stamp(k), effort=applied))
+        self._applied_out.append(joint_state_bytes(self.periods.stamp(k), effort=applied))
         self.periods_done.tick()
         if self.cfg.max_steps and self.stage.k >= self.cfg.max_steps:
+            self._flush_applied()
             self.finished = True
             self._t_end = time.monotonic()
             self.get_logger().info(f'finished after {self.stage.k} periods')
             self.publish_diagnostics()  # the final counters, at once
             return
         self._publish_period()
+        if len(self._applied_out) >= APPLIED_BURST:  # after state: off the critical path
+            self._flush_applied()
+
+    def _flush_applied(self) -> None:
+        out, self._applied_out = self._applied_out, []
+        for raw in out:
+            self._applied_pub.publish(raw)
 
     def _held(self) -> np.ndarray:
         return self._latest if self._latest is not None else self.stage.last_command
