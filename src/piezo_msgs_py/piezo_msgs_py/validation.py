@@ -58,6 +58,15 @@ def axis_array(values, field: str, low: float = -math.inf, high: float = math.in
                required: bool = True) -> Result:
     """(2,) finite float64 array of ``values`` within [low, high]; empty allowed unless
     ``required`` (then the value is None)."""
+    try:  # fast path, pure Python (numpy calls on 2 values cost more than the values)
+        vals = list(values)
+        if len(vals) == 2:
+            x, y = float(vals[0]), float(vals[1])
+            if (math.isfinite(x) and math.isfinite(y) and low <= x <= high
+                    and low <= y <= high):
+                return np.array((x, y)), None
+    except (TypeError, ValueError):
+        pass  # the general path below gives the reason
     try:
         v = np.asarray(list(values), dtype=np.float64)
     except (TypeError, ValueError):
