@@ -12,7 +12,8 @@ command rate for 30 s (10 s ``--quick``): deadline misses, command-period jitter
 (the plant measures both; whole-run percentiles from its /diagnostics), against a bare rclpy
 ping-pong between two processes with the same message types and QoS measured in the same run
 (``pingpong``, ratio ``latency_ratio_vs_rclpy_pingpong``: graph latency p50 over ping-pong
-round trip p50); then lockstep periods per second. ``memory``: each node's peak RSS
+round trip p50); the same realtime run without the recorder
+(``realtime_without_recorder``); then lockstep periods per second. ``memory``: each node's peak RSS
 (VmHWM) during the realtime run; ``cpu_us_per_period``: each node's CPU time per period.
 """
 from __future__ import annotations
@@ -238,6 +239,10 @@ def bench_graph(quick: bool, domain_id: int | None = None) -> dict:
     if domain_id is None:
         domain_id = int(os.environ.get('PIEZO_BENCH_DOMAIN_ID', GRAPH_DOMAIN_ID))
     rt = realtime_run(10.0 if quick else 30.0, domain_id)
+    bare = None
+    if rt['recorder']:  # the four nodes alone: what the recorder's load costs
+        bare = realtime_run(10.0 if quick else 30.0, domain_id + 3, record=False)
+        bare = {k: v for k, v in bare.items() if k not in ('memory', 'cpu_us_per_period')}
     pp = pingpong(5.0 if quick else 10.0, domain_id + 1)
     lock = run_closed_loop_ros(stage_profile('paper'), experiment('tracking').trajectory,
                                controller_config('adaptive'), 2.0 if quick else 10.0,
@@ -246,6 +251,7 @@ def bench_graph(quick: bool, domain_id: int | None = None) -> dict:
     cpu = rt.pop('cpu_us_per_period')
     return dict(
         executor=os.environ.get(EXECUTOR_ENV, 'events'), realtime=rt, pingpong=pp,
+        realtime_without_recorder=bare,
         period_jitter_p50_us=rt['period_jitter_p50_us'],
         period_jitter_p99_us=rt['period_jitter_p99_us'],
         period_jitter_max_us=rt['period_jitter_max_us'],
@@ -300,6 +306,12 @@ def markdown(result: dict) -> str:
                  f'{g["latency_ratio_vs_rclpy_pingpong"]:.2f}; '
                  f'{g["latency_p99_ratio_vs_rclpy_pingpong"]:.2f} | <= 1.5 |',
                  f'| lockstep periods per second | {g["lockstep_steps_per_s"]:.0f} | >= 1000 |']
+        nr = g.get('realtime_without_recorder')
+        if nr:
+            rows.append(f'| without the recorder: deadline misses; latency p50 / p99 [us]; '
+                        f'jitter p99 [us] | {100 * nr["deadline_miss_fraction"]:.2f} %; '
+                        f'{nr["latency_p50_us"]:.0f} / {nr["latency_p99_us"]:.0f}; '
+                        f'{nr["period_jitter_p99_us"]:.0f} | |')
         rows += ['', '| node | peak RSS [MiB] | CPU per period [us] |', '|---|---|---|']
         rows += [f'| {n} | {m["peak_rss_mib"]:.0f} | {g["cpu_us_per_period"].get(n, 0):.0f} |'
                  for n, m in g['memory'].items()]
