@@ -65,6 +65,7 @@ class Collector:
         self.data: dict[str, dict] = {name: {} for name in ('r', 'rd', 'y', 'v', 'f_h', 'u',
                                                             'amp')}
         self.plant_diag: dict[str, str] = {}
+        self.recorder_received = -1  # bag_recorder's messages_received (its /diagnostics)
         self.done = threading.Event()
         subs = [(tp.DIAGNOSTICS, self._on_diag)]
         if series:
@@ -111,6 +112,9 @@ class Collector:
                 self.plant_diag = {kv.key: kv.value for kv in st.values}
                 if self.plant_diag.get('finished') == 'True':
                     self.done.set()
+            elif st.name.startswith('bag_recorder'):
+                values = {kv.key: kv.value for kv in st.values}
+                self.recorder_received = int(values.get('messages_received', -1))
 
     def complete(self) -> bool:
         """True when the plant has finished and (series) every period has arrived."""
@@ -203,8 +207,13 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
                 raise GraphFailed(f'run incomplete after {timeout:g} s; plant: '
                                   f'{collector.plant_diag}')
             time.sleep(0.02)
-        if record:
-            time.sleep(0.3)  # the recorder's last messages; it flushes on SIGINT
+        if record:  # the recorder may lag a fast lockstep run: wait until it has taken every
+            # period of its four topics (its /diagnostics, 1 Hz), then it flushes on SIGINT
+            catch_up = time.monotonic() + 30.0
+            while (collector.recorder_received < 4 * n and time.monotonic() < catch_up
+                   and graph.alive()):
+                time.sleep(0.05)
+            time.sleep(0.3)
     finally:
         codes = graph.stop()
         collector.close()
