@@ -61,8 +61,8 @@ COMMAND = Topic(
     'command', 'sensor_msgs/msg/JointState', 'control',
     (('header.stamp', 'period start t_k the command is for [s]'),
      ('name', "['x', 'y']"),
-     ('effort', 'feedforward voltage u_ff (with A_eff of t_{k-1}); the plant holds '
-      'u_ff + u_fb over [t_k, t_k + Ts) [V]')),
+     ('effort', 'feedforward voltage u_ff (with A_eff of period k - amplitude_delay); '
+      'the plant holds u_ff + u_fb over [t_k, t_k + Ts) [V]')),
     'inverse_dahl_feedforward')
 APPLIED_COMMAND = Topic(
     'applied_command', 'sensor_msgs/msg/JointState', 'control',
