@@ -24,8 +24,11 @@ pytestmark = pytest.mark.ros
 PERIODS = Periods(1e-3)
 ADAPTIVE = 'adaptive_dither_pid'
 FF = 'inverse_dahl_feedforward'
-MAX_LAG = 60
-"""Periods between the last one this process saw and the first with a new value."""
+MAX_LAG = 250
+"""Periods between the last one this process saw and the first with a new value. The lockstep
+graph runs at about 1000 periods/s and does not pause for a set: the window covers the
+SetParameters round trip and the messages in flight (published in bursts) under CI load,
+where 60 periods proved too tight (seen: 73)."""
 
 
 @pytest.fixture(scope='module')
