@@ -9,6 +9,7 @@ concurrent graph gets its own ROS_DOMAIN_ID.
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
+import sys
 import threading
 from typing import Callable
 
@@ -36,12 +37,23 @@ class PrefetchRunner:
         self.cache: dict[Job, RunResult] = {}
         self._lock = threading.Lock()
         self._free = list(range(self.workers))
+        self.attempts = 2
+        self.failures: list[str] = []
+        """Each failed attempt's first line (reported in the main job's report)."""
 
     def _run(self, job: Job) -> RunResult:
         with self._lock:
             slot = self._free.pop()
         try:
-            return self.runner(*job, **self.slot_kwargs(slot))
+            for attempt in range(1, self.attempts + 1):
+                try:
+                    return self.runner(*job, **self.slot_kwargs(slot))
+                except RuntimeError as exc:  # GraphFailed: a stalled or incomplete graph run
+                    self.failures.append(str(exc).splitlines()[0])
+                    print(f'piezo-lab: graph run failed (attempt {attempt} of '
+                          f'{self.attempts}): {self.failures[-1]}', file=sys.stderr)
+                    if attempt == self.attempts:
+                        raise
         finally:
             with self._lock:
                 self._free.append(slot)

@@ -127,6 +127,9 @@ def main_job(out: Path, profiles, runner, engine: str, say, workers: int = 1,
         summary[profile] = results
         lines += _profile_section(profile, table, results, figs, out)
     write_json(out / 'summary.json', summary)
+    if isinstance(runner, PrefetchRunner):
+        lines += ['', f'Graph runs that failed and were repeated: {len(runner.failures)}'
+                  + ''.join(f'\n- {f}' for f in runner.failures)]
     lines += ['', f'Wall time: {time.perf_counter() - t0:.1f} s.', '']
     (out / 'report.md').write_text('\n'.join(lines))
     say(f'report: {out / "report.md"}')
