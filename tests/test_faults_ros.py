@@ -27,7 +27,8 @@ def test_every_fault_kind_was_injected(summary):
             'bad_dither_amplitude', 'overvoltage', 'parameters', 'flood', 'watchdog',
             'restart_dahl_plant'} <= set(by_kind)
     assert s['bad_inputs_tried'] >= 5 * 60 + 24
-    assert all(c in (0, -2, -15) for c in s['exit_codes'].values()) or s['exit_codes']
+    # every node (restarted ones included) stops cleanly at the end: nothing crashed
+    assert all(c == 0 for c in s['exit_codes'].values()), s['exit_codes']
 
 
 @pytest.mark.parametrize('kind', ['bad_command', 'bad_reference', 'bad_dither_amplitude',
