@@ -341,7 +341,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument('--quick', action='store_true',
                    help='a short version: 5 sweep points, 2.5 s tracking/contour runs, the '
                         'first 4.5 s of multi, 3 hysteresis cycles')
-    m.add_argument('--workers', type=int, default=2,
+    m.add_argument('--workers', type=int, default=1,
                    help='runs computed side by side (ros: concurrent graphs, each on its own '
                         'ROS_DOMAIN_ID from $PIEZO_ROS_DOMAIN_ID, default 200)')
     m.set_defaults(func=cmd_main)

@@ -36,8 +36,8 @@ class Topic:
     ----------
     name : relative topic name
     type : ROS interface name, ``pkg/msg/Type``
-    qos : 'control' (reliable, keep last 100, volatile: a recorder that falls behind by up
-        to 100 ms at 1 kHz still gets every sample) or 'latched' (reliable, keep last 1,
+    qos : 'control' (reliable, keep last 1000, volatile: a recorder that falls behind by up
+        to 1 s at 1 kHz still gets every sample) or 'latched' (reliable, keep last 1,
         transient local) or 'sensor' (best effort, keep last 10)
     fields : field -> meaning with SI unit
     publisher : node that publishes it
@@ -132,7 +132,7 @@ def qos_profile(topic: Topic, depth: int | None = None):
         return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth or 1,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth or 100,
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth or 1000,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 
