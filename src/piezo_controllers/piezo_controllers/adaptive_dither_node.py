@@ -24,13 +24,9 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
-from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.node_base import (GraphNode, ignore_signals, interrupt_on_signals,
-                                     joint_state_bytes, Periods, spin, startup_error)
+from piezo_msgs_py.node_base import (GraphNode, joint_state_bytes, Periods, run_node)
 from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.validation import check_reference, check_state, StampWindow
 
@@ -157,23 +153,7 @@ class AdaptiveDitherNode(GraphNode):
 
 def main(args=None) -> int:
     """Run the ``adaptive_dither_pid`` node until Ctrl-C or SIGTERM (exit status 0)."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    interrupt_on_signals()
-    node = None
-    try:
-        try:
-            node = AdaptiveDitherNode()
-        except ValueError as exc:  # invalid start-up parameters: one line, status 2
-            return startup_error('adaptive_dither_pid', exc)
-        spin(node)  # EventsExecutor; stops on SIGINT/SIGTERM
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        ignore_signals()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node('adaptive_dither_pid', AdaptiveDitherNode, args)
 
 
 if __name__ == '__main__':

@@ -74,7 +74,7 @@ def main_job(out: Path, profiles, runner, engine: str, say, workers: int = 1,
     from .cli import bag_recorder, write_json
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    if workers > 1:
+    if workers > 1 or engine == 'ros':  # (the cache also runs each distinct run once)
         base_id = int(os.environ.get('PIEZO_ROS_DOMAIN_ID', '200'))
         runner = PrefetchRunner(runner, workers,
                                 (lambda i: {'domain_id': base_id + i}) if engine == 'ros'

@@ -21,13 +21,9 @@ it, i.e. ``lookahead`` periods after the plant's current one.
 from __future__ import annotations
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
-from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.node_base import (GraphNode, ignore_signals, interrupt_on_signals, Periods,
-                                     spin, startup_error, trajectory_bytes)
+from piezo_msgs_py.node_base import (GraphNode, Periods, run_node, trajectory_bytes)
 from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.validation import check_state, StampWindow
 
@@ -103,23 +99,7 @@ class TrajectoryNode(GraphNode):
 
 def main(args=None) -> int:
     """Run the ``trajectory_generator`` node until Ctrl-C or SIGTERM (exit status 0)."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    interrupt_on_signals()
-    node = None
-    try:
-        try:
-            node = TrajectoryNode()
-        except ValueError as exc:  # invalid start-up parameters: one line, status 2
-            return startup_error('trajectory_generator', exc)
-        spin(node)  # EventsExecutor; stops on SIGINT/SIGTERM
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        ignore_signals()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node('trajectory_generator', TrajectoryNode, args)
 
 
 if __name__ == '__main__':

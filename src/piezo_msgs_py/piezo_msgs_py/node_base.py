@@ -362,3 +362,33 @@ def startup_error(node_name: str, exc: Exception) -> int:
     import sys
     print(f'{node_name}: error: {exc}', file=sys.stderr, flush=True)
     return 2
+
+
+def run_node(node_name: str, make_node: Callable[[], Any], args=None) -> int:
+    """The ``main`` of every node: init rclpy (without its signal handlers), build the node,
+    spin it on the EventsExecutor until Ctrl-C or SIGTERM, shut down cleanly (status 0).
+
+    Invalid start-up parameters (``ValueError`` from ``make_node``) print one line and
+    return status 2.
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    interrupt_on_signals()
+    node = None
+    try:
+        try:
+            node = make_node()
+        except ValueError as exc:
+            return startup_error(node_name, exc)
+        spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        ignore_signals()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -40,14 +40,10 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
-from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.node_base import (GraphNode, Histogram, ignore_signals, interrupt_on_signals,
-                                     joint_state_bytes, Periods, spin, startup_error)
+from piezo_msgs_py.node_base import (GraphNode, Histogram, joint_state_bytes, Periods, run_node)
 from piezo_msgs_py.params import ParameterSet, ParamSpec
 from piezo_msgs_py.validation import check_command, check_feedback, STAMP_AHEAD_S
 
@@ -303,23 +299,7 @@ class DahlPlantNode(GraphNode):
 
 def main(args=None) -> int:
     """Run the ``dahl_plant`` node until Ctrl-C or SIGTERM (exit status 0)."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    interrupt_on_signals()
-    node = None
-    try:
-        try:
-            node = DahlPlantNode()
-        except ValueError as exc:  # invalid start-up parameters: one line, status 2
-            return startup_error('dahl_plant', exc)
-        spin(node)  # EventsExecutor; stops on SIGINT/SIGTERM
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        ignore_signals()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node('dahl_plant', DahlPlantNode, args)
 
 
 if __name__ == '__main__':
