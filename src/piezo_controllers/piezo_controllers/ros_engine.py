@@ -48,9 +48,16 @@ class Collector:
     """Subscriptions of the runner's own process, spun in a background thread.
 
     ``series=False``: /diagnostics only (the bag holds the series).
+
+    The ``state`` subscription comes last (:meth:`subscribe_state`), once every other series
+    subscription has matched its publisher from this side: the plant starts only when its
+    ``state`` subscriptions are matched, so by then the other publishers have been discovered
+    too (the plant's graph view alone once let a run start before the adaptive node's writer
+    knew this reader: every ``dither_amplitude`` sample was missed).
     """
 
-    def __init__(self, n: int, period: float, domain_id: int, series: bool = True) -> None:
+    def __init__(self, n: int, period: float, domain_id: int, series: bool = True,
+                 amplitude: bool = False) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
@@ -64,20 +71,32 @@ class Collector:
         self.node = rclpy.create_node(f'piezo_ros_engine_{domain_id}', context=self.context)
         self.data: dict[str, dict] = {name: {} for name in ('r', 'rd', 'y', 'v', 'f_h', 'u',
                                                             'amp')}
+        self.amplitude = series and amplitude  # dither_amplitude is expected (adaptive on)
         self.plant_diag: dict[str, str] = {}
         self.recorder_received = -1  # bag_recorder's messages_received (its /diagnostics)
         self.done = threading.Event()
-        subs = [(tp.DIAGNOSTICS, self._on_diag)]
+        self._create(tp.DIAGNOSTICS, self._on_diag)
+        self._series_subs = []
         if series:
-            subs += [(tp.REFERENCE, self._on_ref), (tp.STATE, self._on_state),
-                     (tp.APPLIED_COMMAND, self._on_applied), (tp.DITHER_AMPLITUDE, self._on_amp)]
-        for topic, cb in subs:
-            self.node.create_subscription(tp.message_type(topic), topic.name, cb,
-                                          tp.qos_profile(topic, depth=1000))
+            self._series_subs = [self._create(topic, cb) for topic, cb in (
+                (tp.REFERENCE, self._on_ref), (tp.APPLIED_COMMAND, self._on_applied),
+                *([(tp.DITHER_AMPLITUDE, self._on_amp)] if self.amplitude else []))]
+        self._state_sub = None
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
+
+    def _create(self, topic, callback):
+        return self.node.create_subscription(tp.message_type(topic), topic.name, callback,
+                                             tp.qos_profile(topic, depth=1000))
+
+    def subscribe_state_when_matched(self) -> None:
+        """Create the ``state`` subscription (the last one the plant's start gate needs) once
+        every other series subscription has matched a publisher; call until it has."""
+        if (self.series and self._state_sub is None
+                and all(sub.get_publisher_count() >= 1 for sub in self._series_subs)):
+            self._state_sub = self._create(tp.STATE, self._on_state)
 
     def _spin(self) -> None:
         try:
@@ -120,7 +139,8 @@ class Collector:
         """True when the plant has finished and (series) every period has arrived."""
         if not self.done.is_set():
             return False
-        return not self.series or all(len(self.data[k]) >= self.n for k in ('r', 'y', 'u'))
+        keys = ('r', 'y', 'u') + (('amp',) if self.amplitude else ())
+        return not self.series or all(len(self.data[k]) >= self.n for k in keys)
 
     def close(self) -> None:
         """Stop spinning and shut the context down."""
@@ -194,12 +214,14 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
             '/' + t.name for t in (tp.STATE, tp.REFERENCE, tp.APPLIED_COMMAND,
                                    tp.DITHER_AMPLITUDE)]}
     timeout = 60.0 + 0.02 * n if timeout is None else timeout
-    collector = Collector(n, ts, domain_id, series=not record)
+    collector = Collector(n, ts, domain_id, series=not record,
+                          amplitude=controller.adaptive_on)
     graph = Graph(values, ros_env(domain_id), workdir=workdir).start()
     t0 = time.monotonic()
     try:
         deadline = t0 + timeout
         while not collector.complete():
+            collector.subscribe_state_when_matched()
             if not graph.alive():
                 raise GraphFailed('node exited: ' + ', '.join(graph.failed()) + '\n'
                                   + '\n'.join(graph.log_tail(p.name, 5) for p in graph.procs))

@@ -288,23 +288,6 @@ def interrupt_on_signals() -> None:
         signal.signal(sig, signal.default_int_handler)
 
 
-def stop_on_signals(node) -> None:
-    """While ``node`` spins: SIGINT and SIGTERM trigger a guard condition whose callback
-    raises KeyboardInterrupt, so ``rclpy.spin`` ends between two callbacks (never inside
-    rclpy's message conversion, where a raising signal handler becomes a RuntimeError)."""
-    def _stop() -> None:
-        raise KeyboardInterrupt
-
-    guard = node.create_guard_condition(_stop)
-
-    def _on_signal(signum: int, frame: Any) -> None:
-        ignore_signals()
-        guard.trigger()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, _on_signal)
-
-
 EXECUTOR_ENV = 'PIEZO_EXECUTOR'
 """Environment variable choosing the nodes' executor: 'events' (default) or 'single'."""
 
@@ -314,7 +297,7 @@ def make_executor(context=None):
     set rebuilt over every entity per callback; half the per-hop cost of the
     SingleThreadedExecutor measured here), or the SingleThreadedExecutor when
     ``$PIEZO_EXECUTOR=single``. The EventsExecutor of Jazzy refuses guard conditions, so the
-    nodes stop through :func:`spin`'s flag, not :func:`stop_on_signals`."""
+    nodes stop through :func:`spin`'s flag."""
     import os
     if os.environ.get(EXECUTOR_ENV, 'events') == 'single':
         from rclpy.executors import SingleThreadedExecutor
@@ -323,13 +306,15 @@ def make_executor(context=None):
     return EventsExecutor(context=context)
 
 
-def spin(node, poll: float = 0.1) -> None:
-    """Spin ``node`` on :func:`make_executor` until SIGINT or SIGTERM (or shutdown).
+def spin(node, poll: float = 0.1, executor: Callable[[Any], Any] | None = None) -> None:
+    """Spin ``node`` on ``executor(context=...)`` (default :func:`make_executor`) until SIGINT
+    or SIGTERM (or shutdown).
 
     The signal handler only sets a flag; the loop checks it between ``spin_once`` calls
-    (at most ``poll`` seconds apart when idle), so a callback is never interrupted, as with
-    :func:`stop_on_signals`, and no guard condition is needed. No busy wait: ``spin_once``
-    sleeps in the executor until an event or the timeout.
+    (at most ``poll`` seconds apart when idle), so a callback is never interrupted and never
+    runs on a context shut down under it (rclpy's own handlers do that: a timer then fails
+    with "context is invalid"). No busy wait: ``spin_once`` sleeps in the executor until an
+    event or the timeout.
     """
     import rclpy
     stop: list[int] = []
@@ -340,7 +325,7 @@ def spin(node, poll: float = 0.1) -> None:
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _on_signal)
-    exe = make_executor(node.context)
+    exe = (executor or make_executor)(context=node.context)
     exe.add_node(node)
     try:
         while not stop and rclpy.ok(context=node.context):
@@ -364,9 +349,12 @@ def startup_error(node_name: str, exc: Exception) -> int:
     return 2
 
 
-def run_node(node_name: str, make_node: Callable[[], Any], args=None) -> int:
+def run_node(node_name: str, make_node: Callable[[], Any], args=None,
+             executor: Callable[[Any], Any] | None = None,
+             on_exit: Callable[[Any], None] | None = None) -> int:
     """The ``main`` of every node: init rclpy (without its signal handlers), build the node,
-    spin it on the EventsExecutor until Ctrl-C or SIGTERM, shut down cleanly (status 0).
+    spin it (:func:`spin`; ``executor`` as there) until Ctrl-C or SIGTERM, call
+    ``on_exit(node)``, shut down cleanly (status 0).
 
     Invalid start-up parameters (``ValueError`` from ``make_node``) print one line and
     return status 2.
@@ -383,12 +371,16 @@ def run_node(node_name: str, make_node: Callable[[], Any], args=None) -> int:
             node = make_node()
         except ValueError as exc:
             return startup_error(node_name, exc)
-        spin(node)
+        spin(node, executor=executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         ignore_signals()
         if node is not None:
-            node.destroy_node()
+            try:
+                if on_exit is not None:
+                    on_exit(node)
+            finally:
+                node.destroy_node()
         rclpy.try_shutdown()
     return 0

@@ -50,7 +50,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import serialize_message
 
 from .bag import BagWriter
-from .ros_util import message_class, qos_to_dict, run_node
+from .node_base import run_node
+from .ros_util import message_class, qos_to_dict
 from .topics import DIAGNOSTICS, qos_profile
 
 PARAMETER_EVENTS = '/parameter_events'
@@ -169,6 +170,8 @@ class BagRecorder(Node):
     # -- discovery and subscriptions
 
     def _discover(self) -> None:
+        if not self.context.ok():
+            return  # shutting down (SIGINT/SIGTERM): no graph queries on a dead context
         for name, sub in self._subs.items():
             self._single_publisher[name] = sub.get_publisher_count() == 1
         for name, types in self.get_topic_names_and_types():
@@ -385,7 +388,11 @@ def qos_profile_events() -> QoSProfile:
 
 def main(args: list[str] | None = None) -> int:
     """Run the recorder until SIGINT/SIGTERM; the bag is finished on the way out."""
-    return run_node(BagRecorder, args, on_exit=lambda node: node.close())
+    from rclpy.executors import SingleThreadedExecutor
+    # the stock executor: Jazzy's EventsExecutor fails on raw (serialized) subscriptions
+    # ("SystemError: null argument to internal routine")
+    return run_node('bag_recorder', BagRecorder, args, executor=SingleThreadedExecutor,
+                    on_exit=lambda node: node.close())
 
 
 if __name__ == '__main__':
