@@ -54,8 +54,8 @@ class AdaptiveDitherNode(GraphNode):
         self.window = StampWindow.for_period(self.cfg.period)
         self._amp_pub = self.topic_pub(tp.DITHER_AMPLITUDE)
         self._fb_pub = self.topic_pub(tp.FEEDBACK_COMMAND)
-        self._state_sub = self.topic_sub(tp.STATE, self._on_state, depth=100)
-        self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference, depth=100)
+        self._state_sub = self.topic_sub(tp.STATE, self._on_state)
+        self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference)
         self._amp_out: list[bytes] = []  # dither_amplitude messages not yet published
         self._amp_since = 0.0
         from rclpy.clock import Clock, ClockType

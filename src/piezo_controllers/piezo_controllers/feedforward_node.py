@@ -50,8 +50,8 @@ class FeedforwardNode(GraphNode):
         self._latest_amp_k = -1
         self.window = StampWindow.for_period(self.cfg.period)
         self._pub = self.topic_pub(tp.COMMAND)
-        self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference, depth=100)
-        self._amp_sub = self.topic_sub(tp.DITHER_AMPLITUDE, self._on_amplitude, depth=100)
+        self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference)
+        self._amp_sub = self.topic_sub(tp.DITHER_AMPLITUDE, self._on_amplitude)
 
     def _apply(self, cfg: FeedforwardConfig, changed: set[str]) -> None:
         old = self.cfg.controller

@@ -47,7 +47,7 @@ class TrajectoryNode(GraphNode):
         self.window = StampWindow.for_period(self.cfg.period)
         self._times = (0.0, self.cfg.period / 2, self.cfg.period)
         self._pub = self.topic_pub(tp.REFERENCE)
-        self._sub = self.topic_sub(tp.STATE, self._on_state, depth=100)
+        self._sub = self.topic_sub(tp.STATE, self._on_state)
 
     def _apply(self, cfg: TrajectoryConfig, changed: set[str]) -> None:
         self.cfg = cfg

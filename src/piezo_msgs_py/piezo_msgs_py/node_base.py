@@ -261,7 +261,8 @@ class GraphNode(_node_base()):
         return self.create_publisher(tp.message_type(topic), topic.name, tp.qos_profile(topic))
 
     def topic_sub(self, topic: tp.Topic, callback: Callable, depth: int | None = None):
-        """Create a subscription to a contract topic (depth: queue for bursts).
+        """Create a subscription to a contract topic (``depth``: default the contract's, 1000
+        for control topics: a node that falls behind in a burst loses nothing below that).
 
         JointState and JointTrajectory topics are taken as serialized bytes and parsed by
         :mod:`piezo_msgs_py.cdr` (the callback gets a light view with the same fields)."""

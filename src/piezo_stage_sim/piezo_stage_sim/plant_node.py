@@ -25,10 +25,12 @@ Safety (issue 5): every command passes ``piezo_msgs_py.validation.check_command`
 lengths, finite, stamp not beyond ``STAMP_AHEAD_S`` in the future; refused ones are counted and
 the last accepted command is held), then the stage's always-on ``CommandGuard`` (live
 parameters ``safety.u_min``, ``safety.u_max``, ``safety.max_slew``, never wider than the
-hardware). Realtime watchdog: after ``watchdog.timeout_periods`` periods without a new command
-the plant enters its safe state (``watchdog.action``: hold the last command, or ramp it to 0 V
-at ``watchdog.ramp_slew``), counts ``watchdog_trips`` and reports ``watchdog_active``; the next
-command ends it. Lockstep keeps waiting for commands as before (``lockstep_timeout``).
+hardware). Realtime watchdog: after ``watchdog.timeout_periods`` consecutive periods whose
+command did not arrive in time (each also a deadline miss; until then the last command is
+held) the plant enters its safe state (``watchdog.action``: hold the last command, or ramp it
+to 0 V at ``watchdog.ramp_slew``), counts ``watchdog_trips`` and reports ``watchdog_active``;
+the next period whose command is complete ends it. Only complete commands count: a graph whose
+feedforward died while the PID still sends ``feedback_command`` trips too. Lockstep keeps waiting for commands as before (``lockstep_timeout``).
 
 Both modes wait before period 0 until ``start_subscribers`` subscriptions to ``state`` are
 matched and the graph shows the ``start.<topic>`` subscriptions of the other topics (so every
@@ -80,13 +82,13 @@ class DahlPlantNode(GraphNode):
         self.counters.update(lockstep_faults=0, stale_commands=0, dac_clips=0, adc_clips=0,
                              guard_voltage_clips=0, guard_slew_clips=0, watchdog_trips=0)
         self._ahead = max(10, int(STAMP_AHEAD_S / cfg.stage.command_period))
-        self._last_command_time = time.monotonic()
+        self._missing = 0  # consecutive realtime periods without their command
         self.watchdog_active = False
         self._state_pub = self.topic_pub(tp.STATE)
         self._applied_pub = self.topic_pub(tp.APPLIED_COMMAND)
         self._clock_pub = self.topic_pub(tp.CLOCK) if self.lockstep else None
-        self._cmd_sub = self.topic_sub(tp.COMMAND, self._on_command, depth=100)
-        self._fb_sub = (self.topic_sub(tp.FEEDBACK_COMMAND, self._on_feedback, depth=100)
+        self._cmd_sub = self.topic_sub(tp.COMMAND, self._on_command)
+        self._fb_sub = (self.topic_sub(tp.FEEDBACK_COMMAND, self._on_feedback)
                         if cfg.feedback_input else None)
         self._ff: dict[int, np.ndarray] = {}  # command (u_ff) by period
         self._fb: dict[int, np.ndarray] = {}  # feedback_command (u_fb) by period
@@ -207,10 +209,6 @@ class DahlPlantNode(GraphNode):
             self.refuse(topic, f'stamp period {k} beyond {self._ahead} periods ahead of '
                         f'the plant ({self.stage.k})')
             return
-        self._last_command_time = time.monotonic()
-        if self.watchdog_active:
-            self.watchdog_active = False
-            self.get_logger().info('commands are back: watchdog released')
         self._input(self._ff if store is None else store, k, u)
 
     def _gate_open(self) -> bool:
@@ -234,7 +232,7 @@ class DahlPlantNode(GraphNode):
         if not self.started:
             if self._gate_open():
                 self.started = True
-                self._t_start = self._last_command_time = time.monotonic()
+                self._t_start = time.monotonic()
                 self.get_logger().info('period 0')
                 self._publish_period()
             return
@@ -252,16 +250,23 @@ class DahlPlantNode(GraphNode):
             self.max_tick_gap = max(self.max_tick_gap, gap)
             self.jitter.add(abs(gap - self.cfg.stage.command_period))
         self._last_tick = now
-        if not self._complete(self.stage.k):
-            self.counters['deadline_misses'] += 1
-        silent = now - self._last_command_time
-        if silent > self.cfg.watchdog_periods * self.cfg.stage.command_period:
+        if self._complete(self.stage.k):
+            self._missing = 0
+            if self.watchdog_active:
+                self.watchdog_active = False
+                self.get_logger().info('commands are back: watchdog released')
+            self._advance(self._take_period())
+            return
+        self.counters['deadline_misses'] += 1
+        self._missing += 1
+        if self._missing > self.cfg.watchdog_periods:
             if not self.watchdog_active:
                 self.watchdog_active = True
                 self.counters['watchdog_trips'] += 1
                 self.get_logger().warning(
-                    f'watchdog: no command for {silent:.3f} s: safe state '
+                    f'watchdog: no command for {self._missing - 1} periods: safe state '
                     f'({self.cfg.watchdog_action})')
+            self._take_period()  # drops what came for this period (incomplete)
             self._advance(self._safe_command())
             return
         self._advance(self._take_period())
