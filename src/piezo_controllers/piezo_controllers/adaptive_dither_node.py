@@ -55,7 +55,8 @@ class AdaptiveDitherNode(GraphNode):
         self._amp_pub = self.topic_pub(tp.DITHER_AMPLITUDE)
         self._fb_pub = self.topic_pub(tp.FEEDBACK_COMMAND)
         self._state_sub = self.topic_sub(tp.STATE, self._on_state)
-        self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference)
+        self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference,
+                                       skip=self._already_used)
         self._amp_out: list[bytes] = []  # dither_amplitude messages not yet published
         self._amp_since = 0.0
         from rclpy.clock import Clock, ClockType
@@ -80,6 +81,14 @@ class AdaptiveDitherNode(GraphNode):
             self.refuse('state', reason)
             return
         self._take(self._y, self.periods.index(msg.header.stamp), y, 'state')
+
+    def _already_used(self, stamp_ns: int) -> bool:
+        """A reference of a period already computed, inside the stamp window: dropped unparsed
+        (it would be ignored after parsing; out-of-window stamps go the full way, to be refused
+        or to start a restarted plant's time line)."""
+        k = self.periods.index_ns(stamp_ns)
+        w = self.window
+        return w.latest is not None and w.latest - w.behind <= k <= self.last_k
 
     def _on_reference(self, msg) -> None:
         arrays, reason = check_reference(msg)

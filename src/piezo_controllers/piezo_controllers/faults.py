@@ -17,9 +17,10 @@ Each fault has a pass condition that can fail:
 - ``parameters``: hostile SetParameters calls (wrong types, NaN, inf, huge, contradictory
   pairs, unknown names, read-only) on every node; any accepted call must be valid by the pure
   layer (``ParamSpec.check`` + the node's builder) and the stored values afterwards too.
-- ``flood``: ``flood_factor`` times the command rate on ``reference`` (stale duplicates): the
-  nodes' RSS grows by less than ``rss_limit_mb`` and the plant's deadline misses during the
-  flood stay under 10 % of its periods.
+- ``flood``: ``flood_factor`` times the command rate on ``reference`` (stale duplicates of a
+  period already used): the nodes' RSS grows by less than ``rss_limit_mb`` and the plant's
+  deadline-miss fraction during the flood rises by at most 2 points over the baseline measured
+  just before it (same graph, ``flood_s`` + 1 s).
 - ``watchdog``: the feedforward is stopped (SIGSTOP) for ``stall_s``: the plant's watchdog
   must fire within timeout_periods + 3 periods of the last command (the applied voltage starts
   ramping toward 0 V), then release by itself when the feedforward continues (SIGCONT).
@@ -51,6 +52,10 @@ from piezo_msgs_py import topics as tp
 from piezo_msgs_py.validation import check_command, check_reference, check_state
 
 FAULT_DOMAIN = 151
+BAD_AHEAD = 40
+"""Bad references are stamped this many periods after the plant's current one: later than any
+period a consumer has computed (the reference is published ``lookahead`` = 10 ahead), so they
+are validated and refused, not dropped unparsed as already used."""
 
 
 @dataclass
@@ -127,7 +132,7 @@ def bad_reference(rng: random.Random, k_now: int, periods) -> tuple[object, str]
     what = rng.choice(['travel', 'nan', 'names', 'points', 'future', 'times'])
     if what == 'travel':
         r[rng.randrange(3), rng.randrange(2)] = rng.choice([1, -1]) * rng.uniform(151e-6, 1.0)
-    msg = trajectory_msg(periods.stamp(k_now + 1), (0.0, ts / 2, ts), r, z, z)
+    msg = trajectory_msg(periods.stamp(k_now + BAD_AHEAD), (0.0, ts / 2, ts), r, z, z)
     if what == 'nan':
         msg.points[rng.randrange(3)].velocities = [math.nan, 0.0]
     elif what == 'names':
@@ -501,10 +506,21 @@ class Run:
                     invalid_accepted=bad_accepted, invalid_stored=stored_bad,
                     service_errors=errors)
 
+    def _plant_misses(self, seconds: float) -> tuple[float, float]:
+        """The plant's deadline misses and periods over the next ``seconds``."""
+        inj = self.inj
+        inj.fresh_diag(['dahl_plant'])
+        m0, p0 = inj.value('dahl_plant', 'deadline_misses'), inj.value('dahl_plant', 'periods')
+        time.sleep(seconds)
+        inj.fresh_diag(['dahl_plant'])
+        return (inj.value('dahl_plant', 'deadline_misses') - m0,
+                max(1.0, inj.value('dahl_plant', 'periods') - p0))
+
     def fault_flood(self) -> dict:
         inj = self.inj
-        from piezo_msgs_py.node_base import trajectory_msg
+        from piezo_msgs_py.node_base import trajectory_bytes
         pids = {p.name: p.popen.pid for p in self.graph.procs}
+        base_misses, base_periods = self._plant_misses(self.cfg.flood_s + 1.0)  # baseline
         inj.fresh_diag(['dahl_plant'])
         misses0 = inj.value('dahl_plant', 'deadline_misses')
         periods0 = inj.value('dahl_plant', 'periods')
@@ -514,10 +530,12 @@ class Run:
         rate = self.cfg.flood_factor * self.cfg.rate_hz
         n = int(rate * self.cfg.flood_s)
         t0 = time.monotonic()
-        for i in range(n):  # stale duplicates of an old period: parsed, checked, ignored
-            msg = trajectory_msg(inj.periods.stamp(max(0, inj.k_now() - 2)), (0, ts / 2, ts),
-                                 z, z, z)
-            inj.pubs['reference'].publish(msg)
+        raw, k_raw = b'', -1
+        for i in range(n):  # stale duplicates of a recent period: valid, already used
+            k = max(0, inj.k_now() - 2)
+            if k != k_raw:  # serialized once per period: the injector's own cost stays small
+                raw, k_raw = trajectory_bytes(inj.periods.stamp(k), (0, ts / 2, ts), z, z, z), k
+            inj.pubs['reference'].publish(raw)
             lag = t0 + (i + 1) / rate - time.monotonic()
             if lag > 0:
                 time.sleep(lag)
@@ -528,12 +546,17 @@ class Run:
         periods = max(1.0, inj.value('dahl_plant', 'periods') - periods0)
         growth = {k: _rss_mb(pids[k]) - rss0[k] for k in pids}
         worst = max(v for v in growth.values() if not math.isnan(v))
-        passed = (worst < self.cfg.rss_limit_mb and misses <= 0.1 * periods
+        base = base_misses / base_periods
+        # the deadline-miss fraction may not rise by more than 2 points over the same-run
+        # baseline (the seconds just before, same graph)
+        passed = (worst < self.cfg.rss_limit_mb and misses / periods <= base + 0.02
                   and self.graph.alive())
         return dict(kind='flood', passed=passed, messages=n, rate_hz=round(achieved),
                     factor=round(achieved / self.cfg.rate_hz, 1),
                     rss_growth_mb={k: round(v, 2) for k, v in growth.items()},
-                    deadline_misses=misses, periods=periods)
+                    deadline_misses=misses, periods=periods,
+                    miss_fraction=round(misses / periods, 4),
+                    baseline_miss_fraction=round(base, 4))
 
     def fault_watchdog(self) -> dict:
         inj = self.inj

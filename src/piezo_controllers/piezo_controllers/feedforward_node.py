@@ -50,7 +50,8 @@ class FeedforwardNode(GraphNode):
         self._latest_amp_k = -1
         self.window = StampWindow.for_period(self.cfg.period)
         self._pub = self.topic_pub(tp.COMMAND)
-        self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference)
+        self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference,
+                                       skip=self._already_used)
         self._amp_sub = self.topic_sub(tp.DITHER_AMPLITUDE, self._on_amplitude)
 
     def _apply(self, cfg: FeedforwardConfig, changed: set[str]) -> None:
@@ -76,6 +77,14 @@ class FeedforwardNode(GraphNode):
                 store.clear()
             self.last_k = self._latest_amp_k = -1
         return True
+
+    def _already_used(self, stamp_ns: int) -> bool:
+        """A reference of a period already computed, inside the stamp window: dropped unparsed
+        (it would be ignored after parsing; out-of-window stamps go the full way, to be refused
+        or to start a restarted plant's time line)."""
+        k = self.periods.index_ns(stamp_ns)
+        w = self.window
+        return w.latest is not None and w.latest - w.behind <= k <= self.last_k
 
     def _on_reference(self, msg) -> None:
         arrays, reason = check_reference(msg)

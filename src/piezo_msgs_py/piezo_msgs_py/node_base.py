@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 import signal
+import struct
 import time
 from typing import Any
 
@@ -45,8 +46,23 @@ class Periods:
 
     def index(self, stamp) -> int:
         """Return the period index k of a stamp (nearest period)."""
-        ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+        return self.index_ns(int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec))
+
+    def index_ns(self, ns: int) -> int:
+        """Return the period index k of a time in nanoseconds (nearest period)."""
         return (ns + self.period_ns // 2) // self.period_ns
+
+
+_CDR_STAMP = struct.Struct('<iI')  # header.stamp (sec, nanosec) after the 4-byte CDR_LE header
+
+
+def raw_stamp_ns(buf: bytes) -> int | None:
+    """header.stamp [ns] of serialized JointState/JointTrajectory bytes, without parsing the
+    rest (None unless CDR little endian and long enough)."""
+    if len(buf) < 12 or bytes(buf[:2]) != b'\x00\x01':
+        return None
+    sec, nsec = _CDR_STAMP.unpack_from(buf, 4)
+    return sec * 1_000_000_000 + nsec
 
 
 def joint_state(stamp, position: Sequence[float] = (), velocity: Sequence[float] = (),
@@ -260,18 +276,29 @@ class GraphNode(_node_base()):
         """Create the publisher of a contract topic."""
         return self.create_publisher(tp.message_type(topic), topic.name, tp.qos_profile(topic))
 
-    def topic_sub(self, topic: tp.Topic, callback: Callable, depth: int | None = None):
+    def topic_sub(self, topic: tp.Topic, callback: Callable, depth: int | None = None,
+                  skip: Callable[[int], bool] | None = None):
         """Create a subscription to a contract topic (``depth``: default the contract's, 1000
         for control topics: a node that falls behind in a burst loses nothing below that).
 
         JointState and JointTrajectory topics are taken as serialized bytes and parsed by
-        :mod:`piezo_msgs_py.cdr` (the callback gets a light view with the same fields)."""
+        :mod:`piezo_msgs_py.cdr` (the callback gets a light view with the same fields).
+        ``skip(stamp_ns)``, if given, sees the stamp before anything is parsed; when it returns
+        True the message is dropped there and counted in ``stale_inputs`` (a flood of stale
+        duplicates then costs little more than the middleware's delivery)."""
         parse = _PARSERS.get(topic.type)
         if parse is None:
             return self.create_subscription(tp.message_type(topic), topic.name, callback,
                                             tp.qos_profile(topic, depth))
+        if skip is not None:
+            self.counters.setdefault('stale_inputs', 0)
 
         def on_raw(buf: bytes) -> None:
+            if skip is not None:
+                ns = raw_stamp_ns(buf)
+                if ns is not None and skip(ns):
+                    self.counters['stale_inputs'] += 1
+                    return
             callback(parse(buf))
         return self.create_subscription(tp.message_type(topic), topic.name, on_raw,
                                         tp.qos_profile(topic, depth), raw=True)
