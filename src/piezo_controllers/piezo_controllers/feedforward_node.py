@@ -76,6 +76,8 @@ class FeedforwardNode(GraphNode):
             for store in (self._ref, self._amp):
                 store.clear()
             self.last_k = self._latest_amp_k = -1
+            # a new stage starts at rest: so do the inverse model and the dither (as at start)
+            self.stack = ControlStack(self.cfg.controller, self.cfg.period)
         return True
 
     def _already_used(self, stamp_ns: int) -> bool:
