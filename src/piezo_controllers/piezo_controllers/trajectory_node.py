@@ -1,7 +1,8 @@
 """``trajectory_generator``: the reference r, r', r'' of each command period, published ahead.
 
 Driven by the plant's ``state`` stamps in both modes (reliable QoS, unlike the best-effort
-/clock, so no period is skipped): on state(t_k), when fewer than half of ``lookahead``
+/clock, so no period is skipped), taken by a poll every ``lookahead // 4`` periods of wall time
+(one wake-up per poll, not per sample): on state(t_k), when fewer than half of ``lookahead``
 periods ahead are out, it publishes ``reference`` for every period up to k + ``lookahead``
 not yet published (at period 0: periods 0 .. lookahead), in one burst (one wake-up of each
 subscriber per burst instead of per period: on this machine a DDS wake-up costs more than
@@ -47,7 +48,10 @@ class TrajectoryNode(GraphNode):
         self.window = StampWindow.for_period(self.cfg.period)
         self._times = (0.0, self.cfg.period / 2, self.cfg.period)
         self._pub = self.topic_pub(tp.REFERENCE)
-        self._sub = self.topic_sub(tp.STATE, self._on_state)
+        # state is polled (every lookahead/4 periods, at least every period): the node only
+        # has to stay ahead of the plant, not to wake for each of its samples
+        self._sub = self.polled_sub(tp.STATE, self._on_state,
+                                    period=self.cfg.period * max(1, self.cfg.lookahead // 4))
 
     def _apply(self, cfg: TrajectoryConfig, changed: set[str]) -> None:
         self.cfg = cfg

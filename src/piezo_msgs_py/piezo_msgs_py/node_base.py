@@ -225,6 +225,7 @@ class GraphNode(_node_base()):
         self.params = None
         self.refused_by_topic: dict[str, int] = {}
         self.last_refused_input = ''
+        self._reader = None  # hidden node of the polled subscriptions, made on first use
         self._diag_pub = self.create_publisher(tp.message_type(tp.DIAGNOSTICS),
                                                tp.DIAGNOSTICS.name,
                                                tp.qos_profile(tp.DIAGNOSTICS))
@@ -290,18 +291,96 @@ class GraphNode(_node_base()):
         if parse is None:
             return self.create_subscription(tp.message_type(topic), topic.name, callback,
                                             tp.qos_profile(topic, depth))
+        on_raw = self._raw_handler(parse, callback, skip)
+        return self.create_subscription(tp.message_type(topic), topic.name,
+                                        lambda buf: on_raw(buf, None),
+                                        tp.qos_profile(topic, depth), raw=True)
+
+    def polled_sub(self, topic: tp.Topic, callback: Callable, period: float | None = None,
+                   skip: Callable[[int], bool] | None = None,
+                   receive_time: bool = False) -> 'PolledSubscription':
+        """A subscription to a JointState/JointTrajectory contract topic that no executor
+        wakes for: :meth:`PolledSubscription.poll` takes every waiting message and calls
+        ``callback`` on each as :meth:`topic_sub` does (``receive_time``: also the
+        middleware's receive time [ns, system clock]). ``period`` [s]: a steady timer polls it;
+        None: the node polls it itself (the plant, at its period boundary).
+
+        The subscription lives on a hidden reader node (``_<name>_reader``, no global
+        arguments) under the topic name this node resolves, remappings included. One wake-up
+        per poll instead of one per message: per message, rclpy's executor costs more than
+        everything the node does with it."""
+        from rclpy.clock import Clock, ClockType
+        parse = _PARSERS[topic.type]
+        if self._reader is None:
+            import rclpy
+            self._reader = rclpy.create_node(
+                f'_{self.get_name()}_reader', namespace=self.get_namespace(),
+                context=self.context, use_global_arguments=False,
+                start_parameter_services=False, enable_rosout=False)
+        sub = self._reader.create_subscription(
+            tp.message_type(topic), self.resolve_topic_name(topic.name), _never_called,
+            tp.qos_profile(topic), raw=True)
+        polled = PolledSubscription(sub, self._raw_handler(parse, callback, skip, receive_time))
+        if period is not None:
+            self.create_timer(period, polled.poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        return polled
+
+    def _raw_handler(self, parse: Callable, callback: Callable,
+                     skip: Callable[[int], bool] | None, receive_time: bool = False):
         if skip is not None:
             self.counters.setdefault('stale_inputs', 0)
 
-        def on_raw(buf: bytes) -> None:
+        def on_raw(buf: bytes, info: dict | None) -> None:
             if skip is not None:
                 ns = raw_stamp_ns(buf)
                 if ns is not None and skip(ns):
                     self.counters['stale_inputs'] += 1
                     return
-            callback(parse(buf))
-        return self.create_subscription(tp.message_type(topic), topic.name, on_raw,
-                                        tp.qos_profile(topic, depth), raw=True)
+            if receive_time:
+                callback(parse(buf), (info or {}).get('received_timestamp', time.time_ns()))
+            else:
+                callback(parse(buf))
+        return on_raw
+
+    def destroy_node(self) -> None:
+        """Destroy the hidden reader node too."""
+        if self._reader is not None:
+            self._reader.destroy_node()
+            self._reader = None
+        super().destroy_node()
+
+
+def _never_called(*_args: Any) -> None:
+    """Callback of the polled subscriptions (their node is never spun)."""
+
+
+class PolledSubscription:
+    """A subscription taken from by :meth:`poll` (see :meth:`GraphNode.polled_sub`)."""
+
+    def __init__(self, sub, on_raw: Callable) -> None:
+        self.sub = sub
+        self.on_raw = on_raw
+
+    def poll(self, limit: int = 1000) -> int:
+        """Take up to ``limit`` waiting messages, then handle them in order; returns how many."""
+        from rclpy.exceptions import InvalidHandle
+        taken = []
+        try:
+            with self.sub.handle:
+                while len(taken) < limit:
+                    t = self.sub.handle.take_message(self.sub.msg_type, True)
+                    if t is None:
+                        break
+                    taken.append(t)
+        except InvalidHandle:
+            return 0  # destroyed while shutting down
+        for buf, info in taken:
+            self.on_raw(buf, info)
+        return len(taken)
+
+    def get_publisher_count(self) -> int:
+        """Publishers matched to this subscription."""
+        return self.sub.get_publisher_count()
 
 
 def interrupt_on_signals() -> None:

@@ -32,6 +32,10 @@ to 0 V at ``watchdog.ramp_slew``), counts ``watchdog_trips`` and reports ``watch
 the next period whose command is complete ends it. Only complete commands count: a graph whose
 feedforward died while the PID still sends ``feedback_command`` trips too. Lockstep keeps waiting for commands as before (``lockstep_timeout``).
 
+Inputs: in lockstep ``command`` and ``feedback_command`` wake the plant (a completed period
+advances at once); in realtime the plant takes whatever arrived at each period boundary (one
+poll, no wake-up per message; the latency is measured from the middleware's receive time).
+
 Both modes wait before period 0 until ``start_subscribers`` subscriptions to ``state`` are
 matched and the graph shows the ``start.<topic>`` subscriptions of the other topics (so every
 node, and a recorder, hears period 0), plus ``start_delay`` seconds for the rest of
@@ -87,14 +91,18 @@ class DahlPlantNode(GraphNode):
         self._state_pub = self.topic_pub(tp.STATE)
         self._applied_pub = self.topic_pub(tp.APPLIED_COMMAND)
         self._clock_pub = self.topic_pub(tp.CLOCK) if self.lockstep else None
-        self._cmd_sub = self.topic_sub(tp.COMMAND, self._on_command)
-        self._fb_sub = (self.topic_sub(tp.FEEDBACK_COMMAND, self._on_feedback)
+        # lockstep: commands wake the plant (it advances when one completes a period);
+        # realtime: the plant takes them at each period boundary, as a DAC samples its input
+        sub = (self.topic_sub if self.lockstep
+               else lambda topic, cb: self.polled_sub(topic, cb, receive_time=True))
+        self._cmd_sub = sub(tp.COMMAND, self._on_command)
+        self._fb_sub = (sub(tp.FEEDBACK_COMMAND, self._on_feedback)
                         if cfg.feedback_input else None)
         self._ff: dict[int, np.ndarray] = {}  # command (u_ff) by period
         self._fb: dict[int, np.ndarray] = {}  # feedback_command (u_fb) by period
         self.latency = Histogram()
         self._applied_out: list[bytes] = []  # applied_command messages not yet published
-        self._state_times = np.zeros(64)  # wall time state(t_k) went out, by k mod 64
+        self._state_times = np.zeros(64)  # system time state(t_k) went out [s], by k mod 64
         self.jitter = Histogram()
         self.started = False
         self.finished = False
@@ -134,7 +142,8 @@ class DahlPlantNode(GraphNode):
             self._clock_pub.publish(tp.message_type(tp.CLOCK)(clock=stamp))
         y = self.stage.measure()
         msg = joint_state_bytes(stamp, y, self.stage.velocity, self.stage.hysteresis_force())
-        self._wait_since = self._state_times[k % 64] = time.monotonic()
+        self._wait_since = time.monotonic()
+        self._state_times[k % 64] = time.time()
         self._state_pub.publish(msg)
 
     def _advance(self, u) -> None:
@@ -191,17 +200,22 @@ class DahlPlantNode(GraphNode):
         if self.lockstep and k == self.stage.k and self._complete(k):
             self._advance(self._take_period())
 
-    def _on_feedback(self, msg) -> None:
-        self._on_command(msg, 'feedback_command', self._fb)
+    def _on_feedback(self, msg, rx_ns: int | None = None) -> None:
+        self._command_in(msg, 'feedback_command', self._fb, rx_ns)
 
-    def _on_command(self, msg, topic: str = 'command', store: dict | None = None) -> None:
+    def _on_command(self, msg, rx_ns: int | None = None) -> None:
+        self._command_in(msg, 'command', None, rx_ns)
+
+    def _command_in(self, msg, topic: str, store: dict | None, rx_ns: int | None) -> None:
+        """A command part arrived (``rx_ns``: when the middleware received it, polled)."""
         u, reason = (check_command if store is None else check_feedback)(msg)
         if reason:
             self.refuse(topic, reason)
             return
         k = self.periods.index(msg.header.stamp)
         if (store is not None or self._fb_sub is None) and 0 <= self.stage.k - k < 64:
-            self.latency.add(time.monotonic() - self._state_times[k % 64])  # late ones too
+            now = time.time() if rx_ns is None else rx_ns * 1e-9
+            self.latency.add(now - self._state_times[k % 64])  # late ones too
         if not self.started or self.finished or k < self.stage.k:
             self.counters['stale_commands'] += 1
             return
@@ -250,6 +264,9 @@ class DahlPlantNode(GraphNode):
             self.max_tick_gap = max(self.max_tick_gap, gap)
             self.jitter.add(abs(gap - self.cfg.stage.command_period))
         self._last_tick = now
+        self._cmd_sub.poll()  # every command part that came during the period
+        if self._fb_sub is not None:
+            self._fb_sub.poll()
         if self._complete(self.stage.k):
             self._missing = 0
             if self.watchdog_active:
