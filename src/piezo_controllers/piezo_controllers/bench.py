@@ -168,19 +168,22 @@ def pingpong(duration: float, domain_id: int, rate: float = 1000.0) -> dict:
 
 
 def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
-                 controller: str = 'adaptive', record: bool | None = None) -> dict:
-    """The graph in realtime mode for ``duration`` s: the plant's final timing figures, each
-    node's peak RSS and CPU time per period."""
+                 controller: str = 'adaptive', record: bool | None = None,
+                 rate_hz: float = 1000.0) -> dict:
+    """The graph in realtime mode at ``rate_hz`` for ``duration`` s: the plant's final timing
+    figures, each node's peak RSS and CPU time per period."""
     from piezo_msgs_py import topics as tp
     from .experiments import controller_config, experiment
     from .graph import Graph, RECORDER, recorder_available, ros_env
     from .parameters import graph_values
     from .ros_engine import Collector
     from piezo_stage_sim.model import stage_profile
-    stage = stage_profile(profile)
+    stage = stage_profile(profile, command_period=1.0 / rate_hz)
     n = int(round(duration / stage.command_period))
     values = graph_values(profile, 'realtime', experiment('tracking').trajectory,
                           controller_config(controller), stage)
+    values['inverse_dahl_feedforward']['dither.frequency'] = min(
+        values['inverse_dahl_feedforward'].get('dither.frequency', 100.0), rate_hz / 4)
     record = recorder_available() if record is None else record
     values['dahl_plant'].update({'max_steps': n, 'start_subscribers': 2 + int(record),
                                  'start.reference': 2 + int(record),
@@ -222,7 +225,8 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
     def f(key: str) -> float:
         return float(d.get(key, 'nan'))
     return dict(
-        duration_s=duration, periods=periods, recorder=record, profile=profile,
+        duration_s=duration, rate_hz=rate_hz, periods=periods, recorder=record,
+        profile=profile,
         controller=controller, deadline_misses=misses,
         deadline_miss_fraction=misses / periods if periods else float('nan'),
         watchdog_trips=int(d.get('watchdog_trips', 0)),

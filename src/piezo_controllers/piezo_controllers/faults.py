@@ -28,9 +28,11 @@ Each fault has a pass condition that can fail:
   keep running with no traceback in their logs, and the tracking error (reference vs state,
   by stamp) is back under ``track_limit_m`` within 1 s of the restarted node's first message.
 
-Gaps: the recorder writes every topic; a plant restart shows in the bag as the ``state``
-stamps starting again from 0, a killed controller as a gap in ``command`` stamps. The runner
-detects those stamp gaps in the bag (``gaps`` in faults.json); the recorder itself marks no gap.
+Gaps: the recorder writes every topic and marks each gap itself (``/bag_recorder/gaps``:
+'publisher restarted' when a topic's sequence numbers start again, 'gap' after a long
+silence); faults.json lists those markers (``recorder_markers``) and, per restarted node,
+whether its output topic was marked (``recorder_marked_restarts``). The runner also finds the
+stamp gaps of ``state`` and ``command`` in the bag (``gaps``).
 ``messages_lost`` is the recorder's ``piezo.dropped_messages`` (bag custom_data; its
 /diagnostics ``messages_dropped`` if the bag cannot be read).
 """
@@ -145,6 +147,11 @@ def bad_reference(rng: random.Random, k_now: int, periods) -> tuple[object, str]
         msg.points[2].time_from_start = msg.points[0].time_from_start
     return msg, what
 
+
+RESTART_TOPICS = {'dahl_plant': '/state', 'trajectory_generator': '/reference',
+                  'adaptive_dither_pid': '/feedback_command',
+                  'inverse_dahl_feedforward': '/command'}
+"""What each restarted node publishes, where the recorder must mark the restart."""
 
 INPUTS = {  # topic -> (subscribers, how to build a bad message)
     'command': (('dahl_plant',), 'effort'),
@@ -686,12 +693,30 @@ class Run:
             codes = self.graph.stop()
             self.inj.close()
         lost, gaps = self._bag_summary(bag, recorder_diag)
+        markers = self._recorder_markers(bag)
+        # the recorder marks each restart: a 'publisher restarted' marker on what it publishes
+        marked = {name: any(m['kind'] == 'publisher restarted' and m['topic'] == topic
+                            for m in markers)
+                  for name, topic in RESTART_TOPICS.items() if name in cfg.restarts}
         summary = dict(
             injected=len(self.results), survived=sum(1 for r in self.results if r['passed']),
             bad_inputs_tried=self.bad_inputs, invalid_accepted=self.invalid_accepted,
             messages_lost=lost, exit_codes=codes, rate_hz=cfg.rate_hz,
-            config=asdict(cfg), gaps=gaps, faults=self.results)
+            config=asdict(cfg), gaps=gaps, recorder_marked_restarts=marked,
+            recorder_markers=markers[:50], faults=self.results)
         return summary
+
+    @staticmethod
+    def _recorder_markers(bag: Path) -> list[dict]:
+        """The recorder's own gap markers (``/bag_recorder/gaps``), or one error entry."""
+        if not bag.exists():
+            return []
+        try:
+            from piezo_msgs_py.bag_reader import read_gap_markers
+            return [dict(m, from_s=round(m['from_s'], 3), to_s=round(m['to_s'], 3))
+                    for m in read_gap_markers(bag)]
+        except Exception as exc:  # noqa: BLE001 - report, do not fail the run
+            return [dict(topic='', kind=f'error: {type(exc).__name__}: {exc}')]
 
     def _bag_summary(self, bag: Path, diag: dict) -> tuple[int | None, list]:
         lost = int(diag['messages_dropped']) if 'messages_dropped' in diag else None

@@ -41,7 +41,7 @@ def _executor():
 def echo(duration: float) -> int:
     """Answer every ping until ``duration`` seconds pass or a ping with stamp.sec < 0."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import JointState
     rclpy.init()
     node = rclpy.create_node('pingpong_echo')
@@ -74,7 +74,6 @@ def ping(duration: float, rate: float, warmup: float = 1.0, wait: float = 20.0) 
     import rclpy
     from builtin_interfaces.msg import Time
     from rclpy.clock import Clock, ClockType
-    from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
     rclpy.init()
     node = rclpy.create_node('pingpong_ping')

@@ -81,7 +81,8 @@ def main_job(out: Path, profiles, runner, engine: str, say, workers: int = 1,
                                 else None)
     lines = ['# Piezo stage suite: the seed\'s experiments, reproduced', '',
              f'Engine `{engine}`' + (' (the real node graph: separate processes over DDS, '
-                                     'lockstep)' if engine == 'ros' else '') + '; Python {platform.python_version()}. Every figure below is '
+                                     'lockstep)' if engine == 'ros' else '')
+             + f'; Python {platform.python_version()}. Every figure below is '
              'computed by this run; the seed paper\'s figures appear only in columns labelled '
              '"seed". Metrics leave out the first 0.5 s (settling window).', '',
              f'Every run is recorded as a rosbag2 MCAP bag under `{out / "bags"}`; '

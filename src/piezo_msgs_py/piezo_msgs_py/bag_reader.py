@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .topics import AXES
+from .topics import AXES, GAPS_TOPIC
 
 Progress = Callable[[int, int], None]
 """Progress callback: ``progress(messages_done, messages_total)``."""
@@ -402,6 +402,27 @@ def read_trajectory_points(bag: str | Path, topic: str, axes: tuple[str, ...] = 
             'accelerations': np.asarray(acc, dtype=float).reshape(-1, k),
             'truncated': b.truncated,
         }
+
+
+
+
+def read_gap_markers(bag: str | Path, topic: str = GAPS_TOPIC) -> list[dict[str, Any]]:
+    """The recorder's gap markers, in order: ``topic`` (the topic with the gap), ``kind``
+    ('gap' or 'publisher restarted'), ``from_s`` / ``to_s`` (receive times [s since the
+    epoch]), ``silence_s``. An empty list if the bag has no markers."""
+    out = []
+    with open_bag(bag) as b:
+        name = topic if topic.startswith('/') else '/' + topic
+        if name not in b.topics:
+            return out
+        _check_type(b, name, 'diagnostic_msgs/msg/DiagnosticStatus')
+        for _, _, msg in b.messages([name]):
+            v = {kv.key: kv.value for kv in msg.values}
+            out.append(dict(topic=msg.name, kind=msg.message,
+                            from_s=int(v.get('from_ns', 0)) * 1e-9,
+                            to_s=int(v.get('to_ns', 0)) * 1e-9,
+                            silence_s=float(v.get('silence_s', 'nan'))))
+    return out
 
 
 class ParameterRecord(NamedTuple):

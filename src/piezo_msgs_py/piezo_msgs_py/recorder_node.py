@@ -26,6 +26,15 @@ events on topics with several publishers; in metadata custom_data ``piezo.droppe
 and on /diagnostics. Gaps on topics with several publishers (/rosout, /parameter_events, ...)
 cannot be told apart from interleaving and are not counted.
 
+Gap markers: per recorded data stream (every topic but /rosout, /parameter_events and
+/diagnostics), a silence much longer than its usual message interval (at least 0.1 s and 20 times the running
+mean interval) is written to the bag, kind 'publisher restarted' if the publication sequence
+numbers started again across it (a node killed and started again), else 'gap', as
+a ``diagnostic_msgs/msg/DiagnosticStatus`` on ``/bag_recorder/gaps`` (name = the topic,
+message = 'gap' or 'publisher restarted', values from_ns/to_ns/silence_s), logged, counted
+(``gaps_marked`` in /diagnostics, custom_data ``piezo.gaps_marked``); read them with
+``bag_reader.read_gap_markers``.
+
 Parameter snapshots: when a node first appears, its ``list_parameters`` / ``get_parameters``
 services are called and the result is written as a ``rcl_interfaces/msg/ParameterEvent`` on
 ``/parameter_events`` with ``new_parameters`` filled, ``node`` = the node's full name and
@@ -57,9 +66,12 @@ from rclpy.serialization import serialize_message
 from .bag import BagWriter
 from .node_base import run_node
 from .ros_util import message_class, qos_to_dict
-from .topics import DIAGNOSTICS, qos_profile
+from .topics import DIAGNOSTICS, GAPS_TOPIC, qos_profile
 
 PARAMETER_EVENTS = '/parameter_events'
+GAP_TYPE = 'diagnostic_msgs/msg/DiagnosticStatus'
+EVENT_TOPICS = frozenset({'/rosout', PARAMETER_EVENTS, '/diagnostics'})
+"""Topics of events, not streams: no gap markers there."""
 PARAMETER_EVENT_TYPE = 'rcl_interfaces/msg/ParameterEvent'
 SUBSCRIPTION_DEPTH = 1000
 DRAIN_MAX = 500
@@ -83,6 +95,50 @@ def _exact_cdr(raw: bytes, msgtype: str, typestore: Any) -> bytes:
     _, pos = func(raw[4:], 0, msgdef.cls, typestore)
     end = 4 + pos + (-pos) % 4
     return raw[:end] if end <= len(raw) else raw
+
+
+class GapDetector:
+    """Finds the gaps of one topic from its receive times and sequence numbers.
+
+    A gap is a silence longer than ``max(min_gap_s, factor * typical interval)`` (the
+    typical interval is a running mean of the ordinary intervals, so a 1 kHz topic is marked
+    after 0.1 s, a 1 Hz stream only after 20 s). Its kind is ``publisher restarted`` when the
+    publication sequence number went back across it (a new publisher: a node killed and
+    started again; the dead one may still be in the graph, so this does not need a single
+    publisher), else ``gap``. Sequence numbers going back without a silence (two live
+    publishers interleaving) mark nothing. ``mark(kind, start_ns, end_ns, detail)`` is called
+    at the first message after the gap.
+    """
+
+    def __init__(self, mark, min_gap_s: float = 0.1, factor: float = 20.0) -> None:
+        self.mark = mark
+        self.min_gap_ns = int(min_gap_s * 1e9)
+        self.factor = factor
+        self.last_ns: int | None = None
+        self.last_seq: int | None = None
+        self.mean_ns = 0.0
+        self.n = 0
+
+    def sample(self, t_ns: int, seq: int | None) -> None:
+        """One message received at ``t_ns`` (``seq``: its publication sequence number, None
+        if the topic has several publishers)."""
+        if self.last_ns is not None:
+            dt = t_ns - self.last_ns
+            restarted = seq is not None and self.last_seq is not None and seq < self.last_seq
+            silent = self.n >= 10 and dt > max(self.min_gap_ns, self.factor * self.mean_ns)
+            if silent:
+                self.mark('publisher restarted' if restarted else 'gap', self.last_ns, t_ns,
+                          dict(last_sequence=self.last_seq, sequence=seq))
+            else:  # the typical interval learns from ordinary intervals only
+                self.n += 1
+                self.mean_ns += (max(dt, 0) - self.mean_ns) / min(self.n, 1000)
+        self.last_ns, self.last_seq = t_ns, seq
+
+
+def _topic_gap_marker(recorder: 'BagRecorder', topic: str):
+    def mark(kind: str, start_ns: int, end_ns: int, detail: dict) -> None:
+        recorder.mark_gap(topic, kind, start_ns, end_ns, detail)
+    return mark
 
 
 class _Snapshot:
@@ -144,6 +200,7 @@ class BagRecorder(Node):
         self._queue_dropped = 0
         self._lost = 0
         self._gaps = 0
+        self._gaps_marked = 0
         self._last_seq: dict[str, int] = {}
         self._single_publisher: dict[str, bool] = {}
         self._subs: dict[str, Any] = {}
@@ -244,6 +301,10 @@ class BagRecorder(Node):
         single = self._single_publisher
         single[name] = len(infos) == 1
 
+        # gap markers on data streams, not on the event topics (/rosout, /parameter_events,
+        # /diagnostics: bursts from many publishers, silences are normal there)
+        gaps = None if name in EVENT_TOPICS else GapDetector(_topic_gap_marker(self, name))
+
         def on_message(data: bytes, info: dict[str, int], _topic: str = name) -> None:
             self._received += 1
             seq = info.get('publication_sequence_number', 0)
@@ -251,6 +312,8 @@ class BagRecorder(Node):
             if seq > last + 1 and last and single[_topic]:
                 self._gaps += seq - last - 1  # samples the middleware never delivered
             last_seq[_topic] = seq
+            if gaps is not None:
+                gaps.sample(info['received_timestamp'], seq)
             if len(queue) >= limit:
                 self._queue_dropped += 1
                 return
@@ -360,6 +423,28 @@ class BagRecorder(Node):
         self.destroy_client(snap.list)
         self.destroy_client(snap.get)
 
+    def mark_gap(self, topic: str, kind: str, start_ns: int, end_ns: int,
+                 detail: dict[str, Any]) -> None:
+        """Write a gap marker: a ``diagnostic_msgs/msg/DiagnosticStatus`` on ``GAPS_TOPIC``
+        (name = the topic, message = the kind, values: from/to receive times [ns], silence
+        [s], detail), log time = the end of the gap."""
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.WARN, name=topic, message=kind, hardware_id='',
+            values=[KeyValue(key=k, value=str(v)) for k, v in dict(
+                from_ns=start_ns, to_ns=end_ns, silence_s=f'{(end_ns - start_ns) * 1e-9:.6f}',
+                **detail).items()])
+        raw = self._cdr(serialize_message(status), GAP_TYPE)
+        with self._lock:
+            if not self._writer.has_topic(GAPS_TOPIC):
+                self._writer.add_topic(GAPS_TOPIC, GAP_TYPE,
+                                       [qos_to_dict(qos_profile(DIAGNOSTICS))])
+            self._gaps_marked += 1
+            self._writer.set_custom_data('piezo.gaps_marked', str(self._gaps_marked))
+        self._received += 1
+        self._queue.append((GAPS_TOPIC, raw, end_ns, end_ns))
+        self.get_logger().warning(
+            f'{topic}: {kind}, {(end_ns - start_ns) * 1e-9:.3f} s without messages')
+
     def _cdr(self, raw: bytes, msgtype: str) -> bytes:
         if self._typestore is None:
             from rosbags.typesys import get_typestore, Stores
@@ -439,6 +524,7 @@ class BagRecorder(Node):
             'topics': ','.join(sorted(self._writer.topics)),
             'bag_path': str(self.bag_path),
             'flushes': self._writer.flushes,
+            'gaps_marked': self._gaps_marked,
         }
 
     def _publish_diagnostics(self) -> None:

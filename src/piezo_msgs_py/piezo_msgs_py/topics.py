@@ -144,3 +144,9 @@ def markdown_table() -> str:
         fields = '<br>'.join(f'`{f}`: {m}' for f, m in t.fields)
         rows.append(f'| `{t.name}` | `{t.type}` | {t.qos} | {t.publisher} | {fields} |')
     return '\n'.join(rows)
+
+
+GAPS_TOPIC = '/bag_recorder/gaps'
+"""Bag-only topic: ``bag_recorder``'s gap markers (``diagnostic_msgs/msg/DiagnosticStatus``;
+name = the topic with the gap, message = 'gap' or 'publisher restarted', values from_ns,
+to_ns [ns, receive time], silence_s [s]). Nothing publishes it on the graph."""
