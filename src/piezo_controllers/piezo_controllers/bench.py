@@ -13,7 +13,8 @@ command rate for 30 s (10 s ``--quick``): deadline misses, command-period jitter
 ping-pong between two processes with the same message types and QoS measured in the same run
 (``pingpong``, ratio ``latency_ratio_vs_rclpy_pingpong``: graph latency p50 over ping-pong
 round trip p50); the same realtime run without the recorder
-(``realtime_without_recorder``); then lockstep periods per second. ``memory``: each node's peak RSS
+(``realtime_without_recorder``); the full run also at 250 Hz (``realtime_250hz``); then
+lockstep periods per second. ``memory``: each node's peak RSS
 (VmHWM) during the realtime run; ``cpu_us_per_period``: each node's CPU time per period.
 
 Section ``recorder``: ``bag_recorder`` as a process recording one two-axis JointState topic
@@ -254,6 +255,10 @@ def bench_graph(quick: bool, domain_id: int | None = None) -> dict:
     if rt['recorder']:  # the four nodes alone: what the recorder's load costs
         bare = realtime_run(10.0 if quick else 30.0, domain_id + 3, record=False)
         bare = {k: v for k, v in bare.items() if k not in ('memory', 'cpu_us_per_period')}
+    slower = None
+    if not quick:  # what a lower command rate buys on this machine (same graph, recorder on)
+        slower = realtime_run(30.0, domain_id + 4, rate_hz=250.0)
+        slower = {k: v for k, v in slower.items() if k not in ('memory', 'cpu_us_per_period')}
     pp = pingpong(5.0 if quick else 10.0, domain_id + 1)
     lock = run_closed_loop_ros(stage_profile('paper'), experiment('tracking').trajectory,
                                controller_config('adaptive'), 2.0 if quick else 10.0,
@@ -262,7 +267,7 @@ def bench_graph(quick: bool, domain_id: int | None = None) -> dict:
     cpu = rt.pop('cpu_us_per_period')
     return dict(
         executor=os.environ.get(EXECUTOR_ENV, 'events'), realtime=rt, pingpong=pp,
-        realtime_without_recorder=bare,
+        realtime_without_recorder=bare, realtime_250hz=slower,
         period_jitter_p50_us=rt['period_jitter_p50_us'],
         period_jitter_p99_us=rt['period_jitter_p99_us'],
         period_jitter_max_us=rt['period_jitter_max_us'],
@@ -408,7 +413,7 @@ def bench_recorder(quick: bool, domain_id: int | None = None) -> dict:
     out = {}
     if recorder_available():
         rates = ([1000.0, 6000.0] if quick
-                 else [1000.0, 3000.0, 6000.0, 8000.0, 10000.0, 20000.0])
+                 else [1000.0, 3000.0, 6000.0, 10000.0, 20000.0, 30000.0, 45000.0])
         out = recorder_throughput(rates, 1.0 if quick else 5.0, domain_id)
     out['graph_full_rate_msgs_per_s'] = 6000.0  # six control topics at 1 kHz
     out['analyze'] = analyze_time(10.0 if quick else 60.0)
@@ -460,6 +465,12 @@ def markdown(result: dict) -> str:
                         f'jitter p99 [us] | {100 * nr["deadline_miss_fraction"]:.2f} %; '
                         f'{nr["latency_p50_us"]:.0f} / {nr["latency_p99_us"]:.0f}; '
                         f'{nr["period_jitter_p99_us"]:.0f} | |')
+        slow = g.get('realtime_250hz')
+        if slow:
+            rows.append(f'| at 250 Hz (recorder on): deadline misses; latency p50 / p99 [us]; '
+                        f'jitter p99 [us] | {100 * slow["deadline_miss_fraction"]:.2f} %; '
+                        f'{slow["latency_p50_us"]:.0f} / {slow["latency_p99_us"]:.0f}; '
+                        f'{slow["period_jitter_p99_us"]:.0f} | |')
         rows += ['', '| node | peak RSS [MiB] | CPU per period [us] |', '|---|---|---|']
         rows += [f'| {n} | {m["peak_rss_mib"]:.0f} | {g["cpu_us_per_period"].get(n, 0):.0f} |'
                  for n, m in result['memory'].items()]
