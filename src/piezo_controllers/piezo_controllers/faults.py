@@ -16,7 +16,9 @@ Each fault has a pass condition that can fail:
   [u_min, u_max] with slew <= max_slew, and the guard counts the clips.
 - ``parameters``: hostile SetParameters calls (wrong types, NaN, inf, huge, contradictory
   pairs, unknown names, read-only) on every node; any accepted call must be valid by the pure
-  layer (``ParamSpec.check`` + the node's builder) and the stored values afterwards too.
+  layer (``ParamSpec.check`` + the node's builder) and the stored values afterwards too; then
+  every value a hostile but valid call changed is set back (``restored``), so the faults after
+  it are judged on the normal graph.
 - ``flood``: ``flood_factor`` times the command rate on ``reference`` (stale duplicates of a
   period already used): the nodes' RSS grows by less than ``rss_limit_mb`` and the plant's
   deadline-miss fraction during the flood rises by at most 2 points over the baseline measured
@@ -152,6 +154,10 @@ RESTART_TOPICS = {'dahl_plant': '/state', 'trajectory_generator': '/reference',
                   'adaptive_dither_pid': '/feedback_command',
                   'inverse_dahl_feedforward': '/command'}
 """What each restarted node publishes, where the recorder must mark the restart."""
+
+DIAG_AFTER_RESTART = ('periods', 'deadline_misses', 'watchdog_active', 'stale_commands',
+                      'refused_inputs', 'last_refused_input', 'late_inputs', 'last_period',
+                      'period_index')
 
 INPUTS = {  # topic -> (subscribers, how to build a bad message)
     'command': (('dahl_plant',), 'effort'),
@@ -476,6 +482,12 @@ class Run:
                                               cp.build_feedforward_config)}
         inj = self.inj
         calls = accepted = bad_accepted = errors = 0
+        before = {}  # the values to restore afterwards: later faults judge the normal graph
+        for node, (specs, _) in nodes.items():
+            try:
+                before[node] = inj.get_params(node, [s.name for s in specs])
+            except TimeoutError:
+                errors += 1
         for i in range(self.cfg.param_calls):
             node = list(nodes)[i % len(nodes)]
             specs, build = nodes[node]
@@ -492,7 +504,7 @@ class Run:
                 if spec is None or spec.check(value) is not None:
                     bad_accepted += 1
         # afterwards every stored value must still pass the pure layer and the builder
-        stored_bad = 0
+        stored_bad = restored = 0
         for node, (specs, build) in nodes.items():
             try:
                 vals = inj.get_params(node, [s.name for s in specs])
@@ -506,12 +518,21 @@ class Run:
                 build(merged)
             except ValueError:
                 stored_bad += 1
+            for name, value in vals.items():  # put back what a hostile but valid call changed
+                old = before.get(node, {}).get(name)
+                if isinstance(old, (bool, int, float, str)) and value != old:
+                    try:
+                        ok = inj.set_param(node, name, old).successful
+                    except TimeoutError:
+                        ok = False
+                    restored += int(ok)
+                    errors += int(not ok)
         self.bad_inputs += calls
         self.invalid_accepted += bad_accepted + stored_bad
         passed = bad_accepted == 0 and stored_bad == 0 and errors == 0 and self.graph.alive()
         return dict(kind='parameters', passed=passed, calls=calls, accepted=accepted,
                     invalid_accepted=bad_accepted, invalid_stored=stored_bad,
-                    service_errors=errors)
+                    restored=restored, service_errors=errors)
 
     def _plant_misses(self, seconds: float) -> tuple[float, float]:
         """The plant's deadline misses and periods over the next ``seconds``."""
@@ -642,6 +663,11 @@ class Run:
                     tracebacks.append(p.name)
         alive = self.graph.alive()
         resume_s = None if resumed_at is None or t_ready is None else resumed_at - t_ready
+        # what the nodes said afterwards (for a failed resume: who is waiting for what)
+        from .graph import NODES
+        inj.fresh_diag(list(NODES), timeout=2.0)
+        after = {n: {k: inj.diag.get(n, {}).get(k) for k in DIAG_AFTER_RESTART
+                     if inj.diag.get(n, {}).get(k) is not None} for n in NODES}
         passed = (alive and not tracebacks and resume_s is not None and resume_s <= 1.0)
         time.sleep(0.5)
         return dict(kind=f'restart_{name}', passed=passed, alive=alive,
@@ -649,7 +675,8 @@ class Run:
                     startup_s=None if t_ready is None else round(t_ready - t_start, 3),
                     resume_after_ready_s=None if resume_s is None else round(resume_s, 3),
                     kill_to_resume_s=None if resumed_at is None else round(resumed_at - t_kill,
-                                                                            3))
+                                                                            3),
+                    nodes_after=after)
 
     # the whole run -------------------------------------------------------------------
 
