@@ -64,17 +64,21 @@ def _after(client, k0: int, lag: int = 3):
 
 
 def _switch(client, k0: int, ok) -> int:
-    """Period from which every dither_amplitude message satisfies ``ok``; checks it comes
-    within MAX_LAG periods of k0 (the last period this process had seen before the set:
-    the graph runs ahead of what the test has received, by the messages in flight)."""
-    assert wait_for(lambda: _period_now(client) > k0 + MAX_LAG + 5, 20)
+    """Period from which every dither_amplitude message satisfies ``ok``. Call right after
+    the set returned (the node has applied it by then): ``k0`` is the last period this process
+    had seen before the set. The switch must come after k0 and within MAX_LAG periods of the
+    last period seen now (the graph runs ahead of what the test has received, by the messages
+    in flight), however long the SetParameters round trip took."""
+    k_ret = _period_now(client)
+    assert wait_for(lambda: _period_now(client) > k_ret + MAX_LAG + 5, 20)
     with client.lock:
         msgs = [m for m in client.messages['dither_amplitude']
                 if PERIODS.index(m.header.stamp) > k0]
-    first = next(i for i, m in enumerate(msgs) if ok(m))
+    first = next((i for i, m in enumerate(msgs) if ok(m)), None)
+    assert first is not None, f'no period after {k0} shows the change (seen up to {k_ret})'
     assert all(ok(m) for m in msgs[first:])
     k1 = PERIODS.index(msgs[first].header.stamp)
-    assert k1 - k0 <= MAX_LAG, (k0, k1)
+    assert k1 - k_ret <= MAX_LAG, (k0, k_ret, k1)
     return k1
 
 
@@ -87,9 +91,6 @@ def test_integer_literal_for_double_is_accepted_and_stored_as_double(graph):
     assert res.successful and client.get_param(ADAPTIVE, 'k_p')[1] == 120.0
 
 
-# Load-sensitive: in one fresh-clone run of the whole suite the A_max change was not seen
-# within the window (StopIteration); rerun, and the open issue notes it.
-@pytest.mark.flaky(reruns=2)
 def test_live_change_takes_effect_within_the_next_periods(graph):
     _, client = graph
     assert client.set_param(ADAPTIVE, 'a_max', 10.0).successful  # a rerun starts clean
@@ -149,11 +150,14 @@ def test_refusals_leave_the_law_running_and_are_counted_in_diagnostics(graph):
 def test_trajectory_stop_holds_the_reference(graph):
     _, client = graph
     assert client.set_param('trajectory_generator', 'enabled', False).successful
+    # references already published (up to lookahead = 10 periods ahead, some still in
+    # flight) were evaluated before the set: judge those after k0 + 2 lookaheads
     k0 = PERIODS.index(client.latest('reference').header.stamp)
-    assert wait_for(lambda: PERIODS.index(client.latest('reference').header.stamp) > k0 + 10,
+    assert wait_for(lambda: PERIODS.index(client.latest('reference').header.stamp) > k0 + 40,
                     10)
     with client.lock:
-        held = [m for m in client.messages['reference'] if PERIODS.index(m.header.stamp) > k0 + 3]
+        held = [m for m in client.messages['reference']
+                if PERIODS.index(m.header.stamp) > k0 + 20]
     assert held and all(p.velocities[0] == 0.0 for m in held for p in m.points)
     assert len({m.points[0].positions[0] for m in held}) == 1
     assert client.set_param('trajectory_generator', 'enabled', True).successful
