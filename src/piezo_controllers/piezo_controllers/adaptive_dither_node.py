@@ -83,12 +83,8 @@ class AdaptiveDitherNode(GraphNode):
         self._take(self._y, self.periods.index(msg.header.stamp), y, 'state')
 
     def _already_used(self, stamp_ns: int) -> bool:
-        """A reference of a period already computed, inside the stamp window: dropped unparsed
-        (it would be ignored after parsing; out-of-window stamps go the full way, to be refused
-        or to start a restarted plant's time line)."""
-        k = self.periods.index_ns(stamp_ns)
-        w = self.window
-        return w.latest is not None and w.latest - w.behind <= k <= self.last_k
+        """A reference of a period already computed: dropped unparsed (``StampWindow``)."""
+        return self.window.already_used(self.periods.index_ns(stamp_ns), self.last_k)
 
     def _on_reference(self, msg) -> None:
         arrays, reason = check_reference(msg)

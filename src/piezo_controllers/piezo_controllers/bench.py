@@ -459,18 +459,14 @@ def markdown(result: dict) -> str:
                  f'{g["latency_ratio_vs_rclpy_pingpong"]:.2f}; '
                  f'{g["latency_p99_ratio_vs_rclpy_pingpong"]:.2f} | <= 1.5 |',
                  f'| lockstep periods per second | {g["lockstep_steps_per_s"]:.0f} | >= 1000 |']
-        nr = g.get('realtime_without_recorder')
-        if nr:
-            rows.append(f'| without the recorder: deadline misses; latency p50 / p99 [us]; '
-                        f'jitter p99 [us] | {100 * nr["deadline_miss_fraction"]:.2f} %; '
-                        f'{nr["latency_p50_us"]:.0f} / {nr["latency_p99_us"]:.0f}; '
-                        f'{nr["period_jitter_p99_us"]:.0f} | |')
-        slow = g.get('realtime_250hz')
-        if slow:
-            rows.append(f'| at 250 Hz (recorder on): deadline misses; latency p50 / p99 [us]; '
-                        f'jitter p99 [us] | {100 * slow["deadline_miss_fraction"]:.2f} %; '
-                        f'{slow["latency_p50_us"]:.0f} / {slow["latency_p99_us"]:.0f}; '
-                        f'{slow["period_jitter_p99_us"]:.0f} | |')
+        for key, label in (('realtime_without_recorder', 'without the recorder'),
+                           ('realtime_250hz', 'at 250 Hz (recorder on)')):
+            r = g.get(key)
+            if r:
+                rows.append(f'| {label}: deadline misses; latency p50 / p99 [us]; '
+                            f'jitter p99 [us] | {100 * r["deadline_miss_fraction"]:.2f} %; '
+                            f'{r["latency_p50_us"]:.0f} / {r["latency_p99_us"]:.0f}; '
+                            f'{r["period_jitter_p99_us"]:.0f} | |')
         rows += ['', '| node | peak RSS [MiB] | CPU per period [us] |', '|---|---|---|']
         rows += [f'| {n} | {m["peak_rss_mib"]:.0f} | {g["cpu_us_per_period"].get(n, 0):.0f} |'
                  for n, m in result['memory'].items()]

@@ -47,12 +47,12 @@ import os
 from pathlib import Path
 import random
 import signal
-import threading
 import time
 
 import numpy as np
 
 from piezo_msgs_py import topics as tp
+from piezo_msgs_py.ros_util import BackgroundNode
 from piezo_msgs_py.validation import check_command, check_reference, check_state
 
 FAULT_DOMAIN = 151
@@ -194,20 +194,13 @@ def hostile_parameter(rng: random.Random, specs) -> tuple[str, object]:
 
 # the runner -------------------------------------------------------------------------------
 
-class Injector:
+class Injector(BackgroundNode):
     """rclpy in this process: listeners, hostile publishers, parameter clients."""
 
     def __init__(self, domain: int, period: float) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
         from piezo_msgs_py.node_base import Periods
+        super().__init__('piezo_fault_injector', domain)
         self.periods = Periods(period)
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node('piezo_fault_injector', context=self.context)
-        self.lock = threading.Lock()
         self.state: dict[int, np.ndarray] = {}
         self.ref: dict[int, np.ndarray] = {}
         self.applied: list[tuple[int, float, np.ndarray]] = []
@@ -228,16 +221,6 @@ class Injector:
                             ('reference', tp.REFERENCE),
                             ('feedback_command', tp.FEEDBACK_COMMAND),
                             ('dither_amplitude', tp.DITHER_AMPLITUDE))}
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001 - context shut down under the spin
-            pass
 
     def _mark(self, name: str) -> None:
         self.first_seen.setdefault(name, time.monotonic())
@@ -317,48 +300,11 @@ class Injector:
                    for k, (y, t) in self.state.items() if t >= since and k in self.ref]
         return sorted(out)
 
-    def set_param(self, node: str, name: str, value, timeout: float = 5.0):
-        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-        from rcl_interfaces.srv import SetParameters
-        v = ParameterValue()
-        if isinstance(value, bool):
-            v.type, v.bool_value = ParameterType.PARAMETER_BOOL, value
-        elif isinstance(value, int):
-            v.type, v.integer_value = ParameterType.PARAMETER_INTEGER, value
-        elif isinstance(value, float):
-            v.type, v.double_value = ParameterType.PARAMETER_DOUBLE, value
-        else:
-            v.type, v.string_value = ParameterType.PARAMETER_STRING, str(value)
-        req = SetParameters.Request(parameters=[Parameter(name=name, value=v)])
-        return self._call(SetParameters, f'/{node}/set_parameters', req, timeout).results[0]
-
     def get_params(self, node: str, names: list[str], timeout: float = 5.0) -> dict:
-        from rcl_interfaces.srv import GetParameters
         from piezo_msgs_py.bag_reader import parameter_value
-        res = self._call(GetParameters, f'/{node}/get_parameters',
-                         GetParameters.Request(names=names), timeout)
-        return {n: parameter_value(v) for n, v in zip(names, res.values)}
+        return {n: parameter_value(v)
+                for n, v in zip(names, self.get_param_values(node, names, timeout))}
 
-    def _call(self, srv, service, request, timeout):
-        client = self.node.create_client(srv, service)
-        try:
-            if not client.wait_for_service(timeout_sec=timeout):
-                raise TimeoutError(f'service {service} not available')
-            future = client.call_async(request)
-            deadline = time.monotonic() + timeout
-            while not future.done():
-                if time.monotonic() > deadline:
-                    raise TimeoutError(f'{service}: no response')
-                time.sleep(0.005)
-            return future.result()
-        finally:
-            self.node.destroy_client(client)
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        self.thread.join(timeout=2.0)
-        self.node.destroy_node()
-        self.context.try_shutdown()
 
 
 def _rss_mb(pid: int) -> float:

@@ -23,6 +23,8 @@ import threading
 import time
 from typing import Any
 
+from piezo_msgs_py.ros_util import BackgroundNode
+
 NODES = ('dahl_plant', 'trajectory_generator', 'adaptive_dither_pid',
          'inverse_dahl_feedforward')
 """Executables (= node names) of the graph, in start order."""
@@ -174,44 +176,19 @@ class Graph:
 
 # piezo-lab up ------------------------------------------------------------------------------
 
-class _Watcher:
+class _Watcher(BackgroundNode):
     """Subscribes to /diagnostics in this process and keeps the last status of each node."""
 
     def __init__(self) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
         from piezo_msgs_py import topics as tp
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, signal_handler_options=_no_signals())
-        self.node = rclpy.create_node('piezo_lab_up', context=self.context)
+        super().__init__('piezo_lab_up')
         self.status: dict[str, dict[str, str]] = {}
         self.node.create_subscription(tp.message_type(tp.DIAGNOSTICS), tp.DIAGNOSTICS.name,
                                       self._on_diag, tp.qos_profile(tp.DIAGNOSTICS))
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001 - the context was shut down under the spin
-            pass
 
     def _on_diag(self, msg) -> None:
         for st in msg.status:
             self.status[st.name.split('/')[-1]] = {kv.key: kv.value for kv in st.values}
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        self.thread.join(timeout=2.0)
-        self.node.destroy_node()
-        self.context.try_shutdown()
-
-
-def _no_signals():
-    from rclpy.signals import SignalHandlerOptions
-    return SignalHandlerOptions.NO
 
 
 def status_line(name: str, proc_state: str, diag: dict[str, str] | None) -> str:

@@ -32,6 +32,7 @@ import time
 import numpy as np
 
 from piezo_msgs_py import topics as tp
+from piezo_msgs_py.ros_util import BackgroundNode
 
 from .closed_loop import ControllerConfig, RunResult
 from .graph import Graph, RECORDER, recorder_available, ros_env
@@ -44,7 +45,7 @@ class GraphFailed(RuntimeError):
     """The graph stopped or stalled before the run was complete."""
 
 
-class Collector:
+class Collector(BackgroundNode):
     """Subscriptions of the runner's own process, spun in a background thread.
 
     ``series=False``: /diagnostics only (the bag holds the series).
@@ -58,17 +59,11 @@ class Collector:
 
     def __init__(self, n: int, period: float, domain_id: int, series: bool = True,
                  amplitude: bool = False) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
         from piezo_msgs_py.node_base import Periods
+        super().__init__(f'piezo_ros_engine_{domain_id}', domain_id)
         self.n = n
         self.series = series
         self.periods = Periods(period)
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node(f'piezo_ros_engine_{domain_id}', context=self.context)
         self.data: dict[str, dict] = {name: {} for name in ('r', 'rd', 'y', 'v', 'f_h', 'u',
                                                             'amp')}
         self.amplitude = series and amplitude  # dither_amplitude is expected (adaptive on)
@@ -82,10 +77,6 @@ class Collector:
                 (tp.REFERENCE, self._on_ref), (tp.APPLIED_COMMAND, self._on_applied),
                 *([(tp.DITHER_AMPLITUDE, self._on_amp)] if self.amplitude else []))]
         self._state_sub = None
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
 
     def _create(self, topic, callback):
         return self.node.create_subscription(tp.message_type(topic), topic.name, callback,
@@ -97,12 +88,6 @@ class Collector:
         if (self.series and self._state_sub is None
                 and all(sub.get_publisher_count() >= 1 for sub in self._series_subs)):
             self._state_sub = self._create(tp.STATE, self._on_state)
-
-    def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001 - context shut down under the spin
-            pass
 
     def _k(self, msg) -> int:
         return self.periods.index(msg.header.stamp)
@@ -141,13 +126,6 @@ class Collector:
             return False
         keys = ('r', 'y', 'u') + (('amp',) if self.amplitude else ())
         return not self.series or all(len(self.data[k]) >= self.n for k in keys)
-
-    def close(self) -> None:
-        """Stop spinning and shut the context down."""
-        self.executor.shutdown(timeout_sec=1.0)
-        self.thread.join(timeout=2.0)
-        self.node.destroy_node()
-        self.context.try_shutdown()
 
 
 def _series(store: dict, n: int) -> np.ndarray:

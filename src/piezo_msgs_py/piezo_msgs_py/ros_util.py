@@ -2,9 +2,10 @@
 from __future__ import annotations
 
 import importlib
-from typing import Any
+from typing import Any, TYPE_CHECKING
 
-from rclpy.qos import QoSProfile
+if TYPE_CHECKING:  # rclpy is imported where it is used: importing this module stays cheap
+    from rclpy.qos import QoSProfile
 
 
 def message_class(type_name: str) -> Any:
@@ -31,3 +32,83 @@ def qos_to_dict(qos: QoSProfile) -> dict[str, Any]:
         lifespan=_duration(qos.lifespan),
         liveliness_lease_duration=_duration(qos.liveliness_lease_duration),
         avoid_ros_namespace_conventions=qos.avoid_ros_namespace_conventions)
+
+
+class BackgroundNode:
+    """An rclpy node in a context of its own, spun by a daemon thread: the side of a tool or a
+    test that listens to a graph and calls its services (``piezo-lab`` runners, the fault
+    injector, ``piezo-lab up``'s status, the tests' client). Create subscriptions and
+    publishers on ``self.node``; :meth:`call` calls a service and waits; :meth:`close` stops.
+    ``domain_id`` None: $ROS_DOMAIN_ID. rclpy's signal handlers are not installed.
+    """
+
+    def __init__(self, name: str, domain_id: int | None = None) -> None:
+        import threading
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.lock = threading.Lock()
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: BLE001 - the context was shut down under the spin
+            pass
+
+    def call(self, srv_type: Any, service: str, request: Any, timeout: float = 10.0) -> Any:
+        """Call ``service`` and wait for the response (TimeoutError if it is not available or
+        does not answer within ``timeout`` seconds)."""
+        import time
+        client = self.node.create_client(srv_type, service)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout):
+                raise TimeoutError(f'service {service} not available')
+            future = client.call_async(request)
+            deadline = time.monotonic() + timeout
+            while not future.done():
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f'{service}: no response')
+                time.sleep(0.005)
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def set_param(self, node: str, name: str, value: Any, timeout: float = 10.0) -> Any:
+        """Call /<node>/set_parameters with one value; its Python type sets the ROS type
+        (int -> INTEGER, as ``ros2 param set node name 100`` sends). Returns the
+        SetParametersResult."""
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+        v = ParameterValue()
+        if isinstance(value, bool):
+            v.type, v.bool_value = ParameterType.PARAMETER_BOOL, value
+        elif isinstance(value, int):
+            v.type, v.integer_value = ParameterType.PARAMETER_INTEGER, value
+        elif isinstance(value, float):
+            v.type, v.double_value = ParameterType.PARAMETER_DOUBLE, value
+        else:
+            v.type, v.string_value = ParameterType.PARAMETER_STRING, str(value)
+        req = SetParameters.Request(parameters=[Parameter(name=name, value=v)])
+        return self.call(SetParameters, f'/{node}/set_parameters', req, timeout).results[0]
+
+    def get_param_values(self, node: str, names: list[str], timeout: float = 10.0) -> list:
+        """The rcl_interfaces ParameterValue of each name, via /<node>/get_parameters."""
+        from rcl_interfaces.srv import GetParameters
+        res = self.call(GetParameters, f'/{node}/get_parameters',
+                        GetParameters.Request(names=names), timeout)
+        return list(res.values)
+
+    def close(self) -> None:
+        """Stop spinning, destroy the node, shut the context down."""
+        self.executor.shutdown(timeout_sec=1.0)
+        self.thread.join(timeout=2.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()

@@ -184,6 +184,12 @@ class StampWindow:
         """Window of ``ahead_s`` / ``behind_s`` seconds at command period ``period``."""
         return cls(max(10, math.ceil(ahead_s / period)), max(10, math.ceil(behind_s / period)))
 
+    def already_used(self, k: int, last_used: int) -> bool:
+        """True if period ``k`` is inside the window's past and not after ``last_used`` (the
+        node's last computed period): a stale duplicate a node may drop without parsing it.
+        Out-of-window stamps are not: they must be refused or start a new time line."""
+        return self.latest is not None and self.latest - self.behind <= k <= last_used
+
     def check(self, k: int) -> tuple[bool, str | None, bool]:
         """Judge period index ``k``: (accepted, reason if refused, True if this started a
         new time line)."""
