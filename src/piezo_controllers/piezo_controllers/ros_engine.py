@@ -39,6 +39,8 @@ from .graph import Graph, RECORDER, recorder_available, ros_env
 from .parameters import graph_values
 
 DEFAULT_DOMAIN_ID = 42
+RECORDER_REPORT_S = 0.2
+"""bag_recorder's /diagnostics period in engine runs (the run waits for two alike)."""
 
 
 class GraphFailed(RuntimeError):
@@ -69,6 +71,7 @@ class Collector(BackgroundNode):
         self.amplitude = series and amplitude  # dither_amplitude is expected (adaptive on)
         self.plant_diag: dict[str, str] = {}
         self.recorder_received = -1  # bag_recorder's messages_received (its /diagnostics)
+        self.recorder_reports: list[int] = []  # messages_received of each report
         self.done = threading.Event()
         self._create(tp.DIAGNOSTICS, self._on_diag)
         self._series_subs = []
@@ -119,6 +122,7 @@ class Collector(BackgroundNode):
             elif st.name.startswith('bag_recorder'):
                 values = {kv.key: kv.value for kv in st.values}
                 self.recorder_received = int(values.get('messages_received', -1))
+                self.recorder_reports.append(self.recorder_received)
 
     def complete(self) -> bool:
         """True when the plant has finished and (series) every period has arrived."""
@@ -188,9 +192,10 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
     workdir = Path(tempfile.mkdtemp(prefix='piezo-ros-run-')) if workdir is None else workdir
     bag = workdir / 'bag'
     if record:
-        values[RECORDER] = {'output': str(bag), 'topics': [
-            '/' + t.name for t in (tp.STATE, tp.REFERENCE, tp.APPLIED_COMMAND,
-                                   tp.DITHER_AMPLITUDE)]}
+        values[RECORDER] = {'output': str(bag), 'diagnostics_period_s': RECORDER_REPORT_S,
+                            'topics': ['/' + t.name for t in (
+                                tp.STATE, tp.REFERENCE, tp.APPLIED_COMMAND,
+                                tp.DITHER_AMPLITUDE)]}
     timeout = 60.0 + 0.02 * n if timeout is None else timeout
     collector = Collector(n, ts, domain_id, series=not record,
                           amplitude=controller.adaptive_on)
@@ -208,12 +213,15 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
                                   f'{collector.plant_diag}')
             time.sleep(0.02)
         if record:  # the recorder may lag a fast lockstep run: wait until it has taken every
-            # period of its four topics (its /diagnostics, 1 Hz), then it flushes on SIGINT
+            # period of its four topics and its count has stopped growing (two reports alike:
+            # the reference runs lookahead periods past the end, so 4 n alone comes early),
+            # then it flushes on SIGINT
             catch_up = time.monotonic() + 30.0
-            while (collector.recorder_received < 4 * n and time.monotonic() < catch_up
-                   and graph.alive()):
+            while time.monotonic() < catch_up and graph.alive():
+                r = collector.recorder_reports
+                if len(r) >= 2 and r[-1] == r[-2] >= 4 * n:
+                    break
                 time.sleep(0.05)
-            time.sleep(0.3)
     finally:
         codes = graph.stop()
         collector.close()

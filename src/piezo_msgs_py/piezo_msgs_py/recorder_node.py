@@ -10,6 +10,7 @@ flush_period_s : the bag is flushed and its metadata.yaml rewritten at least thi
 poll_period_s : how often the single-publisher topics are taken from the middleware [s]
     (read-only)
 discovery_period_s : graph discovery period [s] (read-only)
+diagnostics_period_s : /diagnostics period [s] (read-only)
 queue_limit : messages waiting for the writer thread before new ones are counted as dropped
     (read-only)
 
@@ -170,6 +171,8 @@ class BagRecorder(Node):
         self.declare_parameter('flush_period_s', 0.5, ParameterDescriptor(
             type=ParameterType.PARAMETER_DOUBLE, description=(
                 'flush data and rewrite metadata.yaml at least this often [s], > 0')))
+        self.declare_parameter('diagnostics_period_s', 1.0, ParameterDescriptor(
+            type=ParameterType.PARAMETER_DOUBLE, description='/diagnostics period [s]', **ro))
         self.declare_parameter('discovery_period_s', 0.5, ParameterDescriptor(
             type=ParameterType.PARAMETER_DOUBLE, description='graph discovery period [s]', **ro))
         self.declare_parameter('poll_period_s', 0.01, ParameterDescriptor(
@@ -196,7 +199,8 @@ class BagRecorder(Node):
         self._writer.open()
         self._lock = threading.Lock()
         self._queue: deque[tuple[str, bytes, int, int]] = deque()
-        self._received = 0
+        self._received = 0  # messages from the graph (subscriptions)
+        self._generated = 0  # written by the recorder itself: parameter snapshots, gap markers
         self._queue_dropped = 0
         self._lost = 0
         self._gaps = 0
@@ -233,7 +237,10 @@ class BagRecorder(Node):
         period = float(self.get_parameter('discovery_period_s').value)
         self._discover()
         self.create_timer(period, self._discover)
-        self.create_timer(1.0, self._publish_diagnostics)
+        diag = float(self.get_parameter('diagnostics_period_s').value)
+        if not diag > 0.0:
+            raise ValueError(f'diagnostics_period_s must be > 0, got {diag}')
+        self.create_timer(diag, self._publish_diagnostics)
         print(f'bag_recorder: recording to {self.bag_path}', flush=True)
         self.get_logger().info(
             f'recording {"all topics" if not self._wanted else sorted(self._wanted)} '
@@ -416,7 +423,7 @@ class BagRecorder(Node):
             if not self._writer.has_topic(PARAMETER_EVENTS):
                 self._writer.add_topic(PARAMETER_EVENTS, PARAMETER_EVENT_TYPE,
                                        [qos_to_dict(qos_profile_events())])
-        self._received += 1
+        self._generated += 1
         t = stamp.nanoseconds
         self._queue.append((PARAMETER_EVENTS, raw, t, t))
         snap.state = 'done'
@@ -440,7 +447,7 @@ class BagRecorder(Node):
                                        [qos_to_dict(qos_profile(DIAGNOSTICS))])
             self._gaps_marked += 1
             self._writer.set_custom_data('piezo.gaps_marked', str(self._gaps_marked))
-        self._received += 1
+        self._generated += 1
         self._queue.append((GAPS_TOPIC, raw, end_ns, end_ns))
         self.get_logger().warning(
             f'{topic}: {kind}, {(end_ns - start_ns) * 1e-9:.3f} s without messages')
@@ -515,6 +522,7 @@ class BagRecorder(Node):
         """Return received/written/dropped counts, queue depth, topics and bag path."""
         return {
             'messages_received': self._received,
+            'messages_generated': self._generated,
             'messages_written': self._writer.message_count,
             'messages_dropped': self.dropped,
             'dropped_queue_full': self._queue_dropped,
