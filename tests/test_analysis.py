@@ -86,3 +86,46 @@ def test_a_bag_without_a_needed_topic_is_one_clear_error(tmp_path, capsys):
     assert main(['analyze', str(bag), '--out', str(tmp_path / 'an')]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and 'no topic /state' in err[0]
+
+
+def test_parameter_changes_and_gap_markers_are_placed_at_run_time(tmp_path):
+    """The marks on a figure's time axis: a parameter change and a recorder gap marker,
+    both received on the wall clock, land at the run time the state stamps give them (the
+    run here is slower than real time, 2 s of wall clock per simulated s)."""
+    from builtin_interfaces.msg import Time
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+    from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterValue
+    from rclpy.serialization import serialize_message
+    from piezo_controllers.analysis import _events
+    from piezo_msgs_py.bag import BagWriter
+    from piezo_msgs_py.node_base import joint_state, Periods
+    from piezo_msgs_py.topics import GAPS_TOPIC
+    wall0 = 1_700_000_000_000_000_000
+    p = Periods(1e-3)
+    w = BagWriter(tmp_path / 'b', flush_period_s=1e9)
+    w.open()
+    w.add_topic('/state', 'sensor_msgs/msg/JointState')
+    w.add_topic('/parameter_events', 'rcl_interfaces/msg/ParameterEvent')
+    w.add_topic(GAPS_TOPIC, 'diagnostic_msgs/msg/DiagnosticStatus')
+    for k in range(3000):  # run time k ms, received at 2 k ms
+        t = wall0 + 2 * k * 1_000_000
+        w.write('/state', serialize_message(joint_state(p.stamp(k), [0.0, 0.0])), t, t)
+    snap = ParameterEvent(node='/adaptive_dither_pid', stamp=Time(sec=1_700_000_000))
+    snap.new_parameters = [Parameter(name='k_p', value=ParameterValue(type=3, double_value=1.0))]
+    change = ParameterEvent(node='/adaptive_dither_pid', stamp=Time(sec=1_700_000_002))
+    change.changed_parameters = [Parameter(name='k_p',
+                                           value=ParameterValue(type=3, double_value=2.0))]
+    for ev in (snap, change):
+        t = ev.stamp.sec * 10**9
+        w.write('/parameter_events', serialize_message(ev), t, t)
+    gap = DiagnosticStatus(name='/command', message='publisher restarted', values=[
+        KeyValue(key='from_ns', value=str(wall0 + 4 * 10**9)),
+        KeyValue(key='to_ns', value=str(wall0 + 5 * 10**9)),
+        KeyValue(key='silence_s', value='1.0')])
+    w.write(GAPS_TOPIC, serialize_message(gap), wall0 + 5 * 10**9, wall0 + 5 * 10**9)
+    w.finish()
+    events = _events(str(tmp_path / 'b'))
+    assert [label for _, label in events] == [
+        'adaptive_dither_pid.k_p=2.0', 'publisher restarted: /command (1.00 s)']
+    assert events[0][0] == pytest.approx(1.0, abs=2e-3)  # 2 s of wall clock in
+    assert events[1][0] == pytest.approx(2.0, abs=2e-3)  # 4 s in

@@ -12,7 +12,10 @@ from collections import defaultdict
 from pathlib import Path
 import sys
 
-from piezo_msgs_py.bag_reader import BagError, bag_info, read_parameter_events
+import numpy as np
+
+from piezo_msgs_py.bag_reader import (BagError, bag_info, read_gap_markers, read_joint_states,
+                                      read_parameter_events)
 
 from . import plotting as pl
 from .experiments import (EXPERIMENTS, SEED_TABLE2, error_definition, hysteresis_metrics,
@@ -56,21 +59,31 @@ def load(bags, say=print) -> tuple[list, list[str]]:
     return loaded, errors
 
 
-def _events(bag: str) -> list:
+def _events(bag: str) -> list[tuple[float, str]]:
+    """What to mark on a run's time axes: its parameter changes (not the start snapshot) and
+    the recorder's gap markers, as (run time t [s], label), run time from /state (its stamps
+    against its receive times)."""
     try:
-        if '/parameter_events' not in bag_info(bag)['topics']:
+        topics = bag_info(bag)['topics']
+        changes = ([r for r in read_parameter_events(bag) if r.kind != 'new']
+                   if '/parameter_events' in topics else [])
+        gaps = read_gap_markers(bag)
+        if not changes and not gaps:
             return []
-        rec = read_parameter_events(bag)
+        state = read_joint_states(bag, '/state')
     except BagError:
         return []
-    t0 = None
-    out = []
-    for r in rec:
-        if r.kind == 'new':  # the snapshot at the start, not a change
-            continue
-        t0 = t0 if t0 is not None else r.t
-        out.append((r.t - t0, f'{r.node}.{r.name}={r.value}'))
-    return out
+    if state['t'].size == 0:
+        return []
+
+    def run_time(t: float) -> float:
+        # a stamp under 1e8 s is already run time (a node on sim time stamps its parameter
+        # events with the plant's /clock); wall-clock times map through the state messages
+        return t if t < 1e8 else float(np.interp(t, state['t'], state['stamp']))
+    out = [(run_time(r.t), f'{r.node.lstrip("/")}.{r.name}={r.value}') for r in changes]
+    out += [(run_time(g['from_s']), f'{g["kind"]}: {g["topic"]} ({g["silence_s"]:.2f} s)')
+            for g in gaps]
+    return sorted(out)
 
 
 def group_metrics(items: list) -> dict:
@@ -172,13 +185,16 @@ def table2_from(results: list[dict]) -> dict | None:
 def _figures(groups, sweep_groups, results, out: Path, bags) -> list[str]:
     figs = []
     by_exp: dict[str, dict] = defaultdict(dict)
+    marks: dict[tuple, list] = defaultdict(list)  # per figure: the events of its runs' bags
     for key, items in groups.items():
         main = [(m, r) for m, r in items if not m.get('baseline')]
         if main:
             by_exp[(key[0], key[1])][key[3]] = main[0][1]
-    events = _events(bags[0]) if bags else []
+            marks[(key[0], key[1])] += [(t, f'{key[3]}: {label}')
+                                        for t, label in _events(main[0][0]['bag'])]
     for (name, profile), runs in by_exp.items():
         tag = f'{name}_{profile}'
+        events = sorted(marks[(name, profile)])
         figs.append(pl.tracking_error(runs, out / f'{tag}_tracking_error.png', 0.5,
                                       events=events))
         if name == 'contour':
