@@ -25,7 +25,7 @@ def test_every_fault_kind_was_injected(summary):
     by_kind, s = summary
     assert {'bad_command', 'bad_state', 'bad_reference', 'bad_feedback_command',
             'bad_dither_amplitude', 'overvoltage', 'parameters', 'flood', 'watchdog',
-            'restart_dahl_plant'} <= set(by_kind)
+            'restart_dahl_plant', 'restart_bag_recorder'} <= set(by_kind)
     assert s['bad_inputs_tried'] >= 5 * 60 + 24
     # every node (restarted ones included) stops cleanly at the end: nothing crashed
     assert all(c == 0 for c in s['exit_codes'].values()), s['exit_codes']
@@ -41,7 +41,7 @@ def test_the_recorder_marks_every_restart(summary):
 @pytest.mark.parametrize('kind', ['bad_command', 'bad_state', 'bad_reference',
                                   'bad_feedback_command', 'bad_dither_amplitude',
                                   'overvoltage', 'parameters', 'watchdog',
-                                  'restart_inverse_dahl_feedforward'])
+                                  'restart_inverse_dahl_feedforward', 'restart_bag_recorder'])
 def test_fault_survived(summary, kind):
     by_kind, _ = summary
     assert by_kind[kind]['passed'], by_kind[kind]

@@ -29,6 +29,10 @@ Each fault has a pass condition that can fail:
 - ``restart_<node>``: each node is killed with SIGKILL and started again: the other processes
   keep running with no traceback in their logs, and the tracking error (reference vs state,
   by stamp) is back under ``track_limit_m`` within 1 s of the restarted node's first message.
+- ``restart_bag_recorder`` (last): the recorder is killed with SIGKILL and started again: its
+  bag opens with what it had flushed, the new recorder (``<output>_restart1``) writes, and the
+  control nodes do not notice (no exit, no traceback; the worst tracking error until the new
+  recorder writes stays within ``track_limit_m`` or twice the worst of the 2 s before).
 
 Gaps: the recorder writes every topic and marks each gap itself (``/bag_recorder/gaps``:
 'publisher restarted' when a topic's sequence numbers start again, 'gap' after a long
@@ -265,7 +269,7 @@ class Injector(BackgroundNode):
 
     def _on_diag(self, msg) -> None:
         for st in msg.status:
-            name = st.name.split('/')[-1]
+            name = st.name.split('/')[-1].split(':')[0]  # 'piezo/<node>', '<recorder>: ...'
             self._mark('diag:' + name)
             with self.lock:
                 self.diag[name] = {kv.key: kv.value for kv in st.values}
@@ -624,6 +628,56 @@ class Run:
                                                                             3),
                     nodes_after=after)
 
+    def fault_restart_recorder(self) -> dict:
+        """SIGKILL the recorder and start it again: its bag must open with what it flushed,
+        the new one must record, and the control loop must not notice (no node exits, no
+        traceback, tracking error within ``track_limit_m`` or twice its worst of the 2 s
+        before the kill)."""
+        from piezo_msgs_py.bag_reader import bag_info
+        from .graph import RECORDER
+        inj = self.inj
+        proc = next((p for p in self.graph.procs if p.name == RECORDER), None)
+        if proc is None:
+            return dict(kind='restart_bag_recorder', passed=False, error='no recorder')
+        others = [p for p in self.graph.procs if p.name != RECORDER]
+        sizes = {p.name: p.log.stat().st_size for p in others}
+        time.sleep(2.0)  # the tracking of the last 2 s, before the kill, is the baseline
+        t_before = time.monotonic() - 2.0
+        before = [e for t, e in inj.tracking_error(t_before)]
+        t_kill = time.monotonic()
+        proc.popen.send_signal(signal.SIGKILL)
+        proc.popen.wait()
+        old_bag = Path(self.graph.values[RECORDER]['output'])
+        try:
+            info = bag_info(old_bag)
+            old_ok, old_messages = True, info['message_count']
+        except Exception as exc:  # noqa: BLE001 - the pass condition
+            old_ok, old_messages = False, f'{type(exc).__name__}: {exc}'
+        new = self.graph.restart(RECORDER)
+        written = 0
+        deadline = time.monotonic() + 15.0
+        while time.monotonic() < deadline and written <= 0:
+            time.sleep(0.5)
+            inj.fresh_diag([RECORDER], timeout=2.0)
+            written = int(inj.value(RECORDER, 'messages_written', 0))
+        errs = [e for t, e in inj.tracking_error(t_kill)]
+        worst = max(errs) if errs else float('nan')
+        worst_before = max(before) if before else float('nan')
+        limit = max(self.cfg.track_limit_m, 2.0 * worst_before)
+        tracebacks = []
+        for p in others:
+            with open(p.log, 'rb') as fh:
+                fh.seek(sizes[p.name])
+                if b'Traceback' in fh.read():
+                    tracebacks.append(p.name)
+        alive = self.graph.alive()
+        passed = (old_ok and written > 0 and alive and not tracebacks
+                  and errs != [] and worst <= limit)
+        return dict(kind='restart_bag_recorder', passed=passed, old_bag_opens=old_ok,
+                    old_bag_messages=old_messages, new_bag=new.output,
+                    new_bag_messages_written=written, alive=alive, tracebacks_in=tracebacks,
+                    worst_tracking_error_m=worst, worst_before_kill_m=worst_before)
+
     # the whole run -------------------------------------------------------------------
 
     def execute(self) -> dict:
@@ -652,7 +706,8 @@ class Run:
             steps = [*(lambda t=t: self.fault_bad(t) for t in INPUTS),
                      self.fault_overvoltage, self.fault_parameters, self.fault_flood,
                      self.fault_watchdog,
-                     *(lambda n=n: self.fault_restart(n) for n in cfg.restarts)]
+                     *(lambda n=n: self.fault_restart(n) for n in cfg.restarts),
+                     *([self.fault_restart_recorder] if RECORDER in values else [])]
             for step in steps:
                 try:
                     res = step()
@@ -666,6 +721,9 @@ class Run:
             codes = self.graph.stop()
             self.inj.close()
         lost, gaps = self._bag_summary(bag, recorder_diag)
+        for extra in sorted(bag.parent.glob(bag.name + '_restart*')):  # a restarted recorder's
+            more, _ = self._bag_summary(extra, {})
+            lost = None if lost is None or more is None else lost + more
         markers = self._recorder_markers(bag)
         # the recorder marks each restart: a 'publisher restarted' marker on what it publishes
         marked = {name: any(m['kind'] == 'publisher restarted' and m['topic'] == topic

@@ -75,6 +75,7 @@ class Proc:
     popen: subprocess.Popen
     log: Path
     returncode: int | None = None
+    output: str | None = None  # a restarted recorder's new bag directory
 
     def state(self) -> str:
         """'running' or 'exited N'."""
@@ -118,16 +119,26 @@ class Graph:
 
     def restart(self, name: str) -> Proc:
         """Start process ``name`` again with the same parameters (after it died or was
-        killed); its log is appended to. Returns the new Proc."""
+        killed); its log is appended to. Returns the new Proc.
+
+        A restarted ``bag_recorder`` cannot reopen its bag (the killed one is closed as far as
+        its last flush): it records into ``<output>_restart<N>``, the first N not taken.
+        """
         old = next(p for p in self.procs if p.name == name)
         if old.popen.poll() is None:
             old.popen.kill()
             old.popen.wait()
         cmd = [executable(name), '--ros-args', '--params-file', str(self.workdir / 'graph.yaml')]
+        output = self.values.get(name, {}).get('output') if name == RECORDER else None
+        if output:
+            n = 1
+            while Path(f'{output}_restart{n}').exists():
+                n += 1
+            cmd += ['-p', f'output:={output}_restart{n}']
         with open(old.log, 'ab') as fh:
             popen = subprocess.Popen(cmd, env=self.env, stdout=fh, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, start_new_session=True)
-        new = Proc(name, popen, old.log)
+        new = Proc(name, popen, old.log, output=f'{output}_restart{n}' if output else None)
         self.procs[self.procs.index(old)] = new
         return new
 
@@ -236,7 +247,10 @@ def cmd_up(args) -> int:
                 if not graph.alive() and getattr(args, 'restart', False):
                     for p in [p for p in graph.procs if p.popen.poll() is not None]:
                         print(f'piezo-lab up: {p.name} {p.state()}; restarting it', flush=True)
-                        graph.restart(p.name)
+                        new = graph.restart(p.name)
+                        if new.output:
+                            print(f'piezo-lab up: {p.name} now records into {new.output}',
+                                  flush=True)
                     continue
                 if not graph.alive() and not args.keep_going:
                     print(f'piezo-lab up: stopping, exited: {", ".join(graph.failed())}',

@@ -13,6 +13,7 @@ clock, so it keeps reporting when sim time stalls), with the node's counters.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+import faulthandler
 import signal
 import struct
 import time
@@ -395,6 +396,9 @@ def interrupt_on_signals() -> None:
         signal.signal(sig, signal.default_int_handler)
 
 
+STOP_DUMP_S = 4.0
+"""A node still stopping after this many seconds dumps its threads' stacks to stderr."""
+
 EXECUTOR_ENV = 'PIEZO_EXECUTOR'
 """Environment variable choosing the nodes' executor: 'events' (default) or 'single'."""
 
@@ -439,6 +443,9 @@ def spin(node, poll: float = 0.1, executor: Callable[[Any], Any] | None = None) 
             exe.spin_once(timeout_sec=poll)
     finally:
         ignore_signals()
+        # a stop that takes longer than STOP_DUMP_S prints every thread's stack to stderr
+        # (the node's log), so a hang on the way out can be found
+        faulthandler.dump_traceback_later(STOP_DUMP_S, exit=False)
         exe.remove_node(node)
         exe.shutdown()
 
@@ -490,4 +497,5 @@ def run_node(node_name: str, make_node: Callable[[], Any], args=None,
             finally:
                 node.destroy_node()
         rclpy.try_shutdown()
+        faulthandler.cancel_dump_traceback_later()
     return 0
