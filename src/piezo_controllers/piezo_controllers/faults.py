@@ -721,8 +721,10 @@ class Run:
             codes = self.graph.stop()
             self.inj.close()
         lost, gaps = self._bag_summary(bag, recorder_diag)
+        lost_by_bag = {str(bag): lost}
         for extra in sorted(bag.parent.glob(bag.name + '_restart*')):  # a restarted recorder's
             more, _ = self._bag_summary(extra, {})
+            lost_by_bag[str(extra)] = more
             lost = None if lost is None or more is None else lost + more
         markers = self._recorder_markers(bag)
         # the recorder marks each restart: a 'publisher restarted' marker on what it publishes
@@ -732,7 +734,8 @@ class Run:
         summary = dict(
             injected=len(self.results), survived=sum(1 for r in self.results if r['passed']),
             bad_inputs_tried=self.bad_inputs, invalid_accepted=self.invalid_accepted,
-            messages_lost=lost, exit_codes=codes, rate_hz=cfg.rate_hz,
+            messages_lost=lost, messages_lost_by_bag=lost_by_bag, exit_codes=codes,
+            rate_hz=cfg.rate_hz,
             config=asdict(cfg), gaps=gaps, recorder_marked_restarts=marked,
             recorder_markers=markers[:50], faults=self.results)
         return summary
