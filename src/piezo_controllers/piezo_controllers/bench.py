@@ -262,7 +262,7 @@ def bench_graph(quick: bool, domain_id: int | None = None) -> dict:
     pp = pingpong(5.0 if quick else 10.0, domain_id + 1)
     lock = run_closed_loop_ros(stage_profile('paper'), experiment('tracking').trajectory,
                                controller_config('adaptive'), 2.0 if quick else 10.0,
-                               domain_id=domain_id + 2)
+                               domain_id=domain_id + 2, allow_lockstep_faults=True)
     memory = rt.pop('memory')
     cpu = rt.pop('cpu_us_per_period')
     return dict(
@@ -279,6 +279,7 @@ def bench_graph(quick: bool, domain_id: int | None = None) -> dict:
         latency_p99_ratio_vs_rclpy_pingpong=rt['latency_p99_us'] / pp['rtt_p99_us'],
         lockstep_steps_per_s=lock.counters['steps_per_s'],
         lockstep_periods=lock.counters['steps'], lockstep_recorded=recorder_available(),
+        lockstep_faults=lock.counters['lockstep_faults'],
         memory={k: dict(peak_rss_mib=v) for k, v in memory.items()},
         cpu_us_per_period=cpu)
 

@@ -357,11 +357,16 @@ def main(argv=None) -> int:
     """Entry point of ``piezo-lab``."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    from .ros_engine import GraphFailed
     try:
         return args.func(args)
     except (CliError, ValueError, OSError) as exc:
         print(f'piezo-lab: error: {exc}', file=sys.stderr)
         return 2
+    except GraphFailed as exc:  # a node graph run that failed (after the main job's retry)
+        print(f'piezo-lab: error: graph run failed: {str(exc).splitlines()[0]}',
+              file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print('piezo-lab: interrupted', file=sys.stderr)
         return 130

@@ -160,7 +160,8 @@ def _from_bag(path: Path, n: int, ts: float) -> dict:
 def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
                         duration: float, domain_id: int | None = None,
                         timeout: float | None = None, record: bool | None = None,
-                        workdir: Path | None = None) -> RunResult:
+                        workdir: Path | None = None,
+                        allow_lockstep_faults: bool = False) -> RunResult:
     """Run the stack on the node graph (lockstep, separate processes) for ``duration`` [s].
 
     Parameters
@@ -170,10 +171,14 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
     timeout : wall-time limit [s] (default: 60 s + 20 ms per period)
     record : record with bag_recorder and read the bag (default: if it is installed)
     workdir : where the params YAML, the logs and the bag go (default: a temporary dir)
+    allow_lockstep_faults : return a run in which the plant held a command past
+        ``lockstep_timeout`` (default: raise GraphFailed, the run is not the experiment's)
 
     Raises
     ------
-    GraphFailed : a node exited, or the run did not complete within ``timeout``
+    GraphFailed : a node exited, the run did not complete within ``timeout``, or (unless
+        allowed) a period's command missed the lockstep timeout (seen once at start-up: a
+        writer matched its reader after the first reference was out)
     ValueError : the trajectory or configuration cannot be expressed as node parameters
     """
     ts = stage_params.command_period
@@ -240,5 +245,8 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
                     lockstep_faults=int(diag.get('lockstep_faults', 0)),
                     wall_time_s=wall, steps_per_s=n / wall if wall > 0 else float('nan'),
                     recorded=bool(record))
+    if counters['lockstep_faults'] and not allow_lockstep_faults:
+        raise GraphFailed(f'{counters["lockstep_faults"]} lockstep fault(s): a command missed '
+                          'its period and the plant held the last one; not a valid run')
     return RunResult(t=np.arange(n) * ts, x=np.full((n, 2), np.nan), counters=counters,
                      bag=bag if record else None, **out)
