@@ -63,23 +63,35 @@ class BackgroundNode:
         except Exception:  # noqa: BLE001 - the context was shut down under the spin
             pass
 
-    def call(self, srv_type: Any, service: str, request: Any, timeout: float = 10.0) -> Any:
+    def call(self, srv_type: Any, service: str, request: Any, timeout: float = 10.0,
+             attempts: int = 2) -> Any:
         """Call ``service`` and wait for the response (TimeoutError if it is not available or
-        does not answer within ``timeout`` seconds)."""
+        does not answer within ``timeout`` seconds in all).
+
+        A request sent just after the service appeared can lose its response (the server's
+        response writer had not matched this client's reader yet: seen once in a fresh-clone
+        run, "no response" for 10 s); so an unanswered request is sent again from a new
+        client, ``attempts`` times in all, each given an equal share of ``timeout``. Use it for
+        idempotent requests (getting and setting parameters are).
+        """
         import time
-        client = self.node.create_client(srv_type, service)
-        try:
-            if not client.wait_for_service(timeout_sec=timeout):
-                raise TimeoutError(f'service {service} not available')
-            future = client.call_async(request)
-            deadline = time.monotonic() + timeout
-            while not future.done():
-                if time.monotonic() > deadline:
-                    raise TimeoutError(f'{service}: no response')
-                time.sleep(0.005)
-            return future.result()
-        finally:
-            self.node.destroy_client(client)
+        deadline = time.monotonic() + timeout
+        for attempt in range(1, attempts + 1):
+            client = self.node.create_client(srv_type, service)
+            try:
+                left = deadline - time.monotonic()
+                if not client.wait_for_service(timeout_sec=max(0.0, left)):
+                    raise TimeoutError(f'service {service} not available')
+                future = client.call_async(request)
+                give_up = time.monotonic() + (deadline - time.monotonic()) / (
+                    attempts - attempt + 1)
+                while not future.done() and time.monotonic() < give_up:
+                    time.sleep(0.005)
+                if future.done():
+                    return future.result()
+            finally:
+                self.node.destroy_client(client)
+        raise TimeoutError(f'{service}: no response ({attempts} requests in {timeout:g} s)')
 
     def set_param(self, node: str, name: str, value: Any, timeout: float = 10.0) -> Any:
         """Call /<node>/set_parameters with one value; its Python type sets the ROS type
