@@ -311,6 +311,17 @@ class Injector(BackgroundNode):
 
 
 
+def _new_tracebacks(procs, sizes: dict[str, int]) -> list[str]:
+    """Names of the processes whose log gained a 'Traceback' after offset ``sizes[name]``."""
+    found = []
+    for p in procs:
+        with open(p.log, 'rb') as fh:
+            fh.seek(sizes[p.name])
+            if b'Traceback' in fh.read():
+                found.append(p.name)
+    return found
+
+
 def _rss_mb(pid: int) -> float:
     try:
         for line in Path(f'/proc/{pid}/status').read_text().splitlines():
@@ -605,12 +616,7 @@ class Run:
                     if run >= 10:
                         resumed_at = t
                         break
-        tracebacks = []
-        for p in others:
-            with open(p.log, 'rb') as fh:
-                fh.seek(sizes[p.name])
-                if b'Traceback' in fh.read():
-                    tracebacks.append(p.name)
+        tracebacks = _new_tracebacks(others, sizes)
         alive = self.graph.alive()
         resume_s = None if resumed_at is None or t_ready is None else resumed_at - t_ready
         # what the nodes said afterwards (for a failed resume: who is waiting for what)
@@ -664,12 +670,7 @@ class Run:
         worst = max(errs) if errs else float('nan')
         worst_before = max(before) if before else float('nan')
         limit = max(self.cfg.track_limit_m, 2.0 * worst_before)
-        tracebacks = []
-        for p in others:
-            with open(p.log, 'rb') as fh:
-                fh.seek(sizes[p.name])
-                if b'Traceback' in fh.read():
-                    tracebacks.append(p.name)
+        tracebacks = _new_tracebacks(others, sizes)
         alive = self.graph.alive()
         passed = (old_ok and written > 0 and alive and not tracebacks
                   and errs != [] and worst <= limit)
