@@ -30,7 +30,8 @@ command did not arrive in time (each also a deadline miss; until then the last c
 held) the plant enters its safe state (``watchdog.action``: hold the last command, or ramp it
 to 0 V at ``watchdog.ramp_slew``), counts ``watchdog_trips`` and reports ``watchdog_active``;
 the next period whose command is complete ends it. Only complete commands count: a graph whose
-feedforward died while the PID still sends ``feedback_command`` trips too. Lockstep keeps waiting for commands as before (``lockstep_timeout``).
+feedforward died while the PID still sends ``feedback_command`` trips too. Lockstep keeps
+waiting for commands as before (``lockstep_timeout``).
 
 Inputs: in lockstep ``command`` and ``feedback_command`` wake the plant (a completed period
 advances at once); in realtime the plant takes whatever arrived at each period boundary (one
