@@ -28,8 +28,8 @@ and on /diagnostics. Gaps on topics with several publishers (/rosout, /parameter
 cannot be told apart from interleaving and are not counted.
 
 Gap markers: per recorded data stream (every topic but /rosout, /parameter_events and
-/diagnostics), a silence much longer than its usual message interval (at least 0.1 s and 20 times the running
-mean interval) is written to the bag, kind 'publisher restarted' if the publication sequence
+/diagnostics), a silence much longer than its usual message interval (at least 0.1 s and 20
+times the running mean interval) is written to the bag, kind 'publisher restarted' if the publication sequence
 numbers started again across it (a node killed and started again), else 'gap', as
 a ``diagnostic_msgs/msg/DiagnosticStatus`` on ``/bag_recorder/gaps`` (name = the topic,
 message = 'gap' or 'publisher restarted', values from_ns/to_ns/silence_s), logged, counted

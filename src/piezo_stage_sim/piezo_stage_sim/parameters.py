@@ -159,7 +159,8 @@ def guard_specs(hw: GuardLimits) -> list[ParamSpec]:
         ParamSpec('safety.max_slew', float(hw.max_slew), 'command guard slew-rate limit, '
                   'never above the hardware limit [V/s]', 1e-3, hw.max_slew),
         ParamSpec('watchdog.timeout_periods', 5.0, 'realtime: consecutive periods without their '
-                  'command (held meanwhile) before the plant goes to its safe state [periods]', 1.0, 1e6),
+                  'command (held meanwhile) before the plant goes to its safe state [periods]',
+                  1.0, 1e6),
         ParamSpec('watchdog.action', 'ramp', "safe state: 'hold' the last command or 'ramp' "
                   'it to 0 V at watchdog.ramp_slew', choices=WATCHDOG_ACTIONS),
         ParamSpec('watchdog.ramp_slew', 200.0, 'safe-state ramp to 0 V [V/s]', 1e-3,
