@@ -24,7 +24,8 @@ def summary(tmp_path_factory):
 def test_every_fault_kind_was_injected(summary):
     by_kind, s = summary
     assert {'bad_command', 'bad_state', 'bad_reference', 'bad_feedback_command',
-            'bad_dither_amplitude', 'overvoltage', 'parameters', 'flood', 'watchdog',
+            'bad_dither_amplitude', 'overvoltage', 'parameters', 'flood_reference',
+            'flood_command', 'watchdog',
             'restart_dahl_plant', 'restart_bag_recorder'} <= set(by_kind)
     assert s['bad_inputs_tried'] >= 5 * 60 + 24
     # every node (restarted ones included) stops cleanly at the end: nothing crashed

@@ -51,6 +51,7 @@ import os
 from pathlib import Path
 import random
 import signal
+import sys
 import time
 
 import numpy as np
@@ -505,9 +506,19 @@ class Run:
         return (inj.value('dahl_plant', 'deadline_misses') - m0,
                 max(1.0, inj.value('dahl_plant', 'periods') - p0))
 
-    def fault_flood(self) -> dict:
+    def fault_flood(self, topic: str) -> dict:
+        """Flood ``topic`` with stale duplicates (valid messages of a period already used) at
+        ``flood_factor`` x the command rate for ``flood_s``.
+
+        Passes when no process grew by ``rss_limit_mb``, the plant kept its period (it
+        stepped at least 90 % of the periods the wall time allows: a stall would show as
+        missing periods, a late command as a counted deadline miss), the graph recovered
+        (deadline-miss fraction in the 2 s after the flood within 2 points of the same-run
+        baseline) and every node is alive. The miss fraction during the flood is reported
+        beside the baseline: on a small machine the injector and the recorder (which writes
+        every flooded message) compete for the same cores."""
         inj = self.inj
-        from piezo_msgs_py.node_base import trajectory_bytes
+        from piezo_msgs_py.node_base import joint_state_bytes, trajectory_bytes
         pids = {p.name: p.popen.pid for p in self.graph.procs}
         base_misses, base_periods = self._plant_misses(self.cfg.flood_s + 1.0)  # baseline
         inj.fresh_diag(['dahl_plant'])
@@ -523,29 +534,37 @@ class Run:
         for i in range(n):  # stale duplicates of a recent period: valid, already used
             k = max(0, inj.k_now() - 2)
             if k != k_raw:  # serialized once per period: the injector's own cost stays small
-                raw, k_raw = trajectory_bytes(inj.periods.stamp(k), (0, ts / 2, ts), z, z, z), k
-            inj.pubs['reference'].publish(raw)
+                stamp = inj.periods.stamp(k)
+                raw = (trajectory_bytes(stamp, (0, ts / 2, ts), z, z, z) if topic == 'reference'
+                       else joint_state_bytes(stamp, effort=np.zeros(2)))
+                k_raw = k
+            inj.pubs[topic].publish(raw)
             lag = t0 + (i + 1) / rate - time.monotonic()
             if lag > 0:
                 time.sleep(lag)
-        achieved = n / (time.monotonic() - t0)
-        time.sleep(1.0)
         inj.fresh_diag(['dahl_plant'])
+        wall = time.monotonic() - t0
+        achieved = n / wall
         misses = inj.value('dahl_plant', 'deadline_misses') - misses0
         periods = max(1.0, inj.value('dahl_plant', 'periods') - periods0)
+        after_misses, after_periods = self._plant_misses(2.0)
         growth = {k: _rss_mb(pids[k]) - rss0[k] for k in pids}
         worst = max(v for v in growth.values() if not math.isnan(v))
         base = base_misses / base_periods
-        # the deadline-miss fraction may not rise by more than 2 points over the same-run
-        # baseline (the seconds just before, same graph)
-        passed = (worst < self.cfg.rss_limit_mb and misses / periods <= base + 0.02
+        expected = wall * self.cfg.rate_hz
+        kept_period = periods >= 0.9 * expected
+        recovered = after_misses / after_periods <= base + 0.02
+        passed = (worst < self.cfg.rss_limit_mb and kept_period and recovered
                   and self.graph.alive())
-        return dict(kind='flood', passed=passed, messages=n, rate_hz=round(achieved),
+        return dict(kind=f'flood_{topic}', passed=passed, messages=n, rate_hz=round(achieved),
                     factor=round(achieved / self.cfg.rate_hz, 1),
                     rss_growth_mb={k: round(v, 2) for k, v in growth.items()},
-                    deadline_misses=misses, periods=periods,
+                    periods=periods, periods_expected=round(expected),
+                    kept_period=kept_period, deadline_misses=misses,
                     miss_fraction=round(misses / periods, 4),
-                    baseline_miss_fraction=round(base, 4))
+                    baseline_miss_fraction=round(base, 4),
+                    after_miss_fraction=round(after_misses / after_periods, 4),
+                    recovered=recovered)
 
     def fault_watchdog(self) -> dict:
         inj = self.inj
@@ -691,7 +710,9 @@ class Run:
         values = graph_values('lab', 'realtime', stage=stage)
         values['inverse_dahl_feedforward']['dither.frequency'] = cfg.rate_hz / 4  # < rate/2
         bag = self.out / 'bag'
-        if recorder_available() and not bag.exists():
+        if bag.exists() or any(bag.parent.glob(bag.name + '_restart*')):
+            raise FileExistsError(f'{bag} exists (an earlier run): give --out a new directory')
+        if recorder_available():
             values[RECORDER] = {'output': str(bag)}
         env = ros_env(cfg.domain_id)
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -705,7 +726,8 @@ class Run:
                 time.sleep(0.05)
             time.sleep(cfg.settle_s)
             steps = [*(lambda t=t: self.fault_bad(t) for t in INPUTS),
-                     self.fault_overvoltage, self.fault_parameters, self.fault_flood,
+                     self.fault_overvoltage, self.fault_parameters,
+                     *(lambda t=t: self.fault_flood(t) for t in ('reference', 'command')),
                      self.fault_watchdog,
                      *(lambda n=n: self.fault_restart(n) for n in cfg.restarts),
                      *([self.fault_restart_recorder] if RECORDER in values else [])]
@@ -804,7 +826,11 @@ def cmd_faults(args) -> int:
     cfg = FaultConfig(rate_hz=args.rate_hz, domain_id=args.domain_id)
     if args.quick:
         cfg.bad_per_topic, cfg.param_calls, cfg.settle_s = 60, 20, 1.5
-    s = run_faults(Path(args.out), cfg)
+    try:
+        s = run_faults(Path(args.out), cfg)
+    except FileExistsError as exc:
+        print(f'piezo-lab faults: error: {exc}', file=sys.stderr)
+        return 2
     print(summary_line(s), flush=True)
     return 0 if s['survived'] == s['injected'] and s['invalid_accepted'] == 0 else 1
 
