@@ -321,8 +321,6 @@ def recorder_throughput(rates: list[float], seconds: float, domain_id: int) -> d
     env = ros_env(domain_id)
     graph = Graph({RECORDER: {'output': str(bag), 'topics': ['/' + RECORDER_TOPIC]}}, env,
                   workdir=workdir)
-    from piezo_msgs_py.ros_util import use_default_transport
-    use_default_transport()
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id,
                signal_handler_options=SignalHandlerOptions.NO)

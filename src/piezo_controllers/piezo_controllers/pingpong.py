@@ -43,8 +43,6 @@ def echo(duration: float) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import JointState
-    from piezo_msgs_py.ros_util import use_default_transport
-    use_default_transport()  # the graph's transport: the baseline measures the same path
     rclpy.init()
     node = rclpy.create_node('pingpong_echo')
     pub = node.create_publisher(JointState, 'pong', _qos())
@@ -77,8 +75,6 @@ def ping(duration: float, rate: float, warmup: float = 1.0, wait: float = 20.0) 
     from builtin_interfaces.msg import Time
     from rclpy.clock import Clock, ClockType
     from sensor_msgs.msg import JointState
-    from piezo_msgs_py.ros_util import use_default_transport
-    use_default_transport()
     rclpy.init()
     node = rclpy.create_node('pingpong_ping')
     pub = node.create_publisher(JointState, 'ping', _qos())

@@ -477,8 +477,6 @@ def run_node(node_name: str, make_node: Callable[[], Any], args=None,
     from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
-    from .ros_util import use_default_transport
-    use_default_transport()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     interrupt_on_signals()
     node = None

@@ -2,28 +2,10 @@
 from __future__ import annotations
 
 import importlib
-import os
 from typing import Any, TYPE_CHECKING
 
 if TYPE_CHECKING:  # rclpy is imported where it is used: importing this module stays cheap
     from rclpy.qos import QoSProfile
-
-
-TRANSPORT_ENV = 'FASTDDS_BUILTIN_TRANSPORTS'
-DEFAULT_TRANSPORT = 'UDPv4'
-"""Fast DDS transport of the suite's processes unless $FASTDDS_BUILTIN_TRANSPORTS says
-otherwise (``DEFAULT`` restores Fast DDS's shared memory + UDP). Shared memory is not used
-because, measured here, a SIGKILLed reader process stalls the writers that still deliver to
-it: the plant's ``state`` stopped for ~1 s when the trajectory generator was killed, and
-tracking degraded 3.4 -> 10.2 um after the recorder was killed (``piezo-lab faults``; the
-same class of problem as eProsima/Fast-DDS#5469). Over loopback UDP neither happens, and the
-1 kHz graph's CPU per period was the same (1.97 vs 1.94 ms summed over the nodes)."""
-
-
-def use_default_transport() -> None:
-    """Set :data:`TRANSPORT_ENV` to :data:`DEFAULT_TRANSPORT` in this process unless it is
-    set; call before the first rclpy context is initialised (Fast DDS reads it then)."""
-    os.environ.setdefault(TRANSPORT_ENV, DEFAULT_TRANSPORT)
 
 
 def message_class(type_name: str) -> Any:
@@ -65,7 +47,6 @@ class BackgroundNode:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
-        use_default_transport()
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id,
                    signal_handler_options=SignalHandlerOptions.NO)
