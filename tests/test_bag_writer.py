@@ -353,3 +353,28 @@ def test_definitions_resolve_like_rosbag2():
                      'trajectory_msgs/JointTrajectoryPoint', 'builtin_interfaces/Duration']
     assert MessageDefinitions.dependencies('Header h\nfloat64[3] a\n# pkg/Nope x\n', 'std_msgs') \
         == ['std_msgs/Header']
+
+
+def test_reader_expands_a_multi_period_reference(tmp_path):
+    """A reference of 2B + 1 points gives one row per period (point 2m, stamp + its offset);
+    a one-point message one row."""
+    path = tmp_path / 'multi'
+    writer = BagWriter(path, flush_period_s=1e9)
+    writer.open()
+    writer.add_topic('/reference', 'trajectory_msgs/msg/JointTrajectory', [qos_profile_dict()])
+    msg = JointTrajectory(joint_names=['x', 'y'])
+    msg.header.stamp = Time(sec=2, nanosec=0)
+    msg.points = [JointTrajectoryPoint(positions=[float(i), -float(i)], velocities=[0.0, 0.0],
+                                       accelerations=[0.0, 0.0],
+                                       time_from_start=Duration(nanosec=500_000 * i))
+                  for i in range(2 * 4 + 1)]  # four periods of 1 ms
+    one = JointTrajectory(joint_names=['x', 'y'], points=[JointTrajectoryPoint(
+        positions=[9.0, 9.0], velocities=[0.0, 0.0])])
+    one.header.stamp = Time(sec=2, nanosec=4_000_000)
+    writer.write('/reference', serialize_message(msg), T0, T0)
+    writer.write('/reference', serialize_message(one), T0 + 1, T0 + 1)
+    writer.finish()
+    tr = read_trajectory_points(path, '/reference')
+    np.testing.assert_array_equal(tr['positions'][:, 0], [0.0, 2.0, 4.0, 6.0, 9.0])
+    np.testing.assert_allclose(tr['stamp'], [2.0, 2.001, 2.002, 2.003, 2.004])
+    assert tr['n_points'].tolist() == [9, 9, 9, 9, 1]

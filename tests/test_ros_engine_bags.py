@@ -25,9 +25,15 @@ def test_ros_engine_run_leaves_a_bag_that_analyses_to_the_same_metrics(tmp_path,
     store = get_typestore(Stores.ROS2_JAZZY)
     with AnyReader(bags, default_typestore=store) as reader:
         topics = {c.topic for c in reader.connections}
-        n = sum(1 for c, _, raw in reader.messages() if reader.deserialize(raw, c.msgtype))
+        periods = {}  # topic -> command periods its messages carry
+        for c, _, raw in reader.messages():
+            msg = reader.deserialize(raw, c.msgtype)
+            span = (len(msg.points) - 1) // 2 if c.topic == '/reference' else 1
+            periods[c.topic] = periods.get(c.topic, 0) + span
     assert {'/state', '/reference', '/applied_command', '/dither_amplitude'} <= topics
-    assert n >= 4 * 1000
+    # 1 s at 1 kHz: every period on every per-period topic (the reference several per message)
+    for topic in ('/state', '/reference', '/applied_command', '/dither_amplitude'):
+        assert periods[topic] >= 1000, (topic, periods)
     assert main(['analyze', str(bags[0]), '--out', str(tmp_path / 'an')]) == 0
     analysed = json.loads((tmp_path / 'an' / 'metrics.json').read_text())
     for key, value in live.items():

@@ -61,7 +61,9 @@ def test_good_messages_pass():
     (js(effort=[500.0, 0.0]), v.check_feedback, 'outside'),
     (js(position=[-1e-9, 0.0]), v.check_dither_amplitude, 'outside'),
     (ref([(1e-3, 0)] * 3), v.check_reference, 'outside'),
-    (ref([(0, 0)] * 2), v.check_reference, '3 points'),
+    (ref([(0, 0)] * 2), v.check_reference, '2B+1 points'),
+    (ref([(0, 0)] * 4, ((0, 0),) * 4, ((0, 0),) * 4, times=(0, 1, 2, 3)), v.check_reference,
+     '2B+1 points'),
     (ref([(0, 0)] * 3, names=('x',)), v.check_reference, 'joint_names'),
     (ref([(0, 0)] * 3, velocities=((math.nan, 0),) * 3), v.check_reference, 'finite'),
     (ref([(0, 0)] * 3, times=(0, 0, 0)), v.check_reference, 'time_from_start'),
@@ -85,6 +87,26 @@ def test_any_joint_state_is_refused_or_sane(name, position, velocity, effort, st
             assert value.tolist() == [float(f) for f in field]
         else:
             assert value is None and isinstance(reason, str) and reason
+
+
+def test_a_reference_may_carry_several_periods():
+    n = 2 * 4 + 1  # four periods of Ts = 1 ms
+    pos = [(1e-6 * i, -1e-6 * i) for i in range(n)]
+    zeros = ((0, 0),) * n
+    arrays, reason = v.check_reference(ref(pos, zeros, zeros,
+                                           times=[500_000 * i for i in range(n)]), period=1e-3)
+    assert reason is None and arrays[0].shape == (n, 2)
+    assert arrays[0][2 * 3].tolist() == [6e-6, -6e-6]  # period 3 starts at point 6
+    assert v.reference_periods(n) == 4
+    # points that are not Ts/2 apart are refused when the period is known
+    _, reason = v.check_reference(ref(pos, zeros, zeros, times=[400_000 * i for i in range(n)]),
+                                  period=1e-3)
+    assert 'expected' in reason
+    # more periods than a message may carry
+    big = 2 * (v.MAX_REFERENCE_PERIODS + 1) + 1
+    _, reason = v.check_reference(ref([(0, 0)] * big, ((0, 0),) * big, ((0, 0),) * big,
+                                      times=range(big)))
+    assert '2B+1' in reason
 
 
 @settings(max_examples=300, deadline=None)

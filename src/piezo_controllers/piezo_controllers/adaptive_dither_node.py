@@ -28,7 +28,8 @@ import numpy as np
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.node_base import (GraphNode, joint_state_bytes, Periods, run_node)
 from piezo_msgs_py.params import ParameterSet
-from piezo_msgs_py.validation import check_reference, check_state, StampWindow
+from piezo_msgs_py.validation import (check_reference, check_state, reference_rows,
+                                      StampWindow)
 
 from .closed_loop import ControlStack
 from .parameters import ADAPTIVE_SPECS, AdaptiveConfig, build_adaptive_config
@@ -80,30 +81,40 @@ class AdaptiveDitherNode(GraphNode):
         if reason:
             self.refuse('state', reason)
             return
-        self._take(self._y, self.periods.index(msg.header.stamp), y, 'state')
+        k = self.periods.index(msg.header.stamp)
+        if self._admit(k, 'state'):
+            self._store(self._y, k, y)
 
-    def _already_used(self, stamp_ns: int) -> bool:
-        """A reference of a period already computed: dropped unparsed (``StampWindow``)."""
-        return self.window.already_used(self.periods.index_ns(stamp_ns), self.last_k)
+    def _already_used(self, stamp_ns: int, periods: int) -> bool:
+        """A reference of periods already computed: dropped unparsed (``StampWindow``)."""
+        return self.window.already_used(self.periods.index_ns(stamp_ns), self.last_k, periods)
 
     def _on_reference(self, msg) -> None:
-        arrays, reason = check_reference(msg)
+        arrays, reason = check_reference(msg, period=self.periods.period)
         if reason:
             self.refuse('reference', reason)
             return
-        self._take(self._r, self.periods.index(msg.header.stamp), arrays[0][0], 'reference')
+        k = self.periods.index(msg.header.stamp)
+        if self._admit(k, 'reference'):  # the message's stamp (its first period) is judged
+            for m, (r, _, _) in reference_rows(arrays):
+                self._store(self._r, k + m, r[0])
 
-    def _take(self, store: dict, k: int, value: np.ndarray, topic: str) -> None:
+    def _admit(self, k: int, topic: str) -> bool:
+        """Judge a message's stamp period k (:class:`StampWindow`); follow a new time line."""
         ok, reason, resync = self.window.check(k)
         if not ok:
             self.refuse(topic, reason)
-            return
+            return False
         if resync:  # a restarted plant: a clean start on its new time line
             self.get_logger().warning(f'plant time line restarted at period {k}')
             self._y.clear()
             self._r.clear()
             self.last_k = -1
             self.stack.pid.reset()
+        return True
+
+    def _store(self, store: dict, k: int, value: np.ndarray) -> None:
+        """Keep y_k or r_k; run period k once both are in."""
         if k <= self.last_k:
             return
         store[k] = value

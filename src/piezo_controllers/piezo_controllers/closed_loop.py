@@ -175,7 +175,10 @@ def run_closed_loop(stage_params: StageParams, trajectory, controller: Controlle
     t = np.arange(n) * ts
     out = {k: np.zeros((n, 2)) for k in ('r', 'rd', 'y', 'x', 'v', 'f_h', 'u', 'a', 'a_eff',
                                          'e_t')}
-    r_all, rd_all, rdd_all = trajectory.evaluate(np.concatenate([t, t + ts / 2, t + ts]))
+    # start, middle and end of each period; the end is t_{k+1} itself (not t_k + Ts), so it
+    # is bit for bit the next period's start, as in a multi-period reference message
+    t_end = np.arange(1, n + 1) * ts
+    r_all, rd_all, rdd_all = trajectory.evaluate(np.concatenate([t, t + ts / 2, t_end]))
     a0 = stack.initial_amplitude()
     d = controller.amplitude_delay
     for k in range(n):

@@ -58,7 +58,8 @@ import numpy as np
 
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.ros_util import BackgroundNode
-from piezo_msgs_py.validation import check_command, check_reference, check_state
+from piezo_msgs_py.validation import (check_command, check_reference, check_state,
+                                      reference_rows)
 
 FAULT_DOMAIN = 151
 BAD_AHEAD = 40
@@ -255,7 +256,8 @@ class Injector(BackgroundNode):
             return
         self._mark('reference')
         with self.lock:
-            self.ref[k] = arrays[0][0]
+            for m, (r, _, _) in reference_rows(arrays):
+                self.ref[k + m] = r[0]
 
     def _on_applied(self, msg) -> None:
         with self.lock:

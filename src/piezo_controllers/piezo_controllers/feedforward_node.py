@@ -25,7 +25,8 @@ import numpy as np
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.node_base import (GraphNode, joint_state_bytes, Periods, run_node)
 from piezo_msgs_py.params import ParameterSet
-from piezo_msgs_py.validation import check_dither_amplitude, check_reference, StampWindow
+from piezo_msgs_py.validation import (check_dither_amplitude, check_reference, reference_rows,
+                                      StampWindow)
 
 from .closed_loop import ControlStack
 from .dither import DitherGenerator
@@ -80,21 +81,21 @@ class FeedforwardNode(GraphNode):
             self.stack = ControlStack(self.cfg.controller, self.cfg.period)
         return True
 
-    def _already_used(self, stamp_ns: int) -> bool:
-        """A reference of a period already computed: dropped unparsed (``StampWindow``)."""
-        return self.window.already_used(self.periods.index_ns(stamp_ns), self.last_k)
+    def _already_used(self, stamp_ns: int, periods: int) -> bool:
+        """A reference of periods already computed: dropped unparsed (``StampWindow``)."""
+        return self.window.already_used(self.periods.index_ns(stamp_ns), self.last_k, periods)
 
     def _on_reference(self, msg) -> None:
-        arrays, reason = check_reference(msg)
+        arrays, reason = check_reference(msg, period=self.periods.period)
         if reason:
             self.refuse('reference', reason)
             return
         k = self.periods.index(msg.header.stamp)
-        if not self._stamp_ok('reference', k):
+        if not self._stamp_ok('reference', k):  # the message's stamp (its first period)
             return
-        if k <= self.last_k:
-            return
-        self._ref[k] = arrays
+        for m, rows in reference_rows(arrays):
+            if k + m > self.last_k:
+                self._ref[k + m] = rows
         self._next()
 
     def _on_amplitude(self, msg) -> None:

@@ -96,9 +96,12 @@ class Collector(BackgroundNode):
         return self.periods.index(msg.header.stamp)
 
     def _on_ref(self, msg) -> None:
-        p = msg.points[0]
-        self.data['r'][self._k(msg)] = list(p.positions)
-        self.data['rd'][self._k(msg)] = list(p.velocities)
+        from piezo_msgs_py.validation import reference_periods
+        k = self._k(msg)
+        for m in range(reference_periods(len(msg.points))):  # period k + m: point 2m
+            p = msg.points[2 * m]
+            self.data['r'][k + m] = list(p.positions)
+            self.data['rd'][k + m] = list(p.velocities)
 
     def _on_state(self, msg) -> None:
         k = self._k(msg)

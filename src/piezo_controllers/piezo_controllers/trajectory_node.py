@@ -4,14 +4,14 @@ Driven by the plant's ``state`` stamps in both modes (reliable QoS, unlike the b
 /clock, so no period is skipped), taken by a poll every ``lookahead // 4`` periods of wall time
 (one wake-up per poll, not per sample): on state(t_k), when fewer than half of ``lookahead``
 periods ahead are out, it publishes ``reference`` for every period up to k + ``lookahead``
-not yet published (at period 0: periods 0 .. lookahead), in one burst (one wake-up of each
-subscriber per burst instead of per period: on this machine a DDS wake-up costs more than
-the message), each stamped
-t_j with three points at t_j, t_j + Ts/2 and t_j + Ts (the coming period, for the
-feedforward's average), evaluated by the core trajectory object
+not yet published (at period 0: periods 0 .. lookahead) in one message: stamped with the first
+period t_j, with 2B + 1 points at t_j, t_j + Ts/2, t_{j+1}, ..., t_{j+B} for its B periods
+(start, middle and end of each; one period's end is the next one's start). One message per
+burst instead of one per period: on this machine each DDS message costs more than the
+numbers in it. The values are evaluated by the core trajectory object
 (``trajectories.make_trajectory``) at the same float64 times as the batch loop. The reference
 is a pure function of time, so publishing it ahead takes this node off the per-period critical
-path (plant -> adaptive_dither_pid -> plant): its consumers buffer it by stamp.
+path (plant -> adaptive_dither_pid -> plant): its consumers buffer it by period.
 
 ``enabled = false`` holds the reference at its last position with zero rate and stops the
 trajectory time; ``true`` resumes it where it stopped. Shape, amplitude, frequency, phase
@@ -26,7 +26,7 @@ import numpy as np
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.node_base import (GraphNode, Periods, run_node, trajectory_bytes)
 from piezo_msgs_py.params import ParameterSet
-from piezo_msgs_py.validation import check_state, StampWindow
+from piezo_msgs_py.validation import check_state, MAX_REFERENCE_PERIODS, StampWindow
 
 from .parameters import build_trajectory_config, TRAJECTORY_SPECS, TrajectoryConfig
 
@@ -46,7 +46,6 @@ class TrajectoryNode(GraphNode):
         self.paused = 0  # periods spent disabled: trajectory time = (k - paused) Ts
         self.hold: np.ndarray | None = None
         self.window = StampWindow.for_period(self.cfg.period)
-        self._times = (0.0, self.cfg.period / 2, self.cfg.period)
         self._pub = self.topic_pub(tp.REFERENCE)
         # state is polled (every lookahead/4 periods, at least every period): the node only
         # has to stay ahead of the plant, not to wake for each of its samples
@@ -73,27 +72,41 @@ class TrajectoryNode(GraphNode):
             self.counters['duplicate_periods'] += 1
             return
         self.last_k = k
-        if self.published - k < (self.cfg.lookahead + 1) // 2:  # in bursts: fewer wake-ups
-            for j in range(max(self.published + 1, k), k + self.cfg.lookahead + 1):
-                self._publish(j)
+        if self.published - k < (self.cfg.lookahead + 1) // 2:  # in bursts: fewer messages
+            self._publish(range(max(self.published + 1, k), k + self.cfg.lookahead + 1))
             self.published = max(self.published, k + self.cfg.lookahead)
         self.periods_done.tick()
 
-    def _publish(self, j: int) -> None:
-        """Publish the reference of period j."""
+    def _publish(self, periods: range) -> None:
+        """Publish the references of ``periods`` (consecutive), up to
+        ``MAX_REFERENCE_PERIODS`` per message."""
+        for j0 in range(periods.start, periods.stop, MAX_REFERENCE_PERIODS):
+            self._send(range(j0, min(j0 + MAX_REFERENCE_PERIODS, periods.stop)))
+
+    def _send(self, periods: range) -> None:
+        """One ``reference`` message for ``periods``: 2B + 1 points, period m's start, middle
+        and end at rows 2m, 2m + 1, 2m + 2, all evaluated in one call."""
         ts = self.periods.period
+        b = len(periods)
         if self.cfg.enabled:
-            t = self.periods.t(j - self.paused)
-            r, rd, rdd = self.cfg.trajectory.evaluate(np.array([t, t + ts / 2, t + ts]))
-            self.hold = r[0]
+            # t_k = k Ts as the batch loop computes it (float64(k) * Ts), middles t_k + Ts/2
+            k = np.arange(periods.start - self.paused, periods.stop - self.paused + 1,
+                          dtype=np.int64)
+            t_k = k * ts
+            times = np.empty(2 * b + 1)
+            times[0::2] = t_k
+            times[1::2] = t_k[:-1] + ts / 2
+            r, rd, rdd = self.cfg.trajectory.evaluate(times)
+            self.hold = r[2 * b - 2]  # the last period's start: held if disabled next
         else:
             if self.hold is None:
                 self.hold = self.cfg.trajectory.evaluate(np.array([0.0]))[0][0]
-            self.paused += 1
+            self.paused += b
             self.counters['paused_periods'] = self.paused
-            r = np.tile(self.hold, (3, 1))
-            rd = rdd = np.zeros((3, 2))
-        self._pub.publish(trajectory_bytes(self.periods.stamp(j), self._times, r, rd, rdd))
+            r = np.tile(self.hold, (2 * b + 1, 1))
+            rd = rdd = np.zeros((2 * b + 1, 2))
+        rel = [i * ts / 2 for i in range(2 * b + 1)]
+        self._pub.publish(trajectory_bytes(self.periods.stamp(periods.start), rel, r, rd, rdd))
 
     def health(self):
         """Shape and whether the reference moves."""

@@ -360,13 +360,18 @@ def read_joint_states(bag: str | Path, topic: str, axes: tuple[str, ...] = AXES,
 
 def read_trajectory_points(bag: str | Path, topic: str, axes: tuple[str, ...] = AXES,
                            progress: Progress | None = None) -> dict[str, Any]:
-    """Read the first point of each ``trajectory_msgs/msg/JointTrajectory`` message.
+    """Read a ``trajectory_msgs/msg/JointTrajectory`` topic, one row per command period.
+
+    A message of 2B + 1 points (the graph's ``reference``: start, middle and end of each of B
+    periods) gives B rows, period m from point 2m, stamped ``stamp + time_from_start`` of
+    that point; any other message (1 point, an even count) gives one row from its first point.
 
     Returns
     -------
-    dict with ``t``, ``t_ns``, ``stamp`` as :func:`read_joint_states`, ``time_from_start``
-    [s], ``positions``, ``velocities``, ``accelerations`` ((n, len(axes)), NaN if absent),
-    ``n_points`` (points per message) and ``truncated``.
+    dict with ``t``, ``t_ns`` (receive time of the message), ``stamp`` as
+    :func:`read_joint_states`, ``time_from_start`` [s] of the row's point, ``positions``,
+    ``velocities``, ``accelerations`` ((n, len(axes)), NaN if absent), ``n_points`` (points
+    of the row's message) and ``truncated``.
     """
     with open_bag(bag) as b:
         name = b.require(topic)
@@ -375,16 +380,23 @@ def read_trajectory_points(bag: str | Path, topic: str, axes: tuple[str, ...] = 
         nan = [math.nan] * len(axes)
         for _, log_time, msg in b.messages([name], progress):
             names = list(msg.joint_names)
-            t_ns.append(log_time)
-            stamp.append(_stamp(msg.header))
-            npts.append(len(msg.points))
-            if msg.points:
-                p = msg.points[0]
-                tfs.append(p.time_from_start.sec + p.time_from_start.nanosec * 1e-9)
+            n = len(msg.points)
+            rows = range(0, n - 1, 2) if n >= 3 and n % 2 else range(min(n, 1))
+            s0 = _stamp(msg.header)
+            for i in rows:
+                p = msg.points[i]
+                dt = p.time_from_start.sec + p.time_from_start.nanosec * 1e-9
+                t_ns.append(log_time)
+                npts.append(n)
+                stamp.append(s0 + (dt if i else 0.0))
+                tfs.append(dt)
                 pos.append(_by_axis(names, p.positions, axes))
                 vel.append(_by_axis(names, p.velocities, axes))
                 acc.append(_by_axis(names, p.accelerations, axes))
-            else:
+            if not n:
+                t_ns.append(log_time)
+                npts.append(0)
+                stamp.append(s0)
                 tfs.append(math.nan)
                 pos.append(nan)
                 vel.append(nan)
@@ -402,8 +414,6 @@ def read_trajectory_points(bag: str | Path, topic: str, axes: tuple[str, ...] = 
             'accelerations': np.asarray(acc, dtype=float).reshape(-1, k),
             'truncated': b.truncated,
         }
-
-
 
 
 def read_gap_markers(bag: str | Path, topic: str = GAPS_TOPIC) -> list[dict[str, Any]]:

@@ -192,6 +192,22 @@ def parse_joint_state(buf: bytes) -> Any:
     return m
 
 
+def raw_point_count(buf: bytes) -> int | None:
+    """``points`` size of serialized JointTrajectory bytes, read without parsing the points
+    (None unless CDR little endian and well formed up to there)."""
+    if bytes(buf[:2]) != b'\x00\x01':
+        return None
+    try:
+        r = _Reader(buf)
+        r.time()
+        r.string()
+        for _ in range(r.u32()):
+            r.string()
+        return r.u32()
+    except struct.error:
+        return None
+
+
 def parse_trajectory(buf: bytes) -> Any:
     """A TrajectoryView of serialized JointTrajectory bytes (rclpy's message if not CDR_LE)."""
     if bytes(buf[:2]) != b'\x00\x01':

@@ -279,15 +279,16 @@ class GraphNode(_node_base()):
         return self.create_publisher(tp.message_type(topic), topic.name, tp.qos_profile(topic))
 
     def topic_sub(self, topic: tp.Topic, callback: Callable, depth: int | None = None,
-                  skip: Callable[[int], bool] | None = None):
+                  skip: Callable[[int, int], bool] | None = None):
         """Create a subscription to a contract topic (``depth``: default the contract's, 1000
         for control topics: a node that falls behind in a burst loses nothing below that).
 
         JointState and JointTrajectory topics are taken as serialized bytes and parsed by
         :mod:`piezo_msgs_py.cdr` (the callback gets a light view with the same fields).
-        ``skip(stamp_ns)``, if given, sees the stamp before anything is parsed; when it returns
-        True the message is dropped there and counted in ``stale_inputs`` (a flood of stale
-        duplicates then costs little more than the middleware's delivery)."""
+        ``skip(stamp_ns, periods)``, if given, sees the stamp and how many periods the message
+        spans (1; B for a JointTrajectory of 2B + 1 points) before anything is parsed; when it
+        returns True the message is dropped there and counted in ``stale_inputs`` (a flood of
+        stale duplicates then costs little more than the middleware's delivery)."""
         parse = _PARSERS.get(topic.type)
         if parse is None:
             return self.create_subscription(tp.message_type(topic), topic.name, callback,
@@ -298,7 +299,7 @@ class GraphNode(_node_base()):
                                         tp.qos_profile(topic, depth), raw=True)
 
     def polled_sub(self, topic: tp.Topic, callback: Callable, period: float | None = None,
-                   skip: Callable[[int], bool] | None = None,
+                   skip: Callable[[int, int], bool] | None = None,
                    receive_time: bool = False) -> 'PolledSubscription':
         """A subscription to a JointState/JointTrajectory contract topic that no executor
         wakes for: :meth:`PolledSubscription.poll` takes every waiting message and calls
@@ -327,14 +328,21 @@ class GraphNode(_node_base()):
         return polled
 
     def _raw_handler(self, parse: Callable, callback: Callable,
-                     skip: Callable[[int], bool] | None, receive_time: bool = False):
+                     skip: Callable[[int, int], bool] | None, receive_time: bool = False):
         if skip is not None:
             self.counters.setdefault('stale_inputs', 0)
+        from .cdr import parse_trajectory, raw_point_count
+        from .validation import reference_periods
+        trajectory = parse is parse_trajectory
 
         def on_raw(buf: bytes, info: dict | None) -> None:
             if skip is not None:
                 ns = raw_stamp_ns(buf)
-                if ns is not None and skip(ns):
+                n = 1
+                if trajectory:
+                    points = raw_point_count(buf)
+                    n = reference_periods(points) if points else 1
+                if ns is not None and skip(ns, n):
                     self.counters['stale_inputs'] += 1
                     return
             if receive_time:

@@ -6,7 +6,8 @@ relative, so ``--ros-args -r __ns:=/stage1`` moves a whole stage. Only standard 
 
 Per command period k (time t_k = k * Ts) the data flow is::
 
-    trajectory_generator --reference(t_j), j <= k + lookahead--> (published ahead, buffered)
+    trajectory_generator --reference(t_j .. t_{j+B-1}), j + B - 1 <= k + lookahead-->
+                         (several periods per message, published ahead, buffered)
     inverse_dahl_feedforward: reference(t_k) + dither_amplitude(t_{k-1}) --command(t_k)-->
     dahl_plant --state(t_k)--> adaptive_dither_pid --feedback_command(t_k)--> dahl_plant
                                                    --dither_amplitude(t_k)--> feedforward
@@ -73,10 +74,11 @@ APPLIED_COMMAND = Topic(
     'dahl_plant')
 REFERENCE = Topic(
     'reference', 'trajectory_msgs/msg/JointTrajectory', 'control',
-    (('header.stamp', 'period start t_k [s]'),
+    (('header.stamp', 'start t_k of the first period the message carries [s]'),
      ('joint_names', "['x', 'y']"),
-     ('points[i].time_from_start', '0, Ts/2, Ts: the coming period, for averaging [s]; '
-      'published lookahead periods ahead'),
+     ('points[i].time_from_start', 'i Ts/2, i = 0 .. 2B: start, middle and end of each of '
+      'the B periods t_k .. t_{k+B-1} (period m: points 2m, 2m+1, 2m+2; B <= 100) [s]; '
+      'published lookahead periods ahead, one message per burst'),
      ('points[i].positions', 'reference r [m]'),
      ('points[i].velocities', "reference r' [m/s]"),
      ('points[i].accelerations', "reference r'' [m/s^2]")),

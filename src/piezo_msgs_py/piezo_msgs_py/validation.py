@@ -132,18 +132,33 @@ def check_dither_amplitude(msg) -> Result:
     return check_joint_state(msg, 'position', 0.0, DITHER_MAX_M)
 
 
-def check_reference(msg, travel: float = TRAVEL_M) -> Result:
-    """``reference``: names, three points at 0, Ts/2, Ts (increasing), each with 2 finite
-    positions within +-travel and 2 finite velocities and accelerations.
+MAX_REFERENCE_PERIODS = 100
+"""Most command periods one ``reference`` message may carry (2 * 100 + 1 points)."""
 
-    Returns (r, rd, rdd), each (3, 2).
+
+def reference_periods(n_points: int) -> int:
+    """Periods a ``reference`` message of ``n_points`` points carries (2B + 1 points: B)."""
+    return max(1, (int(n_points) - 1) // 2)
+
+
+def check_reference(msg, travel: float = TRAVEL_M, period: float | None = None) -> Result:
+    """``reference``: names and 2B + 1 points (B = 1 .. ``MAX_REFERENCE_PERIODS`` periods)
+    at time_from_start 0, Ts/2, Ts, 3 Ts/2, ..., B Ts (strictly increasing from 0; each within
+    Ts/4 of i Ts/2 when ``period`` Ts is given), each with 2 finite positions within +-travel
+    and 2 finite velocities and accelerations.
+
+    Returns (r, rd, rdd), each (2B + 1, 2): the message's period m (t_k + m Ts, k from the
+    stamp) uses rows 2m, 2m + 1, 2m + 2 (its start, middle and end; the end of one period is
+    the start of the next).
     """
     reason = check_stamp(msg.header.stamp) or _names(msg.joint_names, 'joint_names')
     if reason:
         return None, reason
     points = list(msg.points)
-    if len(points) != 3:
-        return None, f'reference must have 3 points, got {len(points)}'
+    n = len(points)
+    if n < 3 or n % 2 == 0 or n > 2 * MAX_REFERENCE_PERIODS + 1:
+        return None, (f'reference must have 2B+1 points (3, 5, ... {2 * MAX_REFERENCE_PERIODS + 1}'
+                      f': B = 1 .. {MAX_REFERENCE_PERIODS} periods), got {n}')
     out = {f: [] for f in ('positions', 'velocities', 'accelerations')}
     times = []
     for i, p in enumerate(points):
@@ -155,9 +170,24 @@ def check_reference(msg, travel: float = TRAVEL_M) -> Result:
             out[f].append(v)
         d = p.time_from_start
         times.append(int(d.sec) * 1_000_000_000 + int(d.nanosec))
-    if not (0 <= times[0] < times[1] < times[2]):
-        return None, f'time_from_start must increase from 0, got {times} ns'
+    if times[0] < 0 or any(b <= a for a, b in zip(times, times[1:])):
+        return None, f'time_from_start must increase from 0, got {times[:5]} ns'
+    if period is not None:
+        half = period * 5e8  # Ts/2 [ns]
+        for i, t in enumerate(times):
+            if abs(t - i * half) > half / 2:
+                return None, (f'points[{i}].time_from_start is {t} ns, expected '
+                              f'{i} * Ts/2 = {round(i * half)} ns')
     return tuple(np.array(out[f]) for f in out), None
+
+
+def reference_rows(arrays: tuple[np.ndarray, np.ndarray, np.ndarray]):
+    """Yield ``(m, (r, rd, rdd))`` for each period m of a checked reference (each (3, 2):
+    start, middle and end of the period t_k + m Ts)."""
+    r, rd, rdd = arrays
+    for m in range(reference_periods(len(r))):
+        rows = slice(2 * m, 2 * m + 3)
+        yield m, (r[rows], rd[rows], rdd[rows])
 
 
 class StampWindow:
@@ -184,11 +214,13 @@ class StampWindow:
         """Window of ``ahead_s`` / ``behind_s`` seconds at command period ``period``."""
         return cls(max(10, math.ceil(ahead_s / period)), max(10, math.ceil(behind_s / period)))
 
-    def already_used(self, k: int, last_used: int) -> bool:
-        """True if period ``k`` is inside the window's past and not after ``last_used`` (the
-        node's last computed period): a stale duplicate a node may drop without parsing it.
-        Out-of-window stamps are not: they must be refused or start a new time line."""
-        return self.latest is not None and self.latest - self.behind <= k <= last_used
+    def already_used(self, k: int, last_used: int, periods: int = 1) -> bool:
+        """True if periods ``k`` .. ``k + periods - 1`` are inside the window's past and not
+        after ``last_used`` (the node's last computed period): a stale duplicate a node may
+        drop without parsing it. Out-of-window stamps are not: they must be refused or start
+        a new time line."""
+        return (self.latest is not None
+                and self.latest - self.behind <= k and k + periods - 1 <= last_used)
 
     def check(self, k: int) -> tuple[bool, str | None, bool]:
         """Judge period index ``k``: (accepted, reason if refused, True if this started a
