@@ -13,7 +13,8 @@ pytestmark = pytest.mark.ros
 GRAPH_KEYS = ('period_jitter_p50_us', 'period_jitter_p99_us', 'period_jitter_max_us',
               'deadline_misses', 'deadline_miss_fraction', 'latency_p50_us', 'latency_p99_us',
               'pingpong_rtt_p50_us', 'pingpong_rtt_p99_us', 'latency_ratio_vs_rclpy_pingpong',
-              'lockstep_steps_per_s', 'cpu_us_per_period', 'realtime', 'pingpong')
+              'lockstep_steps_per_s', 'cpu_us_per_period', 'realtime', 'pingpong',
+              'realtime_composed')
 NODES = ('dahl_plant', 'trajectory_generator', 'adaptive_dither_pid', 'inverse_dahl_feedforward')
 
 
@@ -30,6 +31,10 @@ def test_bench_quick_writes_every_section(tmp_path: Path):
     for key in GRAPH_KEYS:
         assert key in g, key
     assert g['realtime']['periods'] > 0
+    # the composed run: one process ran the four nodes for every period
+    c = g['realtime_composed']
+    assert c['composed'] and c['periods'] == g['realtime']['periods']
+    assert set(c['cpu_us_per_period']) >= {'composed_graph'}
     for node in NODES:
         assert bench['memory'][node]['peak_rss_mib'] > 0, node
     rec = bench['recorder']

@@ -30,6 +30,39 @@ def test_each_node_exits_cleanly(sig):
         assert 'Traceback' not in p.stderr(), (p.name, p.stderr())
 
 
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_composed_graph_serves_each_node_and_exits_cleanly(sig):
+    """composed_graph: the four nodes in one process, each with its own parameters (the
+    shipped lab file's sections by node name) and parameter services; one signal stops all."""
+    domain = next_domain()
+    params = [str(ROOT / f'src/{pkg}/config/lab.yaml')
+              for pkg in ('piezo_stage_sim', 'piezo_controllers')]
+    proc = NodeProc('composed_graph', ['--ros-args', '-p', 'mode:=lockstep',
+                                       *[a for f in params for a in ('--params-file', f)]],
+                    env_for(domain))
+    client = RosClient(domain)
+    try:
+        k = client.get_param('dahl_plant', 'x.K')
+        assert k[1] == pytest.approx(AxisParams().K * LAB_PLANT_FACTORS['K'], rel=1e-15)
+        assert client.set_param('adaptive_dither_pid', 'k_p', 100).successful  # int literal
+        assert client.get_param('adaptive_dither_pid', 'k_p') == \
+            (ParameterType.PARAMETER_DOUBLE, 100.0)
+        refused = client.set_param('inverse_dahl_feedforward', 'dither.waveform', 'bogus')
+        assert not refused.successful and refused.reason
+        assert proc.popen.poll() is None, proc.output()
+    finally:
+        client.close()
+        code = proc.stop(sig)
+    assert code == 0, (code, proc.output())
+    assert 'Traceback' not in proc.stderr(), proc.stderr()
+
+
+def test_composed_graph_refuses_an_unknown_node():
+    proc = NodeProc('composed_graph', ['--nodes', 'dahl_plant,nonsense'], env_for(next_domain()))
+    assert proc.popen.wait(30) == 2
+    assert 'nonsense' in proc.stderr()
+
+
 def test_plant_reads_the_shipped_lab_params_file():
     domain = next_domain()
     plant = NodeProc('dahl_plant', ['--ros-args', '--params-file',
@@ -47,20 +80,25 @@ def test_plant_reads_the_shipped_lab_params_file():
         assert plant.stop(signal.SIGTERM) == 0, plant.output()
 
 
-@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
-def test_piezo_lab_up_runs_and_stops_cleanly(sig, tmp_path):
+@pytest.mark.parametrize('sig, composed', [(signal.SIGINT, False), (signal.SIGTERM, False),
+                                           (signal.SIGINT, True)],
+                         ids=['SIGINT', 'SIGTERM', 'composed-SIGINT'])
+def test_piezo_lab_up_runs_and_stops_cleanly(sig, composed, tmp_path):
     env = env_for(next_domain())
     out, err = tmp_path / 'out', tmp_path / 'err'
     with open(out, 'wb') as fo, open(err, 'wb') as fe:
         p = subprocess.Popen([executable('piezo-lab'), 'up', '--mode', 'lockstep',
-                              '--status-period', '1'], env=env, stdout=fo, stderr=fe)
+                              '--status-period', '1', *(['--composed'] if composed else [])],
+                             env=env, stdout=fo, stderr=fe)
         try:
-            assert wait_for(lambda: 'rate_hz=' in out.read_text(), 30), out.read_text()
+            # every node reports its rate (the composed process runs all four)
+            assert wait_for(lambda: all(f'{n} ' in out.read_text() for n in NODES)
+                            and 'rate_hz=' in out.read_text(), 30), out.read_text()
         finally:
             p.send_signal(sig)
             rc = p.wait(30)
     text = out.read_text()
     assert rc == 0, (text, err.read_text())
     assert 'Traceback' not in err.read_text()
-    for name in NODES:
+    for name in (['composed_graph'] if composed else NODES):
         assert f'{name}=0' in text, text

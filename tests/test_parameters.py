@@ -85,6 +85,7 @@ def test_colcon_build_of_ros2_ws(tmp_path):
                      ('piezo_controllers', 'trajectory_generator'),
                      ('piezo_controllers', 'adaptive_dither_pid'),
                      ('piezo_controllers', 'inverse_dahl_feedforward'),
+                     ('piezo_controllers', 'composed_graph'),
                      ('piezo_msgs_py', 'bag_recorder')]:
         assert (inst / pkg / 'lib' / pkg / exe).exists(), exe
         assert (inst / pkg / 'share/ament_index/resource_index/packages' / pkg).exists()

@@ -26,6 +26,7 @@ setup(
             'trajectory_generator = piezo_controllers.trajectory_node:main',
             'inverse_dahl_feedforward = piezo_controllers.feedforward_node:main',
             'adaptive_dither_pid = piezo_controllers.adaptive_dither_node:main',
+            'composed_graph = piezo_controllers.composed_graph:main',
             'piezo-lab = piezo_controllers.cli:main',
         ],
     },

@@ -3,12 +3,13 @@
 Arguments: ``profile`` (paper | lab: the parameter files config/<profile>.yaml of
 piezo_stage_sim and piezo_controllers), ``mode`` (realtime | lockstep; lockstep nodes other
 than the plant use sim time from the plant's /clock), ``record`` (true: also run
-bag_recorder). This is the ROS-install twin of ``piezo-lab up`` (which runs without ros2
-launch).
+bag_recorder), ``composed`` (true: the four nodes in one ``composed_graph`` process, one
+executor: what keeps up at 1 kHz on a small machine; its nodes keep the wall clock). This is
+the ROS-install twin of ``piezo-lab up`` (which runs without ros2 launch).
 """
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
-from launch.conditions import IfCondition
+from launch.conditions import IfCondition, UnlessCondition
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution, PythonExpression
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
@@ -19,6 +20,7 @@ def generate_launch_description():
     profile = LaunchConfiguration('profile')
     mode = LaunchConfiguration('mode')
     record = LaunchConfiguration('record')
+    composed = LaunchConfiguration('composed')
     sim_time = PythonExpression(["'", mode, "' == 'lockstep'"])
 
     def params(package):
@@ -26,15 +28,21 @@ def generate_launch_description():
                                      [profile, '.yaml']])
 
     controllers = params('piezo_controllers')
+    separate = UnlessCondition(composed)
     nodes = [
         Node(package='piezo_stage_sim', executable='dahl_plant', name='dahl_plant',
-             output='screen', parameters=[params('piezo_stage_sim'), {'mode': mode}]),
+             output='screen', parameters=[params('piezo_stage_sim'), {'mode': mode}],
+             condition=separate),
     ]
     for executable in ('trajectory_generator', 'adaptive_dither_pid',
                        'inverse_dahl_feedforward'):
         nodes.append(Node(package='piezo_controllers', executable=executable, name=executable,
-                          output='screen',
+                          output='screen', condition=separate,
                           parameters=[controllers, {'mode': mode, 'use_sim_time': sim_time}]))
+    # no name=: it would rename every node of the process; the files' sections are per node
+    nodes.append(Node(package='piezo_controllers', executable='composed_graph', output='screen',
+                      parameters=[params('piezo_stage_sim'), controllers, {'mode': mode}],
+                      condition=IfCondition(composed)))
     nodes.append(Node(package='piezo_msgs_py', executable='bag_recorder', name='bag_recorder',
                       output='screen', condition=IfCondition(record)))
     return LaunchDescription([
@@ -46,5 +54,7 @@ def generate_launch_description():
                                           'advances on each command and publishes /clock'),
         DeclareLaunchArgument('record', default_value='false', choices=['true', 'false'],
                               description='also record a bag with bag_recorder'),
+        DeclareLaunchArgument('composed', default_value='false', choices=['true', 'false'],
+                              description='run the four nodes in one composed_graph process'),
         *nodes,
     ])

@@ -13,7 +13,9 @@ command rate for 30 s (10 s ``--quick``): deadline misses, command-period jitter
 ping-pong between two processes with the same message types and QoS measured in the same run
 (``pingpong``, ratio ``latency_ratio_vs_rclpy_pingpong``: graph latency p50 over ping-pong
 round trip p50); the same realtime run without the recorder
-(``realtime_without_recorder``); the full run also at 250 Hz (``realtime_250hz``); then
+(``realtime_without_recorder``) and with the four nodes composed in one ``composed_graph``
+process (``realtime_composed``, recorder on); the full run also at 250 Hz
+(``realtime_250hz``); then
 lockstep periods per second. ``memory``: each node's peak RSS
 (VmHWM) during the realtime run; ``cpu_us_per_period``: each node's CPU time per period.
 
@@ -170,9 +172,10 @@ def pingpong(duration: float, domain_id: int, rate: float = 1000.0) -> dict:
 
 def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
                  controller: str = 'adaptive', record: bool | None = None,
-                 rate_hz: float = 1000.0) -> dict:
+                 rate_hz: float = 1000.0, composed: bool = False) -> dict:
     """The graph in realtime mode at ``rate_hz`` for ``duration`` s: the plant's final timing
-    figures, each node's peak RSS and CPU time per period."""
+    figures, each process's peak RSS and CPU time per period (``composed``: the four nodes
+    in one ``composed_graph`` process)."""
     from piezo_msgs_py import topics as tp
     from .experiments import controller_config, experiment
     from .graph import Graph, RECORDER, recorder_available, ros_env
@@ -197,7 +200,7 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
             '/' + t.name for t in (tp.STATE, tp.REFERENCE, tp.APPLIED_COMMAND,
                                    tp.DITHER_AMPLITUDE, tp.FEEDBACK_COMMAND, tp.COMMAND)]}
     collector = Collector(n, stage.command_period, domain_id, series=False)
-    graph = Graph(values, ros_env(domain_id), workdir=workdir).start()
+    graph = Graph(values, ros_env(domain_id), workdir=workdir, composed=composed).start()
     procs = {}
     cpu0: dict[str, float] | None = None
     k0 = 0
@@ -227,7 +230,7 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
         return float(d.get(key, 'nan'))
     return dict(
         duration_s=duration, rate_hz=rate_hz, periods=periods, recorder=record,
-        profile=profile,
+        profile=profile, composed=composed,
         controller=controller, deadline_misses=misses,
         deadline_miss_fraction=misses / periods if periods else float('nan'),
         watchdog_trips=int(d.get('watchdog_trips', 0)),
@@ -255,6 +258,9 @@ def bench_graph(quick: bool, domain_id: int | None = None) -> dict:
     if rt['recorder']:  # the four nodes alone: what the recorder's load costs
         bare = realtime_run(10.0 if quick else 30.0, domain_id + 3, record=False)
         bare = {k: v for k, v in bare.items() if k not in ('memory', 'cpu_us_per_period')}
+    # the same realtime run with the four nodes composed in one process (recorder apart)
+    composed = realtime_run(10.0 if quick else 30.0, domain_id + 5, composed=True)
+    composed.pop('memory')
     slower = None
     if not quick:  # what a lower command rate buys on this machine (same graph, recorder on)
         slower = realtime_run(30.0, domain_id + 4, rate_hz=250.0)
@@ -267,7 +273,7 @@ def bench_graph(quick: bool, domain_id: int | None = None) -> dict:
     cpu = rt.pop('cpu_us_per_period')
     return dict(
         executor=os.environ.get(EXECUTOR_ENV, 'events'), realtime=rt, pingpong=pp,
-        realtime_without_recorder=bare, realtime_250hz=slower,
+        realtime_without_recorder=bare, realtime_250hz=slower, realtime_composed=composed,
         period_jitter_p50_us=rt['period_jitter_p50_us'],
         period_jitter_p99_us=rt['period_jitter_p99_us'],
         period_jitter_max_us=rt['period_jitter_max_us'],
@@ -461,7 +467,9 @@ def markdown(result: dict) -> str:
                  f'{g["latency_p99_ratio_vs_rclpy_pingpong"]:.2f} | <= 1.5 |',
                  f'| lockstep periods per second | {g["lockstep_steps_per_s"]:.0f} | >= 1000 |']
         for key, label in (('realtime_without_recorder', 'without the recorder'),
-                           ('realtime_250hz', 'at 250 Hz (recorder on)')):
+                           ('realtime_250hz', 'at 250 Hz (recorder on)'),
+                           ('realtime_composed', 'composed: the four nodes in one process, '
+                            '1 kHz (recorder on)')):
             r = g.get(key)
             if r:
                 rows.append(f'| {label}: deadline misses; latency p50 / p99 [us]; '
@@ -471,6 +479,10 @@ def markdown(result: dict) -> str:
         rows += ['', '| node | peak RSS [MiB] | CPU per period [us] |', '|---|---|---|']
         rows += [f'| {n} | {m["peak_rss_mib"]:.0f} | {g["cpu_us_per_period"].get(n, 0):.0f} |'
                  for n, m in result['memory'].items()]
+        c = g.get('realtime_composed')
+        if c:
+            rows += ['', 'Composed run, CPU per period [us]: ' + ', '.join(
+                f'{n} {v:.0f}' for n, v in c['cpu_us_per_period'].items()) + '.']
     rec = result.get('recorder')
     if rec:
         rows += ['', 'Recorder (bag_recorder process; one two-axis JointState topic published '

@@ -29,6 +29,8 @@ NODES = ('dahl_plant', 'trajectory_generator', 'adaptive_dither_pid',
          'inverse_dahl_feedforward')
 """Executables (= node names) of the graph, in start order."""
 RECORDER = 'bag_recorder'
+COMPOSED = 'composed_graph'
+"""Executable running several of the nodes in one process (``Graph(composed=True)``)."""
 
 
 def executable(name: str) -> str:
@@ -76,6 +78,13 @@ class Proc:
     log: Path
     returncode: int | None = None
     output: str | None = None  # a restarted recorder's new bag directory
+    args: tuple[str, ...] = ()  # arguments before --ros-args (composed_graph's --nodes)
+
+    def nodes(self) -> list[str]:
+        """Names of the nodes this process runs (several for ``composed_graph``)."""
+        if self.name == COMPOSED and '--nodes' in self.args:
+            return self.args[self.args.index('--nodes') + 1].split(',')
+        return [self.name]
 
     def state(self) -> str:
         """'running' or 'exited N'."""
@@ -93,11 +102,14 @@ class Graph:
         it has an entry (``bag_recorder`` included)
     env : environment of every process (see :func:`ros_env`)
     workdir : directory for the YAML and the logs (default: a new temporary directory)
+    composed : True: the graph's nodes run in one ``composed_graph`` process (one executor;
+        the recorder stays a process of its own); False: one process per node
     """
 
     values: dict[str, dict[str, Any]]
     env: dict[str, str]
     workdir: Path | None = None
+    composed: bool = False
     procs: list[Proc] = field(default_factory=list)
 
     def start(self) -> 'Graph':
@@ -108,13 +120,18 @@ class Graph:
         self.workdir.mkdir(parents=True, exist_ok=True)
         params = self.workdir / 'graph.yaml'
         params.write_text(graph_yaml(self.values))
-        for name in [n for n in NODES + (RECORDER,) if n in self.values]:
-            cmd = [executable(name), '--ros-args', '--params-file', str(params)]
+        nodes = [n for n in NODES if n in self.values]
+        starts: list[tuple[str, tuple[str, ...]]] = (
+            [(COMPOSED, ('--nodes', ','.join(nodes)))] if self.composed and nodes
+            else [(n, ()) for n in nodes])
+        starts += [(RECORDER, ())] if RECORDER in self.values else []
+        for name, args in starts:
+            cmd = [executable(name), *args, '--ros-args', '--params-file', str(params)]
             log = self.workdir / f'{name}.log'
             with open(log, 'wb') as fh:
                 popen = subprocess.Popen(cmd, env=self.env, stdout=fh, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL, start_new_session=True)
-            self.procs.append(Proc(name, popen, log))
+            self.procs.append(Proc(name, popen, log, args=args))
         return self
 
     def restart(self, name: str) -> Proc:
@@ -128,7 +145,8 @@ class Graph:
         if old.popen.poll() is None:
             old.popen.kill()
             old.popen.wait()
-        cmd = [executable(name), '--ros-args', '--params-file', str(self.workdir / 'graph.yaml')]
+        cmd = [executable(name), *old.args, '--ros-args', '--params-file',
+               str(self.workdir / 'graph.yaml')]
         output = self.values.get(name, {}).get('output') if name == RECORDER else None
         if output:
             n = 1
@@ -138,7 +156,8 @@ class Graph:
         with open(old.log, 'ab') as fh:
             popen = subprocess.Popen(cmd, env=self.env, stdout=fh, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, start_new_session=True)
-        new = Proc(name, popen, old.log, output=f'{output}_restart{n}' if output else None)
+        new = Proc(name, popen, old.log, output=f'{output}_restart{n}' if output else None,
+                   args=old.args)
         self.procs[self.procs.index(old)] = new
         return new
 
@@ -229,7 +248,7 @@ def cmd_up(args) -> int:
                 print('piezo-lab up: error: bag_recorder is not installed', file=sys.stderr)
                 return 2
             values[RECORDER] = {'output': str(Path(args.record).resolve())}
-        graph = Graph(values, env).start()
+        graph = Graph(values, env, composed=getattr(args, 'composed', False)).start()
         print(f'piezo-lab up: profile {args.profile}, mode {args.mode}, ROS_DOMAIN_ID '
               f'{env.get("ROS_DOMAIN_ID", "0")}, logs in {graph.workdir}; Ctrl-C stops',
               flush=True)
@@ -242,8 +261,9 @@ def cmd_up(args) -> int:
                     next_print += args.status_period
                     print(time.strftime('%H:%M:%S'), flush=True)
                     for p in graph.procs:
-                        print(status_line(p.name, p.state(), watcher.status.get(p.name)),
-                              flush=True)
+                        for name in p.nodes():
+                            print(status_line(name, p.state(), watcher.status.get(name)),
+                                  flush=True)
                 if not graph.alive() and getattr(args, 'restart', False):
                     for p in [p for p in graph.procs if p.popen.poll() is not None]:
                         print(f'piezo-lab up: {p.name} {p.state()}; restarting it', flush=True)
@@ -284,6 +304,9 @@ def add_up_parser(sub, profiles) -> None:
                    help="ROS_DOMAIN_ID of the graph (default: the environment's)")
     u.add_argument('--record', default=None, help='record a bag to this path (bag_recorder)')
     u.add_argument('--status-period', type=float, default=2.0, help='seconds between status')
+    u.add_argument('--composed', action='store_true',
+                   help='run the four nodes in one composed_graph process (one executor): '
+                        'what keeps up at 1 kHz on a small machine; the recorder stays apart')
     u.add_argument('--keep-going', action='store_true',
                    help='keep the others running when a process exits')
     u.add_argument('--restart', action='store_true',

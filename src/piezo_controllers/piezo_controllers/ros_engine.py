@@ -164,8 +164,10 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
                         duration: float, domain_id: int | None = None,
                         timeout: float | None = None, record: bool | None = None,
                         workdir: Path | None = None,
-                        allow_lockstep_faults: bool = False) -> RunResult:
-    """Run the stack on the node graph (lockstep, separate processes) for ``duration`` [s].
+                        allow_lockstep_faults: bool = False,
+                        composed: bool = False) -> RunResult:
+    """Run the stack on the node graph (lockstep, separate processes unless ``composed``)
+    for ``duration`` [s].
 
     Parameters
     ----------
@@ -176,6 +178,7 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
     workdir : where the params YAML, the logs and the bag go (default: a temporary dir)
     allow_lockstep_faults : return a run in which the plant held a command past
         ``lockstep_timeout`` (default: raise GraphFailed, the run is not the experiment's)
+    composed : the four nodes in one ``composed_graph`` process (the recorder apart)
 
     Raises
     ------
@@ -207,7 +210,7 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
     timeout = 60.0 + 0.02 * n if timeout is None else timeout
     collector = Collector(n, ts, domain_id, series=not record,
                           amplitude=controller.adaptive_on)
-    graph = Graph(values, ros_env(domain_id), workdir=workdir).start()
+    graph = Graph(values, ros_env(domain_id), workdir=workdir, composed=composed).start()
     t0 = time.monotonic()
     try:
         deadline = t0 + timeout

@@ -425,9 +425,10 @@ def make_executor(context=None):
     return EventsExecutor(context=context)
 
 
-def spin(node, poll: float = 0.1, executor: Callable[[Any], Any] | None = None) -> None:
-    """Spin ``node`` on ``executor(context=...)`` (default :func:`make_executor`) until SIGINT
-    or SIGTERM (or shutdown).
+def spin(nodes, poll: float = 0.1, executor: Callable[[Any], Any] | None = None) -> None:
+    """Spin ``nodes`` (one node or a list of nodes of one context) on one
+    ``executor(context=...)`` (default :func:`make_executor`) until SIGINT or SIGTERM (or
+    shutdown).
 
     The signal handler only sets a flag; the loop checks it between ``spin_once`` calls
     (at most ``poll`` seconds apart when idle), so a callback is never interrupted and never
@@ -436,6 +437,8 @@ def spin(node, poll: float = 0.1, executor: Callable[[Any], Any] | None = None) 
     event or the timeout.
     """
     import rclpy
+    nodes = list(nodes) if isinstance(nodes, (list, tuple)) else [nodes]
+    context = nodes[0].context
     stop: list[int] = []
 
     def _on_signal(signum: int, frame: Any) -> None:
@@ -444,20 +447,20 @@ def spin(node, poll: float = 0.1, executor: Callable[[Any], Any] | None = None) 
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _on_signal)
-    exe = (executor or make_executor)(context=node.context)
-    exe.add_node(node)
+    exe = (executor or make_executor)(context=context)
+    for node in nodes:
+        exe.add_node(node)
     try:
-        while not stop and rclpy.ok(context=node.context):
+        while not stop and rclpy.ok(context=context):
             exe.spin_once(timeout_sec=poll)
     finally:
         ignore_signals()
         # a stop that takes longer than STOP_DUMP_S prints every thread's stack to stderr
         # (the node's log), so a hang on the way out can be found
         faulthandler.dump_traceback_later(STOP_DUMP_S, exit=False)
-        exe.remove_node(node)
+        for node in nodes:
+            exe.remove_node(node)
         exe.shutdown()
-
-
 def ignore_signals() -> None:
     """Ignore further SIGINT/SIGTERM (while shutting down: no second traceback)."""
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -474,12 +477,19 @@ def startup_error(node_name: str, exc: Exception) -> int:
 def run_node(node_name: str, make_node: Callable[[], Any], args=None,
              executor: Callable[[Any], Any] | None = None,
              on_exit: Callable[[Any], None] | None = None) -> int:
-    """The ``main`` of every node: init rclpy (without its signal handlers), build the node,
-    spin it (:func:`spin`; ``executor`` as there) until Ctrl-C or SIGTERM, call
+    """The ``main`` of every node executable: :func:`run_nodes` with one node."""
+    return run_nodes([(node_name, make_node, on_exit)], args, executor)
+
+
+def run_nodes(nodes: Sequence[tuple[str, Callable[[], Any], Callable[[Any], None] | None]],
+              args=None, executor: Callable[[Any], Any] | None = None) -> int:
+    """Run one or more nodes in this process: init rclpy (without its signal handlers),
+    build each node (``(name, make_node, on_exit or None)``, in order), spin them all on one
+    executor (:func:`spin`; ``executor`` as there) until Ctrl-C or SIGTERM, call each
     ``on_exit(node)``, shut down cleanly (status 0).
 
-    Invalid start-up parameters (``ValueError`` from ``make_node``) print one line and
-    return status 2.
+    Invalid start-up parameters (``ValueError`` from a ``make_node``) print one line naming
+    the node and return status 2 (the nodes already built are destroyed).
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -487,18 +497,19 @@ def run_node(node_name: str, make_node: Callable[[], Any], args=None,
 
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     interrupt_on_signals()
-    node = None
+    built: list[tuple[Any, Callable[[Any], None] | None]] = []
     try:
-        try:
-            node = make_node()
-        except ValueError as exc:
-            return startup_error(node_name, exc)
-        spin(node, executor=executor)
+        for name, make_node, on_exit in nodes:
+            try:
+                built.append((make_node(), on_exit))
+            except ValueError as exc:
+                return startup_error(name, exc)
+        spin([node for node, _ in built], executor=executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         ignore_signals()
-        if node is not None:
+        for node, on_exit in built:
             try:
                 if on_exit is not None:
                     on_exit(node)
