@@ -224,13 +224,14 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
                                   f'{collector.plant_diag}')
             time.sleep(0.02)
         if record:  # the recorder may lag a fast lockstep run: wait until it has taken every
-            # period of its four topics and its count has stopped growing (two reports alike:
-            # the reference runs lookahead periods past the end, so 4 n alone comes early),
-            # then it flushes on SIGINT
+            # period of its three per-period topics plus the references (several periods per
+            # message) and its count has stopped growing (two reports alike: the reference
+            # runs lookahead periods past the end, so a count alone comes early), then it
+            # flushes on SIGINT
             catch_up = time.monotonic() + 30.0
             while time.monotonic() < catch_up and graph.alive():
                 r = collector.recorder_reports
-                if len(r) >= 2 and r[-1] == r[-2] >= 4 * n:
+                if len(r) >= 2 and r[-1] == r[-2] >= 3 * n + 1:
                     break
                 time.sleep(0.05)
     finally:
