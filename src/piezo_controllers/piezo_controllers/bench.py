@@ -16,7 +16,7 @@ round trip p50); the same realtime run without the recorder
 (``realtime_without_recorder``) and with the four nodes composed in one ``composed_graph``
 process (``realtime_composed``, recorder on); the full run also at 250 Hz
 (``realtime_250hz``); then
-lockstep periods per second. ``memory``: each node's peak RSS
+lockstep periods per second, separate and composed. ``memory``: each node's peak RSS
 (VmHWM) during the realtime run; ``cpu_us_per_period``: each node's CPU time per period.
 
 Section ``recorder``: ``bag_recorder`` as a process recording one two-axis JointState topic
@@ -269,6 +269,10 @@ def bench_graph(quick: bool, domain_id: int | None = None) -> dict:
     lock = run_closed_loop_ros(stage_profile('paper'), experiment('tracking').trajectory,
                                controller_config('adaptive'), 2.0 if quick else 10.0,
                                domain_id=domain_id + 2, allow_lockstep_faults=True)
+    lock_c = run_closed_loop_ros(stage_profile('paper'), experiment('tracking').trajectory,
+                                 controller_config('adaptive'), 2.0 if quick else 10.0,
+                                 domain_id=domain_id + 6, allow_lockstep_faults=True,
+                                 composed=True)
     memory = rt.pop('memory')
     cpu = rt.pop('cpu_us_per_period')
     return dict(
@@ -283,9 +287,12 @@ def bench_graph(quick: bool, domain_id: int | None = None) -> dict:
         pingpong_rtt_p50_us=pp['rtt_p50_us'], pingpong_rtt_p99_us=pp['rtt_p99_us'],
         latency_ratio_vs_rclpy_pingpong=rt['latency_p50_us'] / pp['rtt_p50_us'],
         latency_p99_ratio_vs_rclpy_pingpong=rt['latency_p99_us'] / pp['rtt_p99_us'],
+        latency_ratio_composed_vs_rclpy_pingpong=composed['latency_p50_us'] / pp['rtt_p50_us'],
         lockstep_steps_per_s=lock.counters['steps_per_s'],
         lockstep_periods=lock.counters['steps'], lockstep_recorded=recorder_available(),
         lockstep_faults=lock.counters['lockstep_faults'],
+        lockstep_composed_steps_per_s=lock_c.counters['steps_per_s'],
+        lockstep_composed_faults=lock_c.counters['lockstep_faults'],
         memory={k: dict(peak_rss_mib=v) for k, v in memory.items()},
         cpu_us_per_period=cpu)
 
@@ -465,7 +472,12 @@ def markdown(result: dict) -> str:
                  f'| latency ratio vs ping-pong (p50; p99) | '
                  f'{g["latency_ratio_vs_rclpy_pingpong"]:.2f}; '
                  f'{g["latency_p99_ratio_vs_rclpy_pingpong"]:.2f} | <= 1.5 |',
-                 f'| lockstep periods per second | {g["lockstep_steps_per_s"]:.0f} | >= 1000 |']
+                 f'| latency ratio vs ping-pong, composed (p50) | '
+                 f'{g.get("latency_ratio_composed_vs_rclpy_pingpong", float("nan")):.2f} | '
+                 '<= 1.5 |',
+                 f'| lockstep periods per second | {g["lockstep_steps_per_s"]:.0f} | >= 1000 |',
+                 f'| lockstep periods per second, composed | '
+                 f'{g.get("lockstep_composed_steps_per_s", float("nan")):.0f} | >= 1000 |']
         for key, label in (('realtime_without_recorder', 'without the recorder'),
                            ('realtime_250hz', 'at 250 Hz (recorder on)'),
                            ('realtime_composed', 'composed: the four nodes in one process, '
