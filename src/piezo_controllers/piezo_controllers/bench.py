@@ -429,7 +429,8 @@ def bench_recorder(quick: bool, domain_id: int | None = None) -> dict:
         rates = ([1000.0, 6000.0] if quick
                  else [1000.0, 3000.0, 6000.0, 10000.0, 20000.0, 30000.0, 45000.0])
         out = recorder_throughput(rates, 1.0 if quick else 5.0, domain_id)
-    out['graph_full_rate_msgs_per_s'] = 6000.0  # six control topics at 1 kHz
+    # five per-period control topics at 1 kHz, plus the reference: ~one message per 5 periods
+    out['graph_full_rate_msgs_per_s'] = 5200.0
     out['analyze'] = analyze_time(10.0 if quick else 60.0)
     return out
 
