@@ -200,6 +200,29 @@ def hostile_parameter(rng: random.Random, specs) -> tuple[str, object]:
 
 # the runner -------------------------------------------------------------------------------
 
+class _PeriodStore(dict):
+    """period k -> value, keeping its newest period (``top``) and only the last ``keep``
+    periods: the injector's per-message bookkeeping stays O(1) however long the run (a max()
+    over every period so far made it lag by a second under load)."""
+
+    def __init__(self, keep: int = 4000) -> None:
+        super().__init__()
+        self.keep = keep
+        self.top: int | None = None
+
+    def __setitem__(self, k: int, value) -> None:
+        super().__setitem__(k, value)
+        if self.top is None or k > self.top:
+            self.top = k
+        if len(self) > 2 * self.keep:
+            for old in [j for j in self if j < self.top - self.keep]:
+                del self[old]
+
+    def clear(self) -> None:
+        super().clear()
+        self.top = None
+
+
 class Injector(BackgroundNode):
     """rclpy in this process: listeners, hostile publishers, parameter clients."""
 
@@ -207,10 +230,12 @@ class Injector(BackgroundNode):
         from piezo_msgs_py.node_base import Periods
         super().__init__('piezo_fault_injector', domain)
         self.periods = Periods(period)
-        self.state: dict[int, np.ndarray] = {}
-        self.ref: dict[int, np.ndarray] = {}
+        self.state = _PeriodStore()  # k -> (y, receive time)
+        self.ref = _PeriodStore()  # k -> r
         self.applied: list[tuple[int, float, np.ndarray]] = []
         self.first_seen: dict[str, float] = {}
+        self.first_k: dict[str, int] = {}  # stamp period of that first message
+        self.min_k: dict[str, int] = {}  # a first message must be of this period or later
         self.diag: dict[str, dict[str, str]] = {}
         self.last_cmd = (-1, 0.0)
         self.restarted_at = 0.0  # reset of the state store when the plant restarts
@@ -228,24 +253,40 @@ class Injector(BackgroundNode):
                             ('feedback_command', tp.FEEDBACK_COMMAND),
                             ('dither_amplitude', tp.DITHER_AMPLITUDE))}
 
-    def _mark(self, name: str) -> None:
-        self.first_seen.setdefault(name, time.monotonic())
+    def expect(self, name: str, k_min: int | None = None) -> None:
+        """Forget when ``name`` was first seen; the next first message must be of period
+        ``k_min`` or later (a late-taken message of a killed publisher does not count)."""
+        with self.lock:
+            self.first_seen.pop(name, None)
+            self.first_k.pop(name, None)
+            if k_min is None:
+                self.min_k.pop(name, None)
+            else:
+                self.min_k[name] = k_min
+
+    def _mark(self, name: str, k: int | None = None) -> None:
+        if k is not None and k < self.min_k.get(name, k):
+            return
+        if name not in self.first_seen:
+            self.first_seen[name] = time.monotonic()
+            if k is not None:
+                self.first_k[name] = k
 
     def _seen(self, name: str):
-        return lambda msg: self._mark(name)
+        return lambda msg: self._mark(name, self._k(msg))
 
     def _k(self, msg) -> int:
         return self.periods.index(msg.header.stamp)
 
-    def _plausible(self, store: dict, k: int) -> bool:
-        return not store or k <= max(store) + 1000  # not our own far-future stamps
+    def _plausible(self, store: _PeriodStore, k: int) -> bool:
+        return store.top is None or k <= store.top + 1000  # not our own far-future stamps
 
     def _on_state(self, msg) -> None:
         y, reason = check_state(msg)
         k = self._k(msg)
         if reason or not self._plausible(self.state, k):
             return  # our own hostile messages
-        self._mark('state')
+        self._mark('state', k)
         with self.lock:
             self.state[k] = (y, time.monotonic())
 
@@ -254,7 +295,7 @@ class Injector(BackgroundNode):
         k = self._k(msg)
         if reason or not self._plausible(self.ref, k):
             return
-        self._mark('reference')
+        self._mark('reference', k)
         with self.lock:
             for m, (r, _, _) in reference_rows(arrays):
                 self.ref[k + m] = r[0]
@@ -266,7 +307,7 @@ class Injector(BackgroundNode):
     def _on_cmd(self, msg) -> None:
         _, reason = check_command(msg)
         if not reason and abs(self._k(msg) - self.k_now()) < 1000:
-            self._mark('command')
+            self._mark('command', self._k(msg))
             with self.lock:
                 self.last_cmd = (self._k(msg), time.monotonic())
 
@@ -286,7 +327,7 @@ class Injector(BackgroundNode):
 
     def k_now(self) -> int:
         with self.lock:
-            return max(self.state) if self.state else 0
+            return self.state.top if self.state.top is not None else 0
 
     def fresh_diag(self, nodes, timeout: float = 3.0) -> None:
         """Wait until every node in ``nodes`` has published diagnostics again."""
@@ -299,6 +340,13 @@ class Injector(BackgroundNode):
                 if all(n in self.diag for n in nodes):
                     return
             time.sleep(0.05)
+
+    def tracking_error_periods(self, k0: int) -> list[tuple[int, float]]:
+        """(period k, |r - y|) of the periods k >= k0 with both state and reference, in
+        order."""
+        with self.lock:
+            return sorted((k, float(np.max(np.abs(self.ref[k] - y))))
+                          for k, (y, _) in self.state.items() if k >= k0 and k in self.ref)
 
     def tracking_error(self, since: float) -> list[tuple[float, float]]:
         """(receive time, |r - y|) of periods whose state arrived after ``since``."""
@@ -601,16 +649,25 @@ class Run:
                     released=released, fired_after_periods=fired_in,
                     timeout_periods=timeout_periods)
 
-    def _resumed_at(self, t_ready: float) -> float | None:
-        """When tracking resumed after ``t_ready`` (monotonic; the first of 10 consecutive
-        periods within ``track_limit_m`` reached), waiting up to 1.5 s; None if it did not."""
-        while time.monotonic() < t_ready + 1.5:
+    def _resume_periods(self, k_ready: int) -> int | None:
+        """Periods from ``k_ready`` until tracking resumed: the end of the first run of 10
+        consecutive periods within ``track_limit_m``, looked for in the 1.5 s of stage time
+        after ``k_ready`` (counted in the stage's own periods, so this process's lag in
+        taking the messages does not enter); None if it did not resume."""
+        ts = self.inj.periods.period
+        horizon = k_ready + int(round(1.5 / ts))
+        deadline = time.monotonic() + 10.0
+        while self.inj.k_now() < horizon and time.monotonic() < deadline:
             time.sleep(0.05)
-            run = 0
-            for t, e in self.inj.tracking_error(t_ready):
-                run = run + 1 if e < self.cfg.track_limit_m else 0
-                if run >= 10:
-                    return t
+        run, prev = 0, None
+        for k, e in self.inj.tracking_error_periods(k_ready):
+            if k > horizon:
+                break
+            run = run + 1 if e < self.cfg.track_limit_m and (prev is None or k == prev + 1) \
+                else int(e < self.cfg.track_limit_m)
+            prev = k
+            if run >= 10:
+                return k - k_ready
         return None
 
     def fault_restart(self, name: str) -> dict:
@@ -621,12 +678,15 @@ class Run:
         proc.popen.send_signal(signal.SIGKILL)
         proc.popen.wait()
         t_kill = time.monotonic()
-        time.sleep(0.3)
+        time.sleep(0.5)
         watch = {'dahl_plant': 'state', 'trajectory_generator': 'reference',
                  'adaptive_dither_pid': 'feedback_command',
                  'inverse_dahl_feedforward': 'command'}[name]
+        # what the killed node published reaches at most ~lookahead periods past the kill;
+        # the plant has run 0.5 s since (100 periods at 200 Hz): a message of a later period
+        # than now + 20 is the new process's, even if this process takes messages late
+        inj.expect(watch, None if name == 'dahl_plant' else inj.k_now() + 20)
         with inj.lock:
-            inj.first_seen.pop(watch, None)
             if name == 'dahl_plant':
                 inj.state.clear()
                 inj.ref.clear()
@@ -636,10 +696,12 @@ class Run:
         while watch not in inj.first_seen and time.monotonic() < deadline:
             time.sleep(0.01)
         t_ready = inj.first_seen.get(watch)
-        resumed_at = None if t_ready is None else self._resumed_at(t_ready)
+        k_ready = inj.first_k.get(watch)
+        periods = None if k_ready is None else self._resume_periods(k_ready)
+        resume_s = None if periods is None else periods * inj.periods.period
+        resumed_at = None if resume_s is None else t_ready + resume_s
         tracebacks = _new_tracebacks(others, sizes)
         alive = self.graph.alive()
-        resume_s = None if resumed_at is None or t_ready is None else resumed_at - t_ready
         # what the nodes said afterwards (for a failed resume: who is waiting for what)
         from .graph import NODES
         inj.fresh_diag(list(NODES), timeout=2.0)
@@ -692,11 +754,11 @@ class Run:
             written = int(inj.value(RECORDER, 'messages_written', 0))
         if written > 0:
             t_ready = time.monotonic()
-        resumed_at = None if t_ready is None else self._resumed_at(t_ready)
+        periods = None if t_ready is None else self._resume_periods(inj.k_now())
+        resume_s = None if periods is None else periods * inj.periods.period
         errs = [e for t, e in inj.tracking_error(t_kill)]
         tracebacks = _new_tracebacks(others, sizes)
         alive = self.graph.alive()
-        resume_s = None if resumed_at is None else resumed_at - t_ready
         passed = (old_ok and written > 0 and alive and not tracebacks
                   and resume_s is not None and resume_s <= 1.0)
         return dict(kind='restart_bag_recorder', passed=passed, old_bag_opens=old_ok,
