@@ -43,8 +43,8 @@ def test_the_recorder_marks_every_restart(summary):
 
 
 # asserted: the kinds that held in every run on this machine. Reported, not asserted: the
-# floods and the restarts (their resume time; a node killed with SIGKILL can leave the writers
-# that still deliver to it over Fast DDS shared memory stalled for 1-3 s, see README Safety)
+# floods and the restarts (the trajectory and feedforward restarts resume in 0.5-1.2 s against
+# the 1 s condition: the stage is far off after its safe-state ramp; see README Safety)
 @pytest.mark.parametrize('kind', ['bad_command', 'bad_state', 'bad_reference',
                                   'bad_feedback_command', 'bad_dither_amplitude',
                                   'overvoltage', 'parameters', 'watchdog'])

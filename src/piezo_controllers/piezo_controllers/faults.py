@@ -270,7 +270,10 @@ class Injector(BackgroundNode):
         if name not in self.first_seen:
             self.first_seen[name] = time.monotonic()
             if k is not None:
-                self.first_k[name] = k
+                # a restarted node may start on a backlog its reader buffered while it
+                # started (stale periods): it is ready at the plant's period of now
+                top = self.state.top
+                self.first_k[name] = k if top is None or name == 'state' else max(k, top)
 
     def _seen(self, name: str):
         return lambda msg: self._mark(name, self._k(msg))
