@@ -185,3 +185,14 @@ def test_same_seed_same_numbers():
     b, _ = run_experiment('tracking', 'lab', 'adaptive')
     assert a['rms_error_nm'] == b['rms_error_nm']
     assert a['max_error_nm'] == b['max_error_nm']
+
+
+def test_period_sample_times_share_period_ends_exactly():
+    from piezo_controllers.trajectories import period_sample_times
+    ts = 1e-3
+    t = period_sample_times(7, 3, ts)
+    assert t.shape == (7,)
+    # starts (and ends) are float64(k) * Ts exactly; middles t_k + Ts/2
+    assert [t[2 * m] for m in range(4)] == [float(np.float64(k) * ts) for k in range(7, 11)]
+    assert [t[2 * m + 1] for m in range(3)] == [float(np.float64(k) * ts) + ts / 2
+                                                for k in range(7, 10)]

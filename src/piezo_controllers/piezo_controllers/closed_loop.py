@@ -33,6 +33,7 @@ from .adaptive_dither import AdaptiveDither, AdaptiveDitherParams
 from .dither import DitherGenerator, DitherParams
 from .feedforward import InverseDahlFeedforward
 from .pid import PidGains, PositionPid
+from .trajectories import period_sample_times
 
 CONTROLLERS = ('pfc', 'dither', 'adaptive', 'feedback')
 
@@ -175,15 +176,13 @@ def run_closed_loop(stage_params: StageParams, trajectory, controller: Controlle
     t = np.arange(n) * ts
     out = {k: np.zeros((n, 2)) for k in ('r', 'rd', 'y', 'x', 'v', 'f_h', 'u', 'a', 'a_eff',
                                          'e_t')}
-    # start, middle and end of each period; the end is t_{k+1} itself (not t_k + Ts), so it
-    # is bit for bit the next period's start, as in a multi-period reference message
-    t_end = np.arange(1, n + 1) * ts
-    r_all, rd_all, rdd_all = trajectory.evaluate(np.concatenate([t, t + ts / 2, t_end]))
+    # start, middle and end of each period (rows 2k, 2k + 1, 2k + 2), as the graph sends them
+    r_all, rd_all, rdd_all = trajectory.evaluate(period_sample_times(0, n, ts))
     a0 = stack.initial_amplitude()
     d = controller.amplitude_delay
     for k in range(n):
-        idx = [k, k + n, k + 2 * n]
-        r, rd, rdd = r_all[idx], rd_all[idx], rdd_all[idx]
+        rows = slice(2 * k, 2 * k + 3)
+        r, rd, rdd = r_all[rows], rd_all[rows], rdd_all[rows]
         u_ff = stack.command(t[k], r, rd, rdd, out['a_eff'][k - d] if k >= d else a0)
         y = stage.measure()
         out['x'][k] = stage.state[:, 0]

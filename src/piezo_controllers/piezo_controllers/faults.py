@@ -238,7 +238,6 @@ class Injector(BackgroundNode):
         self.min_k: dict[str, int] = {}  # a first message must be of this period or later
         self.diag: dict[str, dict[str, str]] = {}
         self.last_cmd = (-1, 0.0)
-        self.restarted_at = 0.0  # reset of the state store when the plant restarts
         subs = [(tp.STATE, self._on_state), (tp.REFERENCE, self._on_ref),
                 (tp.APPLIED_COMMAND, self._on_applied), (tp.COMMAND, self._on_cmd),
                 (tp.FEEDBACK_COMMAND, self._seen('feedback_command')),

@@ -96,12 +96,14 @@ class Collector(BackgroundNode):
         return self.periods.index(msg.header.stamp)
 
     def _on_ref(self, msg) -> None:
-        from piezo_msgs_py.validation import reference_periods
+        from piezo_msgs_py.validation import check_reference, reference_rows
+        arrays, reason = check_reference(msg)
+        if reason:
+            return
         k = self._k(msg)
-        for m in range(reference_periods(len(msg.points))):  # period k + m: point 2m
-            p = msg.points[2 * m]
-            self.data['r'][k + m] = list(p.positions)
-            self.data['rd'][k + m] = list(p.velocities)
+        for m, (r, rd, _) in reference_rows(arrays):
+            self.data['r'][k + m] = r[0].tolist()
+            self.data['rd'][k + m] = rd[0].tolist()
 
     def _on_state(self, msg) -> None:
         k = self._k(msg)

@@ -17,6 +17,19 @@ def _as_time(t) -> np.ndarray:
     return np.atleast_1d(np.asarray(t, dtype=np.float64))
 
 
+def period_sample_times(k0: int, n: int, ts: float) -> np.ndarray:
+    """The reference's sample times of the ``n`` command periods k0 .. k0 + n - 1: 2n + 1
+    times t_k0, t_k0 + Ts/2, t_k0+1, ..., t_k0+n [s] (start, middle and end of each period,
+    t_k = float64(k) * Ts; one period's end is exactly the next one's start). Period k0 + m
+    uses rows 2m, 2m + 1, 2m + 2. The batch loop and ``trajectory_generator`` both use it, so
+    the graph's reference equals the batch engine's bit for bit."""
+    t_k = np.arange(k0, k0 + n + 1, dtype=np.int64) * ts
+    times = np.empty(2 * n + 1)
+    times[0::2] = t_k
+    times[1::2] = t_k[:-1] + ts / 2
+    return times
+
+
 def quintic_ramp(t: np.ndarray, duration: float):
     """Envelope s(t) rising 0 -> 1 over [0, duration] with s', s'' zero at both ends;
     returns (s, s', s''). ``duration = 0`` gives s = 1."""

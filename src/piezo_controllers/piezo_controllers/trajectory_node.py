@@ -29,6 +29,7 @@ from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.validation import check_state, MAX_REFERENCE_PERIODS, StampWindow
 
 from .parameters import build_trajectory_config, TRAJECTORY_SPECS, TrajectoryConfig
+from .trajectories import period_sample_times
 
 
 class TrajectoryNode(GraphNode):
@@ -89,14 +90,8 @@ class TrajectoryNode(GraphNode):
         ts = self.periods.period
         b = len(periods)
         if self.cfg.enabled:
-            # t_k = k Ts as the batch loop computes it (float64(k) * Ts), middles t_k + Ts/2
-            k = np.arange(periods.start - self.paused, periods.stop - self.paused + 1,
-                          dtype=np.int64)
-            t_k = k * ts
-            times = np.empty(2 * b + 1)
-            times[0::2] = t_k
-            times[1::2] = t_k[:-1] + ts / 2
-            r, rd, rdd = self.cfg.trajectory.evaluate(times)
+            r, rd, rdd = self.cfg.trajectory.evaluate(
+                period_sample_times(periods.start - self.paused, b, ts))
             self.hold = r[2 * b - 2]  # the last period's start: held if disabled next
         else:
             if self.hold is None:

@@ -461,6 +461,8 @@ def spin(nodes, poll: float = 0.1, executor: Callable[[Any], Any] | None = None)
         for node in nodes:
             exe.remove_node(node)
         exe.shutdown()
+
+
 def ignore_signals() -> None:
     """Ignore further SIGINT/SIGTERM (while shutting down: no second traceback)."""
     for sig in (signal.SIGINT, signal.SIGTERM):
