@@ -72,6 +72,7 @@ class Collector(BackgroundNode):
         self.plant_diag: dict[str, str] = {}
         self.recorder_received = -1  # bag_recorder's messages_received (its /diagnostics)
         self.recorder_reports: list[int] = []  # messages_received of each report
+        self.recorder_by_topic: dict[str, int] = {}  # its messages received per topic
         self.done = threading.Event()
         self._create(tp.DIAGNOSTICS, self._on_diag)
         self._series_subs = []
@@ -128,6 +129,9 @@ class Collector(BackgroundNode):
                 values = {kv.key: kv.value for kv in st.values}
                 self.recorder_received = int(values.get('messages_received', -1))
                 self.recorder_reports.append(self.recorder_received)
+                self.recorder_by_topic = {k[len('received.'):]: int(v)
+                                          for k, v in values.items()
+                                          if k.startswith('received.')}
 
     def complete(self) -> bool:
         """True when the plant has finished and (series) every period has arrived."""
@@ -226,14 +230,16 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
                                   f'{collector.plant_diag}')
             time.sleep(0.02)
         if record:  # the recorder may lag a fast lockstep run: wait until it has taken every
-            # period of its three per-period topics plus the references (several periods per
-            # message) and its count has stopped growing (two reports alike: the reference
-            # runs lookahead periods past the end, so a count alone comes early), then it
-            # flushes on SIGINT
+            # period of its three per-period topics (its per-topic counts) and its total has
+            # stopped growing (two reports alike: the references, several periods per
+            # message, run lookahead periods past the end), then it flushes on SIGINT
+            per_period = ['/' + t.name for t in (tp.STATE, tp.APPLIED_COMMAND,
+                                                 tp.DITHER_AMPLITUDE)]
             catch_up = time.monotonic() + 30.0
             while time.monotonic() < catch_up and graph.alive():
-                r = collector.recorder_reports
-                if len(r) >= 2 and r[-1] == r[-2] >= 3 * n + 1:
+                r, by = collector.recorder_reports, collector.recorder_by_topic
+                if (len(r) >= 2 and r[-1] == r[-2]
+                        and all(by.get(t, 0) >= n for t in per_period)):
                     break
                 time.sleep(0.05)
     finally:

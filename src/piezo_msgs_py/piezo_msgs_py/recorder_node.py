@@ -200,6 +200,7 @@ class BagRecorder(Node):
         self._lock = threading.Lock()
         self._queue: deque[tuple[str, bytes, int, int]] = deque()
         self._received = 0  # messages from the graph (subscriptions)
+        self._received_by: dict[str, int] = {}  # the same, per topic
         self._generated = 0  # written by the recorder itself: parameter snapshots, gap markers
         self._queue_dropped = 0
         self._lost = 0
@@ -303,6 +304,7 @@ class BagRecorder(Node):
             if not self._writer.has_topic(name):
                 self._writer.add_topic(name, type_name, offered)
         queue = self._queue
+        received_by = self._received_by
         limit = self._queue_limit
         last_seq = self._last_seq
         single = self._single_publisher
@@ -314,6 +316,7 @@ class BagRecorder(Node):
 
         def on_message(data: bytes, info: dict[str, int], _topic: str = name) -> None:
             self._received += 1
+            received_by[_topic] = received_by.get(_topic, 0) + 1
             seq = info.get('publication_sequence_number', 0)
             last = last_seq.get(_topic, 0)
             if seq > last + 1 and last and single[_topic]:
@@ -533,6 +536,7 @@ class BagRecorder(Node):
             'bag_path': str(self.bag_path),
             'flushes': self._writer.flushes,
             'gaps_marked': self._gaps_marked,
+            **{f'received.{t}': n for t, n in sorted(self._received_by.items())},
         }
 
     def _publish_diagnostics(self) -> None:
