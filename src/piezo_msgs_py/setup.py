@@ -9,6 +9,7 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test']),
+    package_data={package_name: ['fastdds_graph.xml']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/piezo_msgs_py']),
         ('share/piezo_msgs_py', ['package.xml']),

@@ -55,7 +55,8 @@ def recorder_available() -> bool:
 
 
 def ros_env(domain_id: int | None = None, base: dict | None = None) -> dict[str, str]:
-    """Environment for the graph's processes: localhost discovery, ament prefix, numba cache."""
+    """Environment for the graph's processes: localhost discovery, ament prefix, numba cache,
+    the graph's Fast DDS profile (``ros_util.fastdds_profile``)."""
     env = dict(os.environ if base is None else base)
     if domain_id is not None:
         env['ROS_DOMAIN_ID'] = str(domain_id)
@@ -66,7 +67,8 @@ def ros_env(domain_id: int | None = None, base: dict | None = None) -> dict[str,
                                             if p)
     env.setdefault('NUMBA_CACHE_DIR', str(Path(prefix) / 'numba-cache'))
     env['PYTHONUNBUFFERED'] = '1'
-    return env
+    from piezo_msgs_py.ros_util import use_graph_profile
+    return use_graph_profile(env)
 
 
 @dataclass

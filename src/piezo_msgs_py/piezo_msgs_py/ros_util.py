@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import importlib
+from pathlib import Path
 from typing import Any, TYPE_CHECKING
 
 if TYPE_CHECKING:  # rclpy is imported where it is used: importing this module stays cheap
@@ -34,6 +35,26 @@ def qos_to_dict(qos: QoSProfile) -> dict[str, Any]:
         avoid_ros_namespace_conventions=qos.avoid_ros_namespace_conventions)
 
 
+FASTDDS_PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+"""The variable Fast DDS (2.x, ROS 2 Jazzy) reads its default XML profile from."""
+
+
+def fastdds_profile() -> Path:
+    """The graph's Fast DDS participant profile (``fastdds_graph.xml``): 4 s lease, announced
+    every 0.5 s, 20 initial announcements at 50 ms, so a SIGKILLed node is dropped by the
+    others in seconds and a restarted one is discovered quickly."""
+    return Path(__file__).with_name('fastdds_graph.xml')
+
+
+def use_graph_profile(env: dict | None = None) -> dict:
+    """Set ``FASTRTPS_DEFAULT_PROFILES_FILE`` to :func:`fastdds_profile` in ``env`` (default
+    this process's ``os.environ``) unless it is set already (a lab's own profile wins)."""
+    import os
+    env = os.environ if env is None else env
+    env.setdefault(FASTDDS_PROFILE_ENV, str(fastdds_profile()))
+    return env
+
+
 class BackgroundNode:
     """An rclpy node in a context of its own, spun by a daemon thread: the side of a tool or a
     test that listens to a graph and calls its services (``piezo-lab`` runners, the fault
@@ -47,6 +68,7 @@ class BackgroundNode:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
+        use_graph_profile()  # read by Fast DDS when this process makes its first participant
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id,
                    signal_handler_options=SignalHandlerOptions.NO)

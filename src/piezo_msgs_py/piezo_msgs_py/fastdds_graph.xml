@@ -1,0 +1,24 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<!-- Fast DDS participant profile of the piezo stage graph (piezo_msgs_py.ros_util.fastdds_profile).
+     Used by every process piezo-lab starts unless FASTRTPS_DEFAULT_PROFILES_FILE is already set.
+     Why: a node killed with SIGKILL sends no goodbye; with the default 20 s lease the others keep
+     it (and keep sending it data) for 20 s, and a restarted node's participant is announced only
+     5 times at 100 ms. Here: lease 4 s, announced every 0.5 s, 20 initial announcements at 50 ms. -->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <participant profile_name="piezo_graph" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <discovery_config>
+            <leaseDuration><sec>4</sec></leaseDuration>
+            <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
+            <initialAnnouncements>
+              <count>20</count>
+              <period><sec>0</sec><nanosec>50000000</nanosec></period>
+            </initialAnnouncements>
+          </discovery_config>
+        </builtin>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
