@@ -136,6 +136,52 @@ def test_stamp_window_refuses_past_and_future_and_follows_a_restart():
     assert w.latest == 4 and w.check(5)[0]
 
 
+def test_stamp_window_never_goes_back_to_a_stale_backlog():
+    # a (re)started node hears the live graph at 5000, then a backlog of old, consistent
+    # stamps (its readers had them queued): it keeps the live time line and refuses them
+    w = v.StampWindow(ahead=100, behind=100, resync_after=5)
+    assert w.check(5000)[0]
+    results = [w.check(k) for k in range(3000, 3400)]
+    assert not any(ok for ok, _, _ in results)
+    assert all('past' in reason for _, reason, _ in results)
+    assert w.latest == 5000 and w.resyncs == 0 and w.check(5001)[0]
+
+
+def test_stamp_window_moves_forward_after_an_outage():
+    # the first stamp heard was stale (3000); the live ones (5000, 5005, ...) take over after
+    # 5 consistent ones: the node is not stuck on its backlog
+    w = v.StampWindow(ahead=100, behind=100, resync_after=5)
+    assert w.check(3000)[0]
+    results = [w.check(5000 + 5 * i) for i in range(5)]
+    assert [ok for ok, _, _ in results] == [False] * 4 + [True] and results[-1][2]
+    assert w.latest == 5020 and w.check(5025)[0] and not w.check(3001)[0]
+
+
+def test_only_the_clock_input_starts_a_new_time_line():
+    # a restarted plant: its state (the clock) counts 0, 1, 2, ... while references of the
+    # old time line, still in flight, keep coming; they neither interrupt the run nor, once
+    # the node followed the plant, pull it back
+    w = v.StampWindow(ahead=100, behind=100, resync_after=5)
+    assert w.check(7000)[0]
+    out = []
+    for k in range(5):
+        assert w.check(7001 + k, clock=False)[0]  # old line, in the window: accepted
+        out.append(w.check(k))
+    assert [ok for ok, _, _ in out] == [False] * 4 + [True] and out[-1][2]
+    assert w.latest == 4
+    stragglers = [w.check(7010 + i, clock=False) for i in range(20)]
+    assert not any(ok or resync for ok, _, resync in stragglers)
+    assert w.latest == 4 and w.check(5)[0]
+
+
+def test_prune_periods_drops_old_pending_inputs_of_every_store():
+    y = {k: k for k in range(0, 50)}
+    r = {k: k for k in range(40, 60)}
+    assert v.prune_periods((y, r), 45) == 45  # periods 0..44, counted once
+    assert min(y) == 45 and min(r) == 45 and len(y) == 5 and len(r) == 15
+    assert v.prune_periods((y, r), 45) == 0
+
+
 @settings(max_examples=300, deadline=None)
 @given(st.lists(st.integers(-10**12, 10**12), max_size=30))
 def test_random_stamps_never_move_the_window_without_consistency(ks):

@@ -28,8 +28,8 @@ import numpy as np
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.node_base import (GraphNode, joint_state_bytes, Periods, run_node)
 from piezo_msgs_py.params import ParameterSet
-from piezo_msgs_py.validation import (check_reference, check_state, reference_rows,
-                                      StampWindow)
+from piezo_msgs_py.validation import (check_reference, check_state, prune_periods,
+                                      reference_rows, StampWindow)
 
 from .closed_loop import ControlStack
 from .parameters import ADAPTIVE_SPECS, AdaptiveConfig, build_adaptive_config
@@ -47,6 +47,7 @@ class AdaptiveDitherNode(GraphNode):
         self.params = ParameterSet(self, ADAPTIVE_SPECS, build_adaptive_config, self._apply)
         self.cfg: AdaptiveConfig = self.params.config
         self.periods = Periods(self.cfg.period)
+        self.expire_inputs(self.cfg.mode == 'realtime')  # a restart's backlog is dropped
         self.stack = ControlStack(self.cfg.controller, self.cfg.period)
         self.counters.update(dropped_periods=0)
         self.last_k = -1
@@ -101,12 +102,12 @@ class AdaptiveDitherNode(GraphNode):
 
     def _admit(self, k: int, topic: str) -> bool:
         """Judge a message's stamp period k (:class:`StampWindow`); follow a new time line."""
-        ok, reason, resync = self.window.check(k)
+        ok, reason, resync = self.window.check(k, clock=topic == 'state')
         if not ok:
             self.refuse(topic, reason)
             return False
         if resync:  # a restarted plant: a clean start on its new time line
-            self.get_logger().warning(f'plant time line restarted at period {k}')
+            self.log_time_line(k)
             self._y.clear()
             self._r.clear()
             self.last_k = -1
@@ -120,6 +121,10 @@ class AdaptiveDitherNode(GraphNode):
         store[k] = value
         if k in self._y and k in self._r:
             self._run(k)
+        elif len(store) > self.window.span:  # a partner is down: keep memory bounded
+            n = prune_periods((self._y, self._r), k - self.window.behind)
+            self.counters['dropped_periods'] += n
+            self.counters['deadline_misses'] += n
 
     def _run(self, k: int) -> None:
         dropped = [j for j in set(self._y) | set(self._r) if j < k]

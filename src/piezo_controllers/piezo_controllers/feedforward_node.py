@@ -25,8 +25,8 @@ import numpy as np
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.node_base import (GraphNode, joint_state_bytes, Periods, run_node)
 from piezo_msgs_py.params import ParameterSet
-from piezo_msgs_py.validation import (check_dither_amplitude, check_reference, reference_rows,
-                                      StampWindow)
+from piezo_msgs_py.validation import (check_dither_amplitude, check_reference, prune_periods,
+                                      reference_rows, StampWindow)
 
 from .closed_loop import ControlStack
 from .dither import DitherGenerator
@@ -42,6 +42,7 @@ class FeedforwardNode(GraphNode):
                                    self._apply)
         self.cfg: FeedforwardConfig = self.params.config
         self.periods = Periods(self.cfg.period)
+        self.expire_inputs(self.cfg.mode == 'realtime')  # a restart's backlog is dropped
         self.stack = ControlStack(self.cfg.controller, self.cfg.period)
         self.counters.update(late_inputs=0)
         self.last_k = -1
@@ -51,6 +52,9 @@ class FeedforwardNode(GraphNode):
         self._latest_amp_k = -1
         self.window = StampWindow.for_period(self.cfg.period)
         self._pub = self.topic_pub(tp.COMMAND)
+        # numba loads the inverse model's kernels now (~0.4 s), not on the first reference
+        z = np.zeros((3, 2))
+        ControlStack(self.cfg.controller, self.cfg.period).command(0.0, z, z, z, np.zeros(2))
         self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference,
                                        skip=self._already_used)
         self._amp_sub = self.topic_sub(tp.DITHER_AMPLITUDE, self._on_amplitude)
@@ -68,12 +72,12 @@ class FeedforwardNode(GraphNode):
     # inputs --------------------------------------------------------------------------
 
     def _stamp_ok(self, topic: str, k: int) -> bool:
-        ok, reason, resync = self.window.check(k)
+        ok, reason, resync = self.window.check(k, clock=topic == 'reference')
         if not ok:
             self.refuse(topic, reason)
             return False
         if resync:  # a restarted plant: follow its new time line
-            self.get_logger().warning(f'plant time line restarted at period {k}')
+            self.log_time_line(k)
             for store in (self._ref, self._amp):
                 store.clear()
             self.last_k = self._latest_amp_k = -1
@@ -97,6 +101,9 @@ class FeedforwardNode(GraphNode):
             if k + m > self.last_k:
                 self._ref[k + m] = rows
         self._next()
+        if len(self._ref) > self.window.span:  # waiting for amplitudes that do not come
+            self.counters['late_inputs'] += prune_periods((self._ref,),
+                                                          k - self.window.behind)
 
     def _on_amplitude(self, msg) -> None:
         v, reason = check_dither_amplitude(msg)

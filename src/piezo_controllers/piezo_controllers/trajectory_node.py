@@ -41,6 +41,7 @@ class TrajectoryNode(GraphNode):
                                    self._apply)
         self.cfg: TrajectoryConfig = self.params.config
         self.periods = Periods(self.cfg.period)
+        self.expire_inputs(self.cfg.mode == 'realtime')  # a restart's backlog is dropped
         self.counters.update(duplicate_periods=0, paused_periods=0)
         self.last_k = -1
         self.published = -1  # last period whose reference is out
@@ -67,7 +68,7 @@ class TrajectoryNode(GraphNode):
             self.refuse('state', reason)
             return
         if resync:  # a restarted plant: follow its new time line
-            self.get_logger().warning(f'plant time line restarted at period {k}')
+            self.log_time_line(k)
             self.last_k = self.published = -1
         if k <= self.last_k:
             self.counters['duplicate_periods'] += 1

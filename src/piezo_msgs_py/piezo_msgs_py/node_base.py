@@ -227,6 +227,7 @@ class GraphNode(_node_base()):
         self.refused_by_topic: dict[str, int] = {}
         self.last_refused_input = ''
         self._reader = None  # hidden node of the polled subscriptions, made on first use
+        self.max_input_age_ns: int | None = None  # see expire_inputs
         self._diag_pub = self.create_publisher(tp.message_type(tp.DIAGNOSTICS),
                                                tp.DIAGNOSTICS.name,
                                                tp.qos_profile(tp.DIAGNOSTICS))
@@ -239,6 +240,12 @@ class GraphNode(_node_base()):
         self.refused_by_topic[topic] = self.refused_by_topic.get(topic, 0) + 1
         self.last_refused_input = f'{topic}: {reason}'
         self.get_logger().warning(f'refused {topic}: {reason}', throttle_duration_sec=1.0)
+
+    def log_time_line(self, k: int) -> None:
+        """Log that the node follows a new time line from period ``k``
+        (``StampWindow.check`` returned resync)."""
+        self.get_logger().warning(f'new time line at period {k} (a restarted plant, or '
+                                  'inputs back after an outage)')
 
     def health(self) -> tuple[int, str, dict[str, Any]]:
         """Return (level 0 OK / 1 WARN / 2 ERROR, message, extra key -> value)."""
@@ -274,6 +281,22 @@ class GraphNode(_node_base()):
         msg.status = [self.diagnostic_status()]
         self._diag_pub.publish(msg)
 
+    def expire_inputs(self, on: bool, max_age: float | None = None) -> None:
+        """Drop polled inputs (:meth:`polled_sub`) older than ``max_age`` seconds (default
+        ``validation.MAX_INPUT_AGE_S``) when taken, before anything is parsed, counted in
+        ``expired_inputs``; age = now - the publisher's source timestamp (one system clock).
+        Executor-driven subscriptions (:meth:`topic_sub`) get no message info from the
+        EventsExecutor; their stale backlog is refused by :class:`StampWindow` instead.
+
+        For realtime nodes: a node that starts (or restarts) while the graph runs finds a
+        backlog in its readers, made while it built itself, and its inputs would start on a
+        stale time line (whose periods the plant has long applied). Not for lockstep, where
+        the plant's clock, not the wall clock, says what is current."""
+        from .validation import MAX_INPUT_AGE_S
+        self.counters.setdefault('expired_inputs', 0)
+        age = MAX_INPUT_AGE_S if max_age is None else max_age
+        self.max_input_age_ns = int(age * 1e9) if on else None
+
     def topic_pub(self, topic: tp.Topic):
         """Create the publisher of a contract topic."""
         return self.create_publisher(tp.message_type(topic), topic.name, tp.qos_profile(topic))
@@ -294,6 +317,7 @@ class GraphNode(_node_base()):
             return self.create_subscription(tp.message_type(topic), topic.name, callback,
                                             tp.qos_profile(topic, depth))
         on_raw = self._raw_handler(parse, callback, skip)
+        # one argument: the EventsExecutor cannot pass the message info (SystemError)
         return self.create_subscription(tp.message_type(topic), topic.name,
                                         lambda buf: on_raw(buf, None),
                                         tp.qos_profile(topic, depth), raw=True)
@@ -336,6 +360,11 @@ class GraphNode(_node_base()):
         trajectory = parse is parse_trajectory
 
         def on_raw(buf: bytes, info: dict | None) -> None:
+            if self.max_input_age_ns is not None and info:
+                src = info.get('source_timestamp', 0)
+                if src and time.time_ns() - src > self.max_input_age_ns:
+                    self.counters['expired_inputs'] += 1
+                    return
             if skip is not None:
                 ns = raw_stamp_ns(buf)
                 n = 1

@@ -14,8 +14,14 @@ What is refused (issue 5):
   amplitude outside its physical range;
 - stamps from the past or the far future: :class:`StampWindow` accepts period indices within
   ``[latest - behind, latest + ahead]`` of the newest accepted one, and follows a new time line
-  (a restarted plant counts from 0 again) only after ``resync_after`` consecutive out-of-window
-  stamps that are consistent with each other.
+  only after ``resync_after`` consecutive out-of-window stamps that are consistent with each
+  other, and then only forward (inputs back after an outage) or to a time line that starts
+  near period 0 again (a restarted plant counts from 0): never back to an old time line, which
+  is what a stale backlog looks like.
+
+Apart from these refusals, realtime nodes drop (count, do not refuse) messages published more
+than ``MAX_INPUT_AGE_S`` before they take them: the backlog a (re)started node finds in its
+readers (see ``node_base.GraphNode.expire_inputs``).
 
 Messages are read by attribute (``msg.name``, ``msg.header.stamp.sec`` ...), so the tests pass
 plain objects (``types.SimpleNamespace``) without ROS.
@@ -40,6 +46,10 @@ DITHER_MAX_M = 1e-3
 STAMP_AHEAD_S = 1.0
 STAMP_BEHIND_S = 1.0
 RESYNC_AFTER = 5
+MAX_INPUT_AGE_S = 0.5
+"""Realtime nodes drop inputs published longer ago than this when they take them
+(``GraphNode.expire_inputs``): a backlog, not the graph's present. Half the stamp window, so
+whatever is admitted lies well inside it."""
 
 Result = tuple[Any, str | None]
 
@@ -214,6 +224,12 @@ class StampWindow:
         """Window of ``ahead_s`` / ``behind_s`` seconds at command period ``period``."""
         return cls(max(10, math.ceil(ahead_s / period)), max(10, math.ceil(behind_s / period)))
 
+    @property
+    def span(self) -> int:
+        """Periods the window covers, twice: a node keeps at most this many pending
+        periods of any input (see :func:`prune_periods`)."""
+        return 2 * (self.ahead + self.behind)
+
     def already_used(self, k: int, last_used: int, periods: int = 1) -> bool:
         """True if periods ``k`` .. ``k + periods - 1`` are inside the window's past and not
         after ``last_used`` (the node's last computed period): a stale duplicate a node may
@@ -222,25 +238,53 @@ class StampWindow:
         return (self.latest is not None
                 and self.latest - self.behind <= k and k + periods - 1 <= last_used)
 
-    def check(self, k: int) -> tuple[bool, str | None, bool]:
+    def check(self, k: int, clock: bool = True) -> tuple[bool, str | None, bool]:
         """Judge period index ``k``: (accepted, reason if refused, True if this started a
-        new time line)."""
+        new time line).
+
+        ``clock``: ``k`` is of the node's clock input (``state``; the feedforward, which has
+        no state, follows ``reference``), which alone may start a new time line. Other
+        inputs are only judged against the window: after a plant restart, the old time line's
+        messages still in flight from nodes that have not followed yet must not pull the
+        node back, nor interrupt the clock's run of consistent stamps."""
         if self.latest is None:
             self.latest = k
             return True, None, False
         if self.latest - self.behind <= k <= self.latest + self.ahead:
-            self._candidates.clear()
+            if clock:
+                self._candidates.clear()
             self.latest = max(self.latest, k)
             return True, None, False
+        if not clock:
+            return False, self._outside(k), False
         c = self._candidates
         if c and not (c[-1] < k <= c[-1] + self.ahead):
             c.clear()
         c.append(k)
-        if self.resync_after and len(c) >= self.resync_after:
+        del c[:-max(1, self.resync_after)]  # only the last few count
+        # a new time line ahead (inputs back after an outage), or one that starts again
+        # near period 0 (a restarted plant); never back to an old one (a stale backlog)
+        if (self.resync_after and len(c) >= self.resync_after
+                and (k > self.latest or c[0] <= self.ahead)):
             self.latest = k
             self.resyncs += 1
             c.clear()
             return True, None, True
+        return False, self._outside(k), False
+
+    def _outside(self, k: int) -> str:
         where = 'future' if k > self.latest else 'past'
-        return False, (f'stamp period {k} in the {where} of the newest {self.latest} '
-                       f'(window -{self.behind}/+{self.ahead})'), False
+        return (f'stamp period {k} in the {where} of the newest {self.latest} '
+                f'(window -{self.behind}/+{self.ahead})')
+
+
+def prune_periods(stores, k_min: int) -> int:
+    """Delete the periods before ``k_min`` from every dict in ``stores`` (period k ->
+    pending input); return how many distinct periods went. A node whose partner input
+    stopped (its publisher is down) keeps its memory bounded with this."""
+    old = {k for store in stores for k in store if k < k_min}
+    for store in stores:
+        for k in old:
+            store.pop(k, None)
+    return len(old)
+

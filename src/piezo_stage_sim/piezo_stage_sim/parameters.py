@@ -56,7 +56,7 @@ class PlantConfig:
     lockstep_timeout : wall time to wait for a period's command before holding [s]
     start_subscribers : matched ``state`` subscriptions needed before period 0
     start_counts : topic -> subscriptions (graph count) needed before period 0; ``command``
-        and ``feedback_command`` count publishers
+        and ``feedback_command`` count the publishers matched to the plant's own readers
     start_delay : extra wall time after that, for the rest of discovery [s]
     max_steps : stop after this many periods (0: run until stopped)
     feedback_input : add ``feedback_command`` (u_fb) of each period to ``command`` (u_ff) and

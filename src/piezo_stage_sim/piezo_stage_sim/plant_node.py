@@ -38,9 +38,12 @@ advances at once); in realtime the plant takes whatever arrived at each period b
 poll, no wake-up per message; the latency is measured from the middleware's receive time).
 
 Both modes wait before period 0 until ``start_subscribers`` subscriptions to ``state`` are
-matched and the graph shows the ``start.<topic>`` subscriptions of the other topics (so every
-node, and a recorder, hears period 0), plus ``start_delay`` seconds for the rest of
-discovery.
+matched, the plant's own ``command`` / ``feedback_command`` readers are matched with
+``start.command`` / ``start.feedback_command`` publishers (reported as
+``matched_publishers.<topic>``: the graph can list a writer seconds before the reader is
+matched with it, and a plant started then would sit in its watchdog's safe state) and the
+graph shows the ``start.<topic>`` subscriptions of the other topics (so every node, and a
+recorder, hears period 0), plus ``start_delay`` seconds for the rest of discovery.
 """
 from __future__ import annotations
 
@@ -81,9 +84,11 @@ class DahlPlantNode(GraphNode):
         cfg: PlantConfig = self.params.config
         self.cfg = cfg
         self.stage = DahlStage(cfg.stage)
+        DahlStage(cfg.stage).step(np.zeros(2))  # numba loads the kernel now, not in period 0
         self._set_guard(cfg)
         self.periods = Periods(cfg.stage.command_period)
         self.lockstep = cfg.mode == 'lockstep'
+        self.expire_inputs(not self.lockstep)  # commands published > 0.5 s ago: a backlog
         self.counters.update(lockstep_faults=0, stale_commands=0, dac_clips=0, adc_clips=0,
                              guard_voltage_clips=0, guard_slew_clips=0, watchdog_trips=0)
         self._ahead = max(10, int(STAMP_AHEAD_S / cfg.stage.command_period))
@@ -228,10 +233,12 @@ class DahlPlantNode(GraphNode):
 
     def _gate_open(self) -> bool:
         ready = self._state_pub.get_subscription_count() >= self.cfg.start_subscribers
+        inputs = self._input_publishers()
         for topic, count in self.cfg.start_counts:
-            name = self.resolve_topic_name(topic)
-            have = (self.count_publishers(name) if topic in ('command', 'feedback_command')
-                    else self.count_subscribers(name))
+            # its own inputs: publishers matched to the plant's readers (the graph view can
+            # show a writer seconds before the reader is matched with it); others: the graph
+            have = (inputs[topic] if topic in inputs
+                    else self.count_subscribers(self.resolve_topic_name(topic)))
             ready = ready and have >= count
         if not ready:
             self._gate_since = None
@@ -240,6 +247,14 @@ class DahlPlantNode(GraphNode):
         if self._gate_since is None:
             self._gate_since = now
         return now - self._gate_since >= self.cfg.start_delay
+
+    def _input_publishers(self) -> dict[str, int]:
+        """Publishers matched to the plant's own ``command`` (and ``feedback_command``)
+        readers."""
+        out = {'command': self._cmd_sub.get_publisher_count()}
+        out['feedback_command'] = (self._fb_sub.get_publisher_count()
+                                   if self._fb_sub is not None else 0)
+        return out
 
     def _on_timer(self) -> None:
         if self.finished:
@@ -308,7 +323,9 @@ class DahlPlantNode(GraphNode):
                                    f'{self.stage.guard.limits.u_max:g}] V, '
                                    f'{self.stage.guard.limits.max_slew:g} V/s'),
                      stage_refused_commands=self.stage.counters.refused_commands,
-                     max_tick_gap_ms=f'{1e3 * self.max_tick_gap:.3f}')
+                     max_tick_gap_ms=f'{1e3 * self.max_tick_gap:.3f}',
+                     **{f'matched_publishers.{t}': n
+                        for t, n in self._input_publishers().items()})
         if self.started:
             end = self._t_end if self.finished else time.monotonic()
             extra['run_wall_time_s'] = f'{end - self._t_start:.6f}'
