@@ -196,3 +196,30 @@ def test_period_sample_times_share_period_ends_exactly():
     assert [t[2 * m] for m in range(4)] == [float(np.float64(k) * ts) for k in range(7, 11)]
     assert [t[2 * m + 1] for m in range(3)] == [float(np.float64(k) * ts) + ts / 2
                                                 for k in range(7, 10)]
+
+
+def test_lab_pid_gains_follow_a_slower_command_rate():
+    from dataclasses import replace
+    from piezo_controllers.parameters import profile_controller
+    from piezo_controllers.pid import gains_for_rate
+    assert gains_for_rate(1000.0) == PidGains() and gains_for_rate(5000.0) == PidGains()
+    g = gains_for_rate(200.0)
+    assert math.isclose(g.k_p, PidGains().k_p / 5) and math.isclose(g.k_i, PidGains().k_i / 25)
+    with pytest.raises(ValueError):
+        gains_for_rate(0.0)
+    # the lab stage at 200 Hz: with the 1 kHz gains the PID chatters between its limits;
+    # with the rate's gains it stays inside them and tracks far better
+    stage = stage_profile('lab', command_period=5e-3)
+    base = profile_controller('lab', 5e-3)
+    assert base.pid == g
+    worst, at_limit = {}, {}
+    for name, gains in (('1 kHz gains', PidGains()), ('200 Hz gains', g)):
+        ctrl = replace(base, pid=gains, dither=replace(base.dither, frequency=50.0))
+        res = run_closed_loop(stage, Sine(), ctrl, 3.0)
+        e = np.abs(res.r - res.y)[200:, 0]  # after the first second
+        worst[name] = e.max()
+        fb = res.u[200:, 0] - run_closed_loop(stage, Sine(), replace(ctrl, name='pfc'),
+                                              3.0).u[200:, 0]
+        at_limit[name] = float(np.mean(np.abs(fb) >= 30.0 - 1e-9))
+    assert worst['200 Hz gains'] < 0.5e-6 < 2e-6 < worst['1 kHz gains'], worst
+    assert at_limit['200 Hz gains'] == 0.0 < 0.1 < at_limit['1 kHz gains'], at_limit

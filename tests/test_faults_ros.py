@@ -42,12 +42,17 @@ def test_the_recorder_marks_every_restart(summary):
         s['recorder_marked_restarts'], s['recorder_markers'])
 
 
-# asserted: the kinds that held in every run on this machine. Reported, not asserted: the
-# floods and the restarts (the trajectory and feedforward restarts resume in 0.5-1.2 s against
-# the 1 s condition: the stage is far off after its safe-state ramp; see README Safety)
+# every kind, with its pass condition (faults.py): bad input on each topic, over-voltage,
+# hostile parameters, floods (memory flat, period kept, recovered), the watchdog, and SIGKILL +
+# restart of each node and of the recorder (tracking back within 1 s of the new process's
+# first message, no traceback elsewhere)
 @pytest.mark.parametrize('kind', ['bad_command', 'bad_state', 'bad_reference',
                                   'bad_feedback_command', 'bad_dither_amplitude',
-                                  'overvoltage', 'parameters', 'watchdog'])
+                                  'overvoltage', 'parameters', 'flood_reference',
+                                  'flood_command', 'watchdog', 'restart_trajectory_generator',
+                                  'restart_adaptive_dither_pid',
+                                  'restart_inverse_dahl_feedforward', 'restart_dahl_plant',
+                                  'restart_bag_recorder'])
 def test_fault_survived(summary, kind):
     by_kind, _ = summary
     assert by_kind[kind]['passed'], by_kind[kind]

@@ -1,5 +1,6 @@
 """Clean shutdown: each node and ``piezo-lab up`` end with status 0 and no traceback on
 SIGINT and SIGTERM; a node also starts from the shipped ``--params-file``."""
+import os
 from pathlib import Path
 import signal
 import subprocess
@@ -102,3 +103,52 @@ def test_piezo_lab_up_runs_and_stops_cleanly(sig, composed, tmp_path):
     assert 'Traceback' not in err.read_text()
     for name in (['composed_graph'] if composed else NODES):
         assert f'{name}=0' in text, text
+
+
+def _child_pid(parent: int, exe_name: str) -> int | None:
+    """The pid of ``parent``'s child process running executable ``exe_name``."""
+    for stat in Path('/proc').glob('[0-9]*/stat'):
+        try:
+            fields = stat.read_text().rsplit(')', 1)[1].split()
+            cmdline = (stat.parent / 'cmdline').read_bytes().split(b'\0')
+        except OSError:
+            continue
+        if int(fields[1]) == parent and any(Path(a.decode()).name == exe_name
+                                            for a in cmdline[:2]):
+            return int(stat.parent.name)
+    return None
+
+
+def test_piezo_lab_up_restart_brings_a_killed_node_back_and_says_so(tmp_path):
+    env = env_for(next_domain())
+    out, err = tmp_path / 'out', tmp_path / 'err'
+    with open(out, 'wb') as fo, open(err, 'wb') as fe:
+        p = subprocess.Popen([executable('piezo-lab'), 'up', '--restart', '--profile', 'lab',
+                              '--status-period', '1'], env=env, stdout=fo, stderr=fe)
+        try:
+            assert wait_for(lambda: 'rate_hz=' in out.read_text(), 30), out.read_text()
+            def ff_periods() -> int:  # the feedforward's period count in the last status
+                lines = [ln for ln in out.read_text().splitlines()
+                         if ln.strip().startswith('inverse_dahl_feedforward ')]
+                return int(lines[-1].split('periods=')[1].split()[0]) if (
+                    lines and 'periods=' in lines[-1]) else -1
+            assert wait_for(lambda: ff_periods() > 0, 20), out.read_text()
+            old = _child_pid(p.pid, 'inverse_dahl_feedforward')
+            assert old is not None
+            before = ff_periods()
+            os.kill(old, signal.SIGKILL)
+            assert wait_for(lambda: 'inverse_dahl_feedforward exited' in out.read_text()
+                            and 'restarting it' in out.read_text(), 15), out.read_text()
+            new = _child_pid(p.pid, 'inverse_dahl_feedforward')
+            assert new is not None and new != old
+            # the new process reports its own count (from 0), and it grows: it computes
+            assert wait_for(lambda: 0 <= ff_periods() < before, 20), out.read_text()
+            first = ff_periods()
+            assert wait_for(lambda: ff_periods() > first, 10), out.read_text()
+            assert p.poll() is None  # up kept the graph running
+        finally:
+            p.send_signal(signal.SIGINT)
+            rc = p.wait(30)
+    text = out.read_text()
+    assert rc == 0, (text, err.read_text())
+    assert 'Traceback' not in err.read_text()

@@ -239,10 +239,14 @@ def controller_values(config: ControllerConfig) -> tuple[dict, dict]:
     return adaptive, ff
 
 
-def profile_controller(profile: str) -> ControllerConfig:
+def profile_controller(profile: str, command_period: float = 1e-3) -> ControllerConfig:
     """The controller a profile runs by default: feedforward only (paper), with the position
-    PID (lab), spec sections 5 and 6."""
-    return ControllerConfig(name='feedback' if profile == 'lab' else 'pfc')
+    PID (lab), spec sections 5 and 6; below 1 kHz the PID's gains follow the rate
+    (:func:`pid.gains_for_rate`)."""
+    from .pid import gains_for_rate
+    if profile == 'lab':
+        return ControllerConfig(name='feedback', pid=gains_for_rate(1.0 / command_period))
+    return ControllerConfig(name='pfc')
 
 
 def graph_values(profile: str, mode: str = 'realtime', trajectory=None,
@@ -253,7 +257,8 @@ def graph_values(profile: str, mode: str = 'realtime', trajectory=None,
     stage = stage or stage_profile(profile)
     rate = 1.0 / stage.command_period
     common = {'command_rate_hz': rate, 'mode': mode}
-    adaptive, ff = controller_values(controller or profile_controller(profile))
+    adaptive, ff = controller_values(controller
+                                     or profile_controller(profile, stage.command_period))
     traj = trajectory_values(trajectory if trajectory is not None else Sine())
     plant = plant_values(stage, profile)
     plant['mode'] = mode

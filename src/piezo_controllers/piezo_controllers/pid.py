@@ -14,7 +14,7 @@ factor 4.5 below it. The phase margin is then about 47 deg (90 from the plant's 
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 import math
 
 import numpy as np
@@ -51,6 +51,23 @@ class PidGains:
             raise ValueError('tau_d must be >= 0')
         if min(self.k_p, self.k_i, self.k_d) < 0.0:
             raise ValueError('PID gains must be >= 0 (the plant gain T/K is positive)')
+
+
+DESIGN_RATE_HZ = 1000.0
+"""Command rate the default gains were designed for [Hz]."""
+
+
+def gains_for_rate(rate_hz: float, gains: PidGains = PidGains()) -> PidGains:
+    """The design of ``gains`` (made at :data:`DESIGN_RATE_HZ`) moved to a slower command
+    rate: crossover and PI zero scale with the rate (k_p by s = rate / 1 kHz, k_i by s^2,
+    k_d unchanged in seconds), so the phase margin against the half-period hold delay stays
+    the same. At 200 Hz the 1 kHz gains put the crossover where the hold delay alone costs
+    129 deg: the PID chatters between its limits (the lab profile's batch loop: 3.4 um worst
+    tracking error with them, 0.15 um with these). At or above the design rate: unchanged."""
+    if not (math.isfinite(rate_hz) and rate_hz > 0.0):
+        raise ValueError(f'rate_hz must be finite and > 0, got {rate_hz!r}')
+    s = min(1.0, rate_hz / DESIGN_RATE_HZ)
+    return replace(gains, k_p=gains.k_p * s, k_i=gains.k_i * s * s)
 
 
 class PositionPid:
