@@ -19,10 +19,10 @@ Each fault has a pass condition that can fail:
   layer (``ParamSpec.check`` + the node's builder) and the stored values afterwards too; then
   every value a hostile but valid call changed is set back (``restored``), so the faults after
   it are judged on the normal graph.
-- ``flood``: ``flood_factor`` times the command rate on ``reference`` (stale duplicates of a
-  period already used): the nodes' RSS grows by less than ``rss_limit_mb`` and the plant's
-  deadline-miss fraction during the flood rises by at most 2 points over the baseline measured
-  just before it (same graph, ``flood_s`` + 1 s).
+- ``flood_<topic>``: ``flood_factor`` times the command rate on ``reference`` and on
+  ``command`` (stale duplicates of a period already used): the nodes' RSS grows by less than
+  ``rss_limit_mb``, the plant keeps its period and the deadline-miss fraction after the flood
+  is back within 2 points of the baseline measured just before it (see ``fault_flood``).
 - ``watchdog``: the feedforward is stopped (SIGSTOP) for ``stall_s``: the plant's watchdog
   must fire within timeout_periods + 3 periods of the last command (the applied voltage starts
   ramping toward 0 V), then release by itself when the feedforward continues (SIGCONT).
