@@ -152,3 +152,21 @@ def test_piezo_lab_up_restart_brings_a_killed_node_back_and_says_so(tmp_path):
     text = out.read_text()
     assert rc == 0, (text, err.read_text())
     assert 'Traceback' not in err.read_text()
+
+
+@pytest.mark.parametrize('blocks', [True, False], ids=['teardown-hangs', 'teardown-returns'])
+def test_a_hanging_middleware_teardown_cannot_keep_a_stopped_node_alive(blocks):
+    import sys
+    code = ('import time\n'
+            'from piezo_msgs_py.node_base import bounded_teardown\n'
+            f'bounded_teardown(lambda: time.sleep({60 if blocks else 0.1}), 1.0, "demo")\n'
+            'print("teardown returned", flush=True)\n')
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=30)
+    took = time.monotonic() - t0
+    assert r.returncode == 0, r
+    if blocks:
+        assert 'did not finish tearing down within 1 s' in r.stderr, r.stderr
+        assert 'teardown returned' not in r.stdout and took < 20
+    else:
+        assert 'teardown returned' in r.stdout and not r.stderr.strip(), r

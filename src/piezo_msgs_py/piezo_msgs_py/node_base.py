@@ -435,6 +435,37 @@ def interrupt_on_signals() -> None:
 
 STOP_DUMP_S = 4.0
 """A node still stopping after this many seconds dumps its threads' stacks to stderr."""
+TEARDOWN_LIMIT_S = 6.0
+"""Longest wait for the middleware's teardown (``destroy_node``, ``rclpy.shutdown``) once a
+node's own work has stopped (see :func:`bounded_teardown`)."""
+
+
+def bounded_teardown(teardown: Callable[[], None], limit: float, who: str) -> None:
+    """Call ``teardown``; if it has not returned after ``limit`` seconds, say so on stderr
+    and end the process with status 0.
+
+    For the last step of a stop, after every ``on_exit`` (the recorder has closed its bag):
+    rarely (about 1 stop in 100 here) deleting the Fast DDS participant under
+    ``Node.destroy_node`` never returned, and a node that ignores Ctrl-C is worse than one
+    whose middleware is left to the kernel to clean up. The thread stacks of such a stop are
+    on stderr already (``STOP_DUMP_S``)."""
+    import os
+    import sys
+    import threading
+
+    def _give_up() -> None:
+        print(f'{who}: the middleware did not finish tearing down within {limit:g} s after '
+              'the node stopped; exiting without it', file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(0)
+
+    timer = threading.Timer(limit, _give_up)
+    timer.daemon = True
+    timer.start()
+    try:
+        teardown()
+    finally:
+        timer.cancel()
 
 EXECUTOR_ENV = 'PIEZO_EXECUTOR'
 """Environment variable choosing the nodes' executor: 'events' (default) or 'single'."""
@@ -540,12 +571,15 @@ def run_nodes(nodes: Sequence[tuple[str, Callable[[], Any], Callable[[Any], None
         pass
     finally:
         ignore_signals()
-        for node, on_exit in built:
-            try:
+        try:
+            for node, on_exit in built:  # the nodes' own last work (the recorder's bag)
                 if on_exit is not None:
                     on_exit(node)
-            finally:
-                node.destroy_node()
-        rclpy.try_shutdown()
-        faulthandler.cancel_dump_traceback_later()
+        finally:
+            def teardown() -> None:
+                for node, _ in built:
+                    node.destroy_node()
+                rclpy.try_shutdown()
+            bounded_teardown(teardown, TEARDOWN_LIMIT_S, ','.join(n for n, _, _ in nodes))
+            faulthandler.cancel_dump_traceback_later()
     return 0
