@@ -44,6 +44,7 @@ def test_bench_quick_writes_every_section(tmp_path: Path):
     for st in rec['stages']:
         assert st['written'] + st['dropped'] == st['sent'] > 0, st
     assert rec['recorder_reported_dropped'] == rec['dropped']
+    assert sum(rec['recorder_reported_dropped_by_topic'].values()) == rec['dropped']
     assert rec['analyze']['errors'] == 0 and rec['analyze']['messages'] >= 4 * 10_000
     md = (tmp_path / 'bench.md').read_text()
     assert 'latency ratio vs ping-pong' in md and 'Sustained without a drop' in md

@@ -361,7 +361,7 @@ def recorder_throughput(rates: list[float], seconds: float, domain_id: int) -> d
         node.destroy_node()
         context.try_shutdown()
     from mcap.reader import make_reader
-    from piezo_msgs_py.bag_reader import bag_info
+    from piezo_msgs_py.bag_reader import bag_info, dropped_by_topic
     counts = [0] * (len(rates) + 1)
     for mcap in sorted(bag.glob('*.mcap')):
         with open(mcap, 'rb') as fh:
@@ -372,6 +372,7 @@ def recorder_throughput(rates: list[float], seconds: float, domain_id: int) -> d
                     if 0 < stage <= len(rates):
                         counts[stage] += 1
     reported = int(bag_info(bag)['custom_data'].get('piezo.dropped_messages', -1))
+    reported_by_topic = dropped_by_topic(bag)
     for i, st in enumerate(stages):
         st['written'] = counts[i + 1]
         st['dropped'] = st['sent'] - st['written']
@@ -379,7 +380,7 @@ def recorder_throughput(rates: list[float], seconds: float, domain_id: int) -> d
     first_drop = next((st for st in stages if st['dropped'] > 0), None)
     return dict(
         stage_s=seconds, stages=stages, recorder_exit=codes.get(RECORDER),
-        recorder_reported_dropped=reported,
+        recorder_reported_dropped=reported, recorder_reported_dropped_by_topic=reported_by_topic,
         sustained_msgs_per_s=max((st['achieved_msgs_per_s'] for st in clean), default=0.0),
         dropped=sum(st['dropped'] for st in stages),
         drops_begin_at_msgs_per_s=None if first_drop is None

@@ -40,7 +40,11 @@ silence); faults.json lists those markers (``recorder_markers``) and, per restar
 whether its output topic was marked (``recorder_marked_restarts``). The runner also finds the
 stamp gaps of ``state`` and ``command`` in the bag (``gaps``).
 ``messages_lost`` is the recorder's ``piezo.dropped_messages`` (bag custom_data; its
-/diagnostics ``messages_dropped`` if the bag cannot be read).
+/diagnostics ``messages_dropped`` if the bag cannot be read), summed over the bags; stricter
+than "received but not written": it also counts what the middleware never delivered
+(publisher sequence gaps, lost-sample events). ``messages_lost_by_topic`` sums the bags'
+``piezo.dropped_by_topic``; ``messages_lost_causes_last_recorder`` splits the last recorder's
+count (its /diagnostics) into writer-queue overflow and middleware loss.
 """
 from __future__ import annotations
 
@@ -373,6 +377,16 @@ def _new_tracebacks(procs, sizes: dict[str, int]) -> list[str]:
             if b'Traceback' in fh.read():
                 found.append(p.name)
     return found
+
+
+def _drops_by_topic(bag: Path) -> dict[str, int]:
+    """``bag_reader.dropped_by_topic``, empty if the bag is unreadable (the count itself is
+    reported from the bag's total)."""
+    try:
+        from piezo_msgs_py.bag_reader import dropped_by_topic
+        return dropped_by_topic(bag)
+    except Exception:  # noqa: BLE001 - a breakdown, not the count itself
+        return {}
 
 
 def _rss_mb(pid: int) -> float:
@@ -818,10 +832,13 @@ class Run:
             self.inj.close()
         lost, gaps = self._bag_summary(bag, recorder_diag)
         lost_by_bag = {str(bag): lost}
+        lost_by_topic = _drops_by_topic(bag)
         for extra in sorted(bag.parent.glob(bag.name + '_restart*')):  # a restarted recorder's
             more, _ = self._bag_summary(extra, {})
             lost_by_bag[str(extra)] = more
             lost = None if lost is None or more is None else lost + more
+            for t, n in _drops_by_topic(extra).items():
+                lost_by_topic[t] = lost_by_topic.get(t, 0) + n
         markers = self._recorder_markers(bag)
         # the recorder marks each restart: a 'publisher restarted' marker on what it publishes
         marked = {name: any(m['kind'] == 'publisher restarted' and m['topic'] == topic
@@ -830,7 +847,12 @@ class Run:
         summary = dict(
             injected=len(self.results), survived=sum(1 for r in self.results if r['passed']),
             bad_inputs_tried=self.bad_inputs, invalid_accepted=self.invalid_accepted,
-            messages_lost=lost, messages_lost_by_bag=lost_by_bag, exit_codes=codes,
+            messages_lost=lost, messages_lost_by_bag=lost_by_bag,
+            messages_lost_by_topic=lost_by_topic,
+            messages_lost_causes_last_recorder={k: int(recorder_diag[k]) for k in
+                                                ('dropped_queue_full', 'dropped_middleware')
+                                                if k in recorder_diag},
+            exit_codes=codes,
             rate_hz=cfg.rate_hz,
             config=asdict(cfg), gaps=gaps, recorder_marked_restarts=marked,
             recorder_markers=markers[:50], faults=self.results)

@@ -303,6 +303,14 @@ def bag_info(bag: str | Path) -> dict[str, Any]:
         }
 
 
+def dropped_by_topic(bag: str | Path) -> dict[str, int]:
+    """topic -> messages ``bag_recorder`` lost while recording ``bag`` (its custom_data
+    ``piezo.dropped_by_topic``; empty when it lost none). Adds up to
+    ``piezo.dropped_messages``."""
+    text = bag_info(bag)['custom_data'].get('piezo.dropped_by_topic', '')
+    return {t: int(n) for t, n in (item.rsplit('=', 1) for item in text.split(',') if item)}
+
+
 def _stamp(header: Any) -> float:
     return header.stamp.sec + header.stamp.nanosec * 1e-9
 

@@ -24,8 +24,9 @@ Drops are counted, never silent: writer-queue overflow; gaps in the publication 
 numbers of topics with a single publisher (exact: a reader that falls behind loses samples
 from the publisher's KEEP_LAST history without any event); the middleware's "message lost"
 events on topics with several publishers; in metadata custom_data ``piezo.dropped_messages``
-and on /diagnostics. Gaps on topics with several publishers (/rosout, /parameter_events, ...)
-cannot be told apart from interleaving and are not counted.
+(per topic: ``piezo.dropped_by_topic``, ``topic=n,...``) and on /diagnostics
+(``messages_dropped``, ``dropped.<topic>``). Gaps on topics with several publishers
+(/rosout, /parameter_events, ...) cannot be told apart from interleaving and are not counted.
 
 Gap markers: per recorded data stream (every topic but /rosout, /parameter_events and
 /diagnostics), a silence much longer than its usual message interval (at least 0.1 s and 20
@@ -206,6 +207,7 @@ class BagRecorder(Node):
         self._lost = 0
         self._gaps = 0
         self._gaps_marked = 0
+        self._dropped_by: dict[str, int] = {}  # topic -> messages lost (all three causes)
         self._last_seq: dict[str, int] = {}
         self._single_publisher: dict[str, bool] = {}
         self._subs: dict[str, Any] = {}
@@ -321,17 +323,20 @@ class BagRecorder(Node):
             last = last_seq.get(_topic, 0)
             if seq > last + 1 and last and single[_topic]:
                 self._gaps += seq - last - 1  # samples the middleware never delivered
+                self._count_drop(_topic, seq - last - 1)
             last_seq[_topic] = seq
             if gaps is not None:
                 gaps.sample(info['received_timestamp'], seq)
             if len(queue) >= limit:
                 self._queue_dropped += 1
+                self._count_drop(_topic, 1)
                 return
             queue.append((_topic, data, info['received_timestamp'], info['source_timestamp']))
 
         def on_lost(status: Any, _topic: str = name) -> None:
             if not single[_topic]:  # one publisher: its sequence gaps count these exactly
                 self._lost += int(status.total_count_change)
+                self._count_drop(_topic, int(status.total_count_change))
             self.get_logger().warning(
                 f'{_topic}: middleware lost {status.total_count_change} messages')
 
@@ -466,6 +471,11 @@ class BagRecorder(Node):
 
     # -- writer thread
 
+    def _count_drop(self, topic: str, n: int) -> None:
+        """Count ``n`` messages of ``topic`` lost (reported per topic: ``dropped.<topic>``
+        in /diagnostics, ``piezo.dropped_by_topic`` in the bag)."""
+        self._dropped_by[topic] = self._dropped_by.get(topic, 0) + n
+
     @property
     def dropped(self) -> int:
         """Messages lost: writer queue full + middleware loss events + sequence gaps."""
@@ -485,6 +495,8 @@ class BagRecorder(Node):
                 dropped = self.dropped
                 if dropped != writer.dropped:
                     writer.add_dropped(dropped - writer.dropped)
+                    writer.set_custom_data('piezo.dropped_by_topic', ','.join(
+                        f'{t}={n}' for t, n in sorted(self._dropped_by.items())))
                 writer.maybe_flush()
             if stopping and not queue:
                 return
@@ -537,6 +549,7 @@ class BagRecorder(Node):
             'flushes': self._writer.flushes,
             'gaps_marked': self._gaps_marked,
             **{f'received.{t}': n for t, n in sorted(self._received_by.items())},
+            **{f'dropped.{t}': n for t, n in sorted(self._dropped_by.items())},
         }
 
     def _publish_diagnostics(self) -> None:
