@@ -138,7 +138,9 @@ def test_piezo_lab_up_restart_brings_a_killed_node_back_and_says_so(tmp_path):
             before = ff_periods()
             os.kill(old, signal.SIGKILL)
             assert wait_for(lambda: 'inverse_dahl_feedforward exited' in out.read_text()
-                            and 'restarting it' in out.read_text(), 15), out.read_text()
+                            and 'restarting it in' in out.read_text(), 15), out.read_text()
+            assert wait_for(lambda: 'inverse_dahl_feedforward restarted' in out.read_text(),
+                            20), out.read_text()
             new = _child_pid(p.pid, 'inverse_dahl_feedforward')
             assert new is not None and new != old
             # the new process reports its own count (from 0), and it grows: it computes

@@ -26,7 +26,8 @@ Each fault has a pass condition that can fail:
 - ``watchdog``: the feedforward is stopped (SIGSTOP) for ``stall_s``: the plant's watchdog
   must fire within timeout_periods + 3 periods of the last command (the applied voltage starts
   ramping toward 0 V), then release by itself when the feedforward continues (SIGCONT).
-- ``restart_<node>``: each node is killed with SIGKILL and started again: the other processes
+- ``restart_<node>``: each node is killed with SIGKILL and started again (after
+  ``restart_after_s``, by default the dead participant's lease + 0.5 s): the other processes
   keep running with no traceback in their logs, and the tracking error (reference vs state,
   by stamp) is back under ``track_limit_m`` within 1 s of the restarted node's first message.
 - ``restart_bag_recorder`` (last): the recorder is killed with SIGKILL and started again: its
@@ -89,6 +90,10 @@ class FaultConfig:
                                  'inverse_dahl_feedforward', 'dahl_plant')
     domain_id: int = FAULT_DOMAIN
     seed: int = 5
+    restart_after_s: float | None = None
+    """Wall time between a SIGKILL and starting the process again [s]; None:
+    ``ros_util.restart_delay()`` (the dead participant's lease + 0.5 s, as ``piezo-lab up
+    --restart`` waits)."""
 
 
 # hostile messages -------------------------------------------------------------------------
@@ -166,8 +171,9 @@ RESTART_TOPICS = {'dahl_plant': '/state', 'trajectory_generator': '/reference',
 """What each restarted node publishes, where the recorder must mark the restart."""
 
 DIAG_AFTER_RESTART = ('periods', 'deadline_misses', 'watchdog_active', 'stale_commands',
-                      'refused_inputs', 'last_refused_input', 'late_inputs', 'last_period',
-                      'period_index')
+                      'expired_inputs', 'matched_publishers.command',
+                      'matched_publishers.feedback_command', 'refused_inputs',
+                      'last_refused_input', 'late_inputs', 'last_period', 'period_index')
 
 INPUTS = {  # topic -> (subscribers, how to build a bad message)
     'command': (('dahl_plant',), 'effort'),
@@ -299,7 +305,7 @@ class Injector(BackgroundNode):
     def _on_ref(self, msg) -> None:
         arrays, reason = check_reference(msg)
         k = self._k(msg)
-        if reason or not self._plausible(self.ref, k):
+        if reason or not self._plausible(self.state, k):  # after an outage too
             return
         self._mark('reference', k)
         with self.lock:
@@ -686,6 +692,10 @@ class Run:
                 return k - k_ready
         return None
 
+    def _restart_after(self) -> float:
+        from piezo_msgs_py.ros_util import restart_delay
+        return restart_delay() if self.cfg.restart_after_s is None else self.cfg.restart_after_s
+
     def fault_restart(self, name: str) -> dict:
         inj = self.inj
         proc = next(p for p in self.graph.procs if p.name == name)
@@ -694,13 +704,13 @@ class Run:
         proc.popen.send_signal(signal.SIGKILL)
         proc.popen.wait()
         t_kill = time.monotonic()
-        time.sleep(0.5)
+        time.sleep(self._restart_after())
         watch = {'dahl_plant': 'state', 'trajectory_generator': 'reference',
                  'adaptive_dither_pid': 'feedback_command',
                  'inverse_dahl_feedforward': 'command'}[name]
         # what the killed node published reaches at most ~lookahead periods past the kill;
-        # the plant has run 0.5 s since (100 periods at 200 Hz): a message of a later period
-        # than now + 20 is the new process's, even if this process takes messages late
+        # the plant has run >= 0.5 s since (100 periods at 200 Hz): a message of a later
+        # period than now + 20 is the new process's, even if this process takes them late
         inj.expect(watch, None if name == 'dahl_plant' else inj.k_now() + 20)
         with inj.lock:
             if name == 'dahl_plant':
@@ -760,6 +770,7 @@ class Run:
             old_ok, old_messages = True, info['message_count']
         except Exception as exc:  # noqa: BLE001 - the pass condition
             old_ok, old_messages = False, f'{type(exc).__name__}: {exc}'
+        time.sleep(self._restart_after())
         t_start = time.monotonic()
         new = self.graph.restart(RECORDER)
         written, t_ready = 0, None

@@ -255,6 +255,9 @@ def cmd_up(args) -> int:
               f'{env.get("ROS_DOMAIN_ID", "0")}, logs in {graph.workdir}; Ctrl-C stops',
               flush=True)
         watcher = _Watcher()
+        from piezo_msgs_py.ros_util import restart_delay
+        delay = restart_delay(env)
+        due: dict[str, float] = {}  # dead process -> when to start it again
         try:
             next_print = time.monotonic() + 1.0
             while not stop.is_set():
@@ -267,12 +270,19 @@ def cmd_up(args) -> int:
                             print(status_line(name, p.state(), watcher.status.get(name)),
                                   flush=True)
                 if not graph.alive() and getattr(args, 'restart', False):
+                    now = time.monotonic()
                     for p in [p for p in graph.procs if p.popen.poll() is not None]:
-                        print(f'piezo-lab up: {p.name} {p.state()}; restarting it', flush=True)
-                        new = graph.restart(p.name)
-                        if new.output:
-                            print(f'piezo-lab up: {p.name} now records into {new.output}',
-                                  flush=True)
+                        if p.name not in due:
+                            due[p.name] = now + delay
+                            print(f'piezo-lab up: {p.name} {p.state()}; restarting it in '
+                                  f'{delay:g} s (after its DDS participant lease)', flush=True)
+                        elif now >= due[p.name]:
+                            del due[p.name]
+                            new = graph.restart(p.name)
+                            print(f'piezo-lab up: {p.name} restarted', flush=True)
+                            if new.output:
+                                print(f'piezo-lab up: {p.name} now records into {new.output}',
+                                      flush=True)
                     continue
                 if not graph.alive() and not args.keep_going:
                     print(f'piezo-lab up: stopping, exited: {", ".join(graph.failed())}',
@@ -312,7 +322,8 @@ def add_up_parser(sub, profiles) -> None:
     u.add_argument('--keep-going', action='store_true',
                    help='keep the others running when a process exits')
     u.add_argument('--restart', action='store_true',
-                   help='restart a process that exits (or is killed) by itself, and say so; '
-                        'the graph resumes on its own (the nodes follow a restarted plant\'s '
-                        'new time line after 5 periods)')
+                   help='restart a process that exits (or is killed) by itself, and say so, '
+                        'once its DDS participant lease has run out (3.5 s with the graph\'s '
+                        'Fast DDS profile); the graph resumes on its own (the nodes follow a '
+                        'restarted plant\'s new time line after 5 periods)')
     u.set_defaults(func=cmd_up)

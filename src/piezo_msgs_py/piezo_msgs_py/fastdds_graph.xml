@@ -3,14 +3,17 @@
      Used by every process piezo-lab starts unless FASTRTPS_DEFAULT_PROFILES_FILE is already set.
      Why: a node killed with SIGKILL sends no goodbye; with the default 20 s lease the others keep
      it (and keep sending it data) for 20 s, and a restarted node's participant is announced only
-     5 times at 100 ms. Here: lease 4 s, announced every 0.5 s, 20 initial announcements at 50 ms. -->
+     5 times at 100 ms. Here: lease 3 s, announced every 0.5 s, 20 initial announcements at 50 ms.
+     A killed node is restarted only after its lease (ros_util.restart_delay): a new process gets
+     the dead one's participant id and shared-memory port, and while the others still count the
+     dead participant alive, 1 in 4 restarted plants received no command through it. -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
     <participant profile_name="piezo_graph" is_default_profile="true">
       <rtps>
         <builtin>
           <discovery_config>
-            <leaseDuration><sec>4</sec></leaseDuration>
+            <leaseDuration><sec>3</sec></leaseDuration>
             <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
             <initialAnnouncements>
               <count>20</count>

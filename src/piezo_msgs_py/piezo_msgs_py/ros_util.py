@@ -40,10 +40,40 @@ FASTDDS_PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
 
 
 def fastdds_profile() -> Path:
-    """The graph's Fast DDS participant profile (``fastdds_graph.xml``): 4 s lease, announced
+    """The graph's Fast DDS participant profile (``fastdds_graph.xml``): 3 s lease, announced
     every 0.5 s, 20 initial announcements at 50 ms, so a SIGKILLed node is dropped by the
     others in seconds and a restarted one is discovered quickly."""
     return Path(__file__).with_name('fastdds_graph.xml')
+
+
+FASTDDS_DEFAULT_LEASE_S = 20.0
+"""Fast DDS's participant lease when a profile does not set one [s]."""
+
+
+def participant_lease_s(env: dict | None = None) -> float:
+    """The participant lease [s] of the profile ``env`` (default ``os.environ``) points
+    Fast DDS to, else of :func:`fastdds_profile`; Fast DDS's 20 s if it sets none."""
+    import os
+    import xml.etree.ElementTree as ET
+    env = os.environ if env is None else env
+    path = env.get(FASTDDS_PROFILE_ENV) or str(fastdds_profile())
+    try:
+        lease = ET.parse(path).getroot().find('.//{*}discovery_config/{*}leaseDuration')
+    except (OSError, ET.ParseError):
+        return FASTDDS_DEFAULT_LEASE_S
+    if lease is None:
+        return FASTDDS_DEFAULT_LEASE_S
+    sec, nsec = lease.find('{*}sec'), lease.find('{*}nanosec')
+    return (float(sec.text) if sec is not None else 0.0) + (
+        float(nsec.text) * 1e-9 if nsec is not None else 0.0)
+
+
+def restart_delay(env: dict | None = None) -> float:
+    """How long to wait after a graph process died before starting it again [s]: its
+    participant's lease plus 0.5 s. A new process gets the dead one's participant id (and
+    with it its shared-memory port); started while the others still count the dead
+    participant alive, 1 in 4 restarted plants here received no command for seconds."""
+    return participant_lease_s(env) + 0.5
 
 
 def use_graph_profile(env: dict | None = None) -> dict:
