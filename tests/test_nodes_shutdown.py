@@ -132,7 +132,8 @@ def test_piezo_lab_up_restart_brings_a_killed_node_back_and_says_so(tmp_path):
                          if ln.strip().startswith('inverse_dahl_feedforward ')]
                 return int(lines[-1].split('periods=')[1].split()[0]) if (
                     lines and 'periods=' in lines[-1]) else -1
-            assert wait_for(lambda: ff_periods() > 0, 20), out.read_text()
+            # long enough that the new process's first counts (1 s after it starts) are lower
+            assert wait_for(lambda: ff_periods() > 3000, 30), out.read_text()
             old = _child_pid(p.pid, 'inverse_dahl_feedforward')
             assert old is not None
             before = ff_periods()
