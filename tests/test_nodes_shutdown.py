@@ -157,19 +157,53 @@ def test_piezo_lab_up_restart_brings_a_killed_node_back_and_says_so(tmp_path):
     assert 'Traceback' not in err.read_text()
 
 
-@pytest.mark.parametrize('blocks', [True, False], ids=['teardown-hangs', 'teardown-returns'])
-def test_a_hanging_middleware_teardown_cannot_keep_a_stopped_node_alive(blocks):
+TEARDOWNS = {  # how the teardown behaves -> Python code of a teardown
+    'hangs': 'lambda: time.sleep(60)',
+    'hangs-holding-the-gil': "lambda: re.match(r'(a+)+$', 'a' * 40 + 'b')",  # C, GIL held
+    'returns': 'lambda: time.sleep(0.1)'}
+
+
+@pytest.mark.parametrize('kind', list(TEARDOWNS))
+def test_a_hanging_middleware_teardown_cannot_keep_a_stopped_node_alive(kind):
     import sys
-    code = ('import time\n'
+    from piezo_msgs_py.node_base import TEARDOWN_HANG_MARK
+    code = ('import re, time\n'
             'from piezo_msgs_py.node_base import bounded_teardown\n'
-            f'bounded_teardown(lambda: time.sleep({60 if blocks else 0.1}), 1.0, "demo")\n'
+            f'bounded_teardown({TEARDOWNS[kind]}, 1.0, "demo")\n'
             'print("teardown returned", flush=True)\n')
     t0 = time.monotonic()
-    r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=30)
+    r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
     took = time.monotonic() - t0
-    assert r.returncode == 0, r
-    if blocks:
+    if kind == 'hangs':  # the Python timer: a message and status 0
+        assert r.returncode == 0, r
         assert 'did not finish tearing down within 1 s' in r.stderr, r.stderr
         assert 'teardown returned' not in r.stdout and took < 20
+    elif kind == 'hangs-holding-the-gil':  # faulthandler: the stacks and status 1
+        assert r.returncode == 1, r
+        assert TEARDOWN_HANG_MARK in r.stderr, r.stderr
+        assert 'teardown returned' not in r.stdout and took < 20
     else:
-        assert 'teardown returned' in r.stdout and not r.stderr.strip(), r
+        assert r.returncode == 0 and 'teardown returned' in r.stdout, r
+        assert not r.stderr.strip(), r
+
+
+def test_graph_tells_a_teardown_hang_from_a_crash(tmp_path):
+    """A process that hung in its teardown (the stack dump of bounded_teardown in its log,
+    status 1) is a teardown hang; one that failed otherwise is not."""
+    import sys
+    from piezo_controllers.graph import Graph, Proc
+    progs = {'hung': ('import re\nfrom piezo_msgs_py.node_base import bounded_teardown\n'
+                      "bounded_teardown(lambda: re.match(r'(a+)+$', 'a' * 40 + 'b'), 0.5, 'x')\n"),
+             'crashed': 'raise SystemExit(1)\n', 'clean': 'pass\n'}
+    procs = []
+    for name, code in progs.items():
+        log = tmp_path / f'{name}.log'
+        with open(log, 'wb') as fh:
+            procs.append(Proc(name, subprocess.Popen([sys.executable, '-c', code], stdout=fh,
+                                                     stderr=subprocess.STDOUT), log))
+    for p in procs:  # each ends by itself (the hung one through faulthandler)
+        p.popen.wait(30)
+    g = Graph({}, {}, workdir=tmp_path, procs=procs)
+    codes = g.stop()
+    assert codes == {'hung': 1, 'crashed': 1, 'clean': 0}
+    assert g.teardown_hangs() == ['hung']

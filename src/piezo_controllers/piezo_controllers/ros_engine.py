@@ -24,6 +24,7 @@ periods per wall second, from period 0 to the last applied command).
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 import tempfile
 import threading
@@ -245,7 +246,12 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
     finally:
         codes = graph.stop()
         collector.close()
-    bad = {k: c for k, c in codes.items() if c != 0}
+    hung = graph.teardown_hangs()  # stopped, then hung in Fast DDS teardown: data complete
+    if hung:
+        print(f'piezo-lab: warning: middleware teardown hung in {", ".join(hung)} after the '
+              f'run (exit statuses {[codes[h] for h in hung]}); the run is complete',
+              file=sys.stderr, flush=True)
+    bad = {k: c for k, c in codes.items() if c != 0 and k not in hung}
     if bad:
         raise GraphFailed(f'unclean node exits: {bad}')
     out = _from_bag(bag, n, ts) if record else _from_collector(collector.data, n, controller)
@@ -259,7 +265,7 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
                     refused_commands=int(diag.get('stage_refused_commands', 0)),
                     lockstep_faults=int(diag.get('lockstep_faults', 0)),
                     wall_time_s=wall, steps_per_s=n / wall if wall > 0 else float('nan'),
-                    recorded=bool(record))
+                    recorded=bool(record), teardown_hangs=hung)
     if counters['lockstep_faults'] and not allow_lockstep_faults:
         raise GraphFailed(f'{counters["lockstep_faults"]} lockstep fault(s): a command missed '
                           'its period and the plant held the last one; not a valid run')

@@ -435,20 +435,24 @@ def interrupt_on_signals() -> None:
 
 STOP_DUMP_S = 4.0
 """A node still stopping after this many seconds dumps its threads' stacks to stderr."""
-TEARDOWN_LIMIT_S = 6.0
+TEARDOWN_HANG_MARK = 'in bounded_teardown'
+"""Text of a stack dump (stderr) whose main thread hung in the middleware's teardown."""
+TEARDOWN_LIMIT_S = 5.0
 """Longest wait for the middleware's teardown (``destroy_node``, ``rclpy.shutdown``) once a
 node's own work has stopped (see :func:`bounded_teardown`)."""
 
 
 def bounded_teardown(teardown: Callable[[], None], limit: float, who: str) -> None:
     """Call ``teardown``; if it has not returned after ``limit`` seconds, say so on stderr
-    and end the process with status 0.
+    and end the process with status 0; if even that cannot run (the teardown holds the GIL),
+    faulthandler dumps every thread's stack and ends it with status 1 half a second later.
 
     For the last step of a stop, after every ``on_exit`` (the recorder has closed its bag):
-    rarely (about 1 stop in 100 here) deleting the Fast DDS participant under
-    ``Node.destroy_node`` never returned, and a node that ignores Ctrl-C is worse than one
-    whose middleware is left to the kernel to clean up. The thread stacks of such a stop are
-    on stderr already (``STOP_DUMP_S``)."""
+    rarely (about 1 stop in 100 to 300 here) ``Node.destroy_node`` never returned, inside
+    rclpy's C++ with the GIL held (a Python timer could not run), and a node that ignores
+    Ctrl-C is worse than one whose middleware is left to the kernel to clean up. A stack dump
+    whose main thread is in ``bounded_teardown`` is how :class:`Graph` tells such a hang from
+    a crash (``TEARDOWN_HANG_MARK``)."""
     import os
     import sys
     import threading
@@ -459,6 +463,7 @@ def bounded_teardown(teardown: Callable[[], None], limit: float, who: str) -> No
         sys.stdout.flush()
         os._exit(0)
 
+    faulthandler.dump_traceback_later(limit + 0.5, exit=True)  # needs no GIL
     timer = threading.Timer(limit, _give_up)
     timer.daemon = True
     timer.start()
@@ -466,6 +471,7 @@ def bounded_teardown(teardown: Callable[[], None], limit: float, who: str) -> No
         teardown()
     finally:
         timer.cancel()
+        faulthandler.cancel_dump_traceback_later()
 
 EXECUTOR_ENV = 'PIEZO_EXECUTOR'
 """Environment variable choosing the nodes' executor: 'events' (default) or 'single'."""
@@ -581,5 +587,4 @@ def run_nodes(nodes: Sequence[tuple[str, Callable[[], Any], Callable[[Any], None
                     node.destroy_node()
                 rclpy.try_shutdown()
             bounded_teardown(teardown, TEARDOWN_LIMIT_S, ','.join(n for n, _, _ in nodes))
-            faulthandler.cancel_dump_traceback_later()
     return 0
