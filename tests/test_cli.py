@@ -114,3 +114,9 @@ def test_bad_arguments_give_one_line_and_help_explains_units(tmp_path):
                         text=True, env=env, timeout=120)
     assert ok.returncode == 0
     assert '[m]' in ok.stdout and '[s]' in ok.stdout and 'default' in ok.stdout
+
+
+def test_shm_clean_reports_its_counts(capsys):
+    assert main(['shm-clean']) == 0
+    out = capsys.readouterr().out
+    assert out.startswith('shm-clean: ') and 'segments and' in out and 'in use (kept)' in out

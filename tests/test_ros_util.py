@@ -26,3 +26,20 @@ def test_a_labs_own_profile_wins_and_its_lease_is_read(tmp_path):
         {ros_util.FASTDDS_PROFILE_ENV: str(tmp_path / 'bare.xml')}) == 20.0
     assert ros_util.restart_delay(
         {ros_util.FASTDDS_PROFILE_ENV: str(tmp_path / 'missing.xml')}) == 20.5
+
+
+def test_shm_clean_removes_only_files_no_process_holds(tmp_path):
+    import fcntl
+    from piezo_msgs_py.shm import clean_left_behind
+    dead, live = 'fastrtps_0123456789abcdef', 'fastrtps_fedcba9876543210'
+    for name in (dead, live, 'fastrtps_port7413', 'other_file'):
+        (tmp_path / name).write_bytes(b'x')
+    for lock in (f'{dead}_el', f'{live}_el', 'fastrtps_port7413_el'):
+        (tmp_path / lock).write_bytes(b'')
+    (tmp_path / 'sem.fastrtps_port7413_mutex').write_bytes(b'')
+    with open(tmp_path / f'{live}_el', 'ab') as held:  # a live process holds its lock
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        out = clean_left_behind(tmp_path)
+    assert out == dict(segments_removed=1, ports_removed=1, in_use=1)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        [live, f'{live}_el', 'other_file'])

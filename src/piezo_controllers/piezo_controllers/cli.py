@@ -350,7 +350,19 @@ def build_parser() -> argparse.ArgumentParser:
     add_up_parser(sub, PROFILES)
     from .faults import add_faults_parser
     add_faults_parser(sub)
+    c = sub.add_parser('shm-clean', help="remove Fast DDS shared-memory files no live "
+                       "process holds (what SIGKILLed nodes leave in /dev/shm)")
+    c.set_defaults(func=cmd_shm_clean)
     return p
+
+
+def cmd_shm_clean(args) -> int:
+    """``piezo-lab shm-clean``: ``piezo_msgs_py.shm.clean_left_behind`` and its counts."""
+    from piezo_msgs_py.shm import clean_left_behind
+    out = clean_left_behind()
+    print(f"shm-clean: {out['segments_removed']} segments and {out['ports_removed']} ports "
+          f"removed, {out['in_use']} in use (kept)")
+    return 0
 
 
 def main(argv=None) -> int:

@@ -43,9 +43,11 @@ stamp gaps of ``state`` and ``command`` in the bag (``gaps``).
 ``messages_lost`` is the recorder's ``piezo.dropped_messages`` (bag custom_data; its
 /diagnostics ``messages_dropped`` if the bag cannot be read), summed over the bags; stricter
 than "received but not written": it also counts what the middleware never delivered
-(publisher sequence gaps, lost-sample events). ``messages_lost_by_topic`` sums the bags'
-``piezo.dropped_by_topic``; ``messages_lost_causes_last_recorder`` splits the last recorder's
-count (its /diagnostics) into writer-queue overflow and middleware loss.
+(publisher sequence gaps, lost-sample events). ``shm_cleaned``: the Fast DDS shared-memory
+files left behind (by the killed processes, or anyone's) that the run removed at its end
+(``piezo_msgs_py.shm``). ``messages_lost_by_topic`` sums the bags'
+``piezo.dropped_by_topic``; ``messages_lost_causes_last_recorder`` splits the last
+recorder's count (its /diagnostics) into writer-queue overflow and middleware loss.
 """
 from __future__ import annotations
 
@@ -841,6 +843,8 @@ class Run:
         finally:
             codes = self.graph.stop()
             self.inj.close()
+        from piezo_msgs_py.shm import clean_left_behind
+        shm = clean_left_behind()  # what the SIGKILLed processes left in /dev/shm
         lost, gaps = self._bag_summary(bag, recorder_diag)
         lost_by_bag = {str(bag): lost}
         lost_by_topic = _drops_by_topic(bag)
@@ -863,7 +867,7 @@ class Run:
             messages_lost_causes_last_recorder={k: int(recorder_diag[k]) for k in
                                                 ('dropped_queue_full', 'dropped_middleware')
                                                 if k in recorder_diag},
-            exit_codes=codes,
+            exit_codes=codes, shm_cleaned=shm,
             rate_hz=cfg.rate_hz,
             config=asdict(cfg), gaps=gaps, recorder_marked_restarts=marked,
             recorder_markers=markers[:50], faults=self.results)
