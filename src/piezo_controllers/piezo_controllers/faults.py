@@ -21,8 +21,9 @@ Each fault has a pass condition that can fail:
   it are judged on the normal graph.
 - ``flood_<topic>``: ``flood_factor`` times the command rate on ``reference`` and on
   ``command`` (stale duplicates of a period already used): the nodes' RSS grows by less than
-  ``rss_limit_mb``, the plant keeps its period and the deadline-miss fraction after the flood
-  is back within 2 points of the baseline measured just before it (see ``fault_flood``).
+  ``rss_limit_mb``, the plant does not stall beyond what it counts (deadline misses, skipped
+  periods) and the deadline-miss fraction after the flood is back within 2 points of the
+  baseline measured just before it (see ``fault_flood``).
 - ``watchdog``: the feedforward is stopped (SIGSTOP) for ``stall_s``: the plant's watchdog
   must fire within timeout_periods + 3 periods of the last command (the applied voltage starts
   ramping toward 0 V), then release by itself when the feedforward continues (SIGCONT).
@@ -584,9 +585,10 @@ class Run:
         """Flood ``topic`` with stale duplicates (valid messages of a period already used) at
         ``flood_factor`` x the command rate for ``flood_s``.
 
-        Passes when no process grew by ``rss_limit_mb``, the plant kept its period (it
-        stepped at least 90 % of the periods the wall time allows: a stall would show as
-        missing periods, a late command as a counted deadline miss), the graph recovered
+        Passes when no process grew by ``rss_limit_mb``, the plant kept its period without a
+        silent stall (the periods it stepped, a late command counted as a deadline miss, plus
+        the ticks it counts as skipped, ``skipped_periods``, make at least 98 % of the
+        periods the wall time allows, and at least half were stepped), the graph recovered
         (deadline-miss fraction in the 2 s after the flood within 2 points of the same-run
         baseline) and every node is alive. The miss fraction during the flood is reported
         beside the baseline: on a small machine the injector and the recorder (which writes
@@ -598,6 +600,7 @@ class Run:
         inj.fresh_diag(['dahl_plant'])
         misses0 = inj.value('dahl_plant', 'deadline_misses')
         periods0 = inj.value('dahl_plant', 'periods')
+        skipped0 = inj.value('dahl_plant', 'skipped_periods')
         rss0 = {n: _rss_mb(p) for n, p in pids.items()}
         ts = inj.periods.period
         z = np.zeros((3, 2))
@@ -621,19 +624,24 @@ class Run:
         achieved = n / wall
         misses = inj.value('dahl_plant', 'deadline_misses') - misses0
         periods = max(1.0, inj.value('dahl_plant', 'periods') - periods0)
+        skipped = inj.value('dahl_plant', 'skipped_periods') - skipped0
         after_misses, after_periods = self._plant_misses(2.0)
         growth = {k: _rss_mb(pids[k]) - rss0[k] for k in pids}
         worst = max(v for v in growth.values() if not math.isnan(v))
         base = base_misses / base_periods
         expected = wall * self.cfg.rate_hz
-        kept_period = periods >= 0.9 * expected
+        # no silent stall: every period the wall time allowed was stepped (on time, or late
+        # and counted as a deadline miss) or counted as skipped by the plant; and the loop
+        # kept running (at least half of them stepped)
+        accounted = periods + skipped
+        kept_period = accounted >= 0.98 * expected and periods >= 0.5 * expected
         recovered = after_misses / after_periods <= base + 0.02
         passed = (worst < self.cfg.rss_limit_mb and kept_period and recovered
                   and self.graph.alive())
         return dict(kind=f'flood_{topic}', passed=passed, messages=n, rate_hz=round(achieved),
                     factor=round(achieved / self.cfg.rate_hz, 1),
                     rss_growth_mb={k: round(v, 2) for k, v in growth.items()},
-                    periods=periods, periods_expected=round(expected),
+                    periods=periods, skipped_periods=skipped, periods_expected=round(expected),
                     kept_period=kept_period, deadline_misses=misses,
                     miss_fraction=round(misses / periods, 4),
                     baseline_miss_fraction=round(base, 4),

@@ -2,8 +2,10 @@
 
 A process killed with SIGKILL cannot delete its shared-memory segment
 (``/dev/shm/fastrtps_<16 hex>``, about 0.5 MB) nor its port files
-(``fastrtps_port<N>``, ``sem.fastrtps_port<N>_mutex``); nothing removes them later. Fast DDS
-keeps a lock file next to each (``<name>_el`` or ``<name>_sl``) flock-ed by the process that
+(``fastrtps_port<N>``, ``sem.fastrtps_port<N>_mutex``); Fast DDS reclaims some of them later
+(in the fault runs of 2026-12-15 the killed processes' segments were gone by the end), but
+about 240 segments had piled up here over earlier sessions. Fast DDS keeps a lock file next
+to each (``<name>_el`` or ``<name>_sl``) flock-ed by the process that
 has it open, so a lock nobody holds marks the files as left behind. This is the rule of
 Fast DDS's own ``fastdds shm clean`` (not in the PyPI wheels): take an exclusive flock
 without waiting; if it can be taken, no process has the files open.

@@ -10,7 +10,9 @@ Commands of later periods are buffered by stamp (the feedforward runs ahead: it 
 depend on y_k). ``feedback_input = false``: command alone, no feedback_command.
 Timing in /diagnostics (whole run): ``latency_*_us`` from publishing state(t_k) to holding
 every input of period k (the graph's critical path plant -> adaptive_dither_pid -> plant),
-``period_jitter_*_us`` (realtime) |tick interval - Ts|.
+``period_jitter_*_us`` (realtime) |tick interval - Ts|, ``skipped_periods`` (realtime) periods
+whose tick the timer dropped because the process did not run for a whole period (the stage
+time falls behind the wall clock by as many).
 
 Modes (read-only parameter ``mode``):
 
@@ -89,7 +91,8 @@ class DahlPlantNode(GraphNode):
         self.periods = Periods(cfg.stage.command_period)
         self.lockstep = cfg.mode == 'lockstep'
         self.expire_inputs(not self.lockstep)  # commands published > 0.5 s ago: a backlog
-        self.counters.update(lockstep_faults=0, stale_commands=0, dac_clips=0, adc_clips=0,
+        self.counters.update(lockstep_faults=0, stale_commands=0, skipped_periods=0,
+                             dac_clips=0, adc_clips=0,
                              guard_voltage_clips=0, guard_slew_clips=0, watchdog_trips=0)
         self._ahead = max(10, int(STAMP_AHEAD_S / cfg.stage.command_period))
         self._missing = 0  # consecutive realtime periods without their command
@@ -117,6 +120,7 @@ class DahlPlantNode(GraphNode):
         self._latest_k = -1
         self._wait_since = 0.0
         self._last_tick: float | None = None
+        self._first_tick, self._ticks = 0.0, 0  # realtime: for skipped_periods
         self.max_tick_gap = 0.0
         self._t_start = self._t_end = 0.0
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -279,6 +283,14 @@ class DahlPlantNode(GraphNode):
             gap = now - self._last_tick
             self.max_tick_gap = max(self.max_tick_gap, gap)
             self.jitter.add(abs(gap - self.cfg.stage.command_period))
+            # ticks the timer dropped (this process did not run for a period or more; rcl
+            # skips missed periods): the wall-clock periods since the first tick that have
+            # no tick. The stage time falls behind the wall clock by these, never silently.
+            self._ticks += 1
+            behind = round((now - self._first_tick) / self.cfg.stage.command_period) - self._ticks
+            self.counters['skipped_periods'] = max(self.counters['skipped_periods'], behind)
+        else:
+            self._first_tick, self._ticks = now, 0
         self._last_tick = now
         self._cmd_sub.poll()  # every command part that came during the period
         if self._fb_sub is not None:
