@@ -44,8 +44,10 @@ stamp gaps of ``state`` and ``command`` in the bag (``gaps``).
 ``messages_lost`` is the recorder's ``piezo.dropped_messages`` (bag custom_data; its
 /diagnostics ``messages_dropped`` if the bag cannot be read), summed over the bags; stricter
 than "received but not written": it also counts what the middleware never delivered
-(publisher sequence gaps, lost-sample events). ``shm_cleaned``: the Fast DDS shared-memory
-files left behind (by the killed processes, or anyone's) that the run removed at its end
+(publisher sequence gaps, lost-sample events). ``teardown_hangs``: processes that exited
+non-zero at the final stop only because their middleware teardown hung after their work was
+done (``Graph.teardown_hangs``; reported, as the ros engine does). ``shm_cleaned``: the Fast
+DDS shared-memory files left behind (by the killed processes, or anyone's) that the run removed at its end
 (``piezo_msgs_py.shm``). ``messages_lost_by_topic`` sums the bags'
 ``piezo.dropped_by_topic``; ``messages_lost_causes_last_recorder`` splits the last
 recorder's count (its /diagnostics) into writer-queue overflow and middleware loss.
@@ -601,6 +603,7 @@ class Run:
         misses0 = inj.value('dahl_plant', 'deadline_misses')
         periods0 = inj.value('dahl_plant', 'periods')
         skipped0 = inj.value('dahl_plant', 'skipped_periods')
+        plant_wall0 = inj.value('dahl_plant', 'run_wall_time_s')  # the plant's own clock
         rss0 = {n: _rss_mb(p) for n, p in pids.items()}
         ts = inj.periods.period
         z = np.zeros((3, 2))
@@ -625,11 +628,14 @@ class Run:
         misses = inj.value('dahl_plant', 'deadline_misses') - misses0
         periods = max(1.0, inj.value('dahl_plant', 'periods') - periods0)
         skipped = inj.value('dahl_plant', 'skipped_periods') - skipped0
+        plant_wall = inj.value('dahl_plant', 'run_wall_time_s') - plant_wall0
         after_misses, after_periods = self._plant_misses(2.0)
         growth = {k: _rss_mb(pids[k]) - rss0[k] for k in pids}
         worst = max(v for v in growth.values() if not math.isnan(v))
         base = base_misses / base_periods
-        expected = wall * self.cfg.rate_hz
+        # the periods the wall time allowed between the two reports, on the plant's clock
+        # (the reports come once a second: the injector's own flood time is not their span)
+        expected = plant_wall * self.cfg.rate_hz
         # no silent stall: every period the wall time allowed was stepped (on time, or late
         # and counted as a deadline miss) or counted as skipped by the plant; and the loop
         # kept running (at least half of them stepped)
@@ -875,7 +881,7 @@ class Run:
             messages_lost_causes_last_recorder={k: int(recorder_diag[k]) for k in
                                                 ('dropped_queue_full', 'dropped_middleware')
                                                 if k in recorder_diag},
-            exit_codes=codes, shm_cleaned=shm,
+            exit_codes=codes, teardown_hangs=self.graph.teardown_hangs(), shm_cleaned=shm,
             rate_hz=cfg.rate_hz,
             config=asdict(cfg), gaps=gaps, recorder_marked_restarts=marked,
             recorder_markers=markers[:50], faults=self.results)
