@@ -47,8 +47,8 @@ than "received but not written": it also counts what the middleware never delive
 (publisher sequence gaps, lost-sample events). ``teardown_hangs``: processes that exited
 non-zero at the final stop only because their middleware teardown hung after their work was
 done (``Graph.teardown_hangs``; reported, as the ros engine does). ``shm_cleaned``: the Fast
-DDS shared-memory files left behind (by the killed processes, or anyone's) that the run removed at its end
-(``piezo_msgs_py.shm``). ``messages_lost_by_topic`` sums the bags'
+DDS shared-memory files left behind (by the killed processes, or anyone's) that the run
+removed at its end (``piezo_msgs_py.shm``). ``messages_lost_by_topic`` sums the bags'
 ``piezo.dropped_by_topic``; ``messages_lost_causes_last_recorder`` splits the last
 recorder's count (its /diagnostics) into writer-queue overflow and middleware loss.
 """
