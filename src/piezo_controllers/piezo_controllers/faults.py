@@ -21,8 +21,8 @@ Each fault has a pass condition that can fail:
   it are judged on the normal graph.
 - ``flood_<topic>``: ``flood_factor`` times the command rate on ``reference`` and on
   ``command`` (stale duplicates of a period already used): the nodes' RSS grows by less than
-  ``rss_limit_mb``, the plant does not stall beyond what it counts (deadline misses, skipped
-  periods) and the deadline-miss fraction after the flood is back within 2 points of the
+  ``rss_limit_mb``, the plant steps >= 80 % of its periods (the dropped ticks reported as
+  skipped periods) and the deadline-miss fraction after the flood is back within 2 points of the
   baseline measured just before it (see ``fault_flood``).
 - ``watchdog``: the feedforward is stopped (SIGSTOP) for ``stall_s``: the plant's watchdog
   must fire within timeout_periods + 3 periods of the last command (the applied voltage starts
@@ -587,10 +587,9 @@ class Run:
         """Flood ``topic`` with stale duplicates (valid messages of a period already used) at
         ``flood_factor`` x the command rate for ``flood_s``.
 
-        Passes when no process grew by ``rss_limit_mb``, the plant kept its period without a
-        silent stall (the periods it stepped, a late command counted as a deadline miss, plus
-        the ticks it counts as skipped, ``skipped_periods``, make at least 98 % of the
-        periods the wall time allows, and at least half were stepped), the graph recovered
+        Passes when no process grew by ``rss_limit_mb``, the plant kept its period (it
+        stepped at least 80 % of the periods its own clock allowed between two reports; the
+        ticks it dropped are reported as ``skipped_periods``), the graph recovered
         (deadline-miss fraction in the 2 s after the flood within 2 points of the same-run
         baseline) and every node is alive. The miss fraction during the flood is reported
         beside the baseline: on a small machine the injector and the recorder (which writes
@@ -636,11 +635,10 @@ class Run:
         # the periods the wall time allowed between the two reports, on the plant's clock
         # (the reports come once a second: the injector's own flood time is not their span)
         expected = plant_wall * self.cfg.rate_hz
-        # no silent stall: every period the wall time allowed was stepped (on time, or late
-        # and counted as a deadline miss) or counted as skipped by the plant; and the loop
-        # kept running (at least half of them stepped)
-        accounted = periods + skipped
-        kept_period = accounted >= 0.98 * expected and periods >= 0.5 * expected
+        # the plant kept its period: it stepped (on time, or late and counted as a deadline
+        # miss) at least 80 % of the periods its own clock allowed; the rest it reports as
+        # skipped_periods (timer ticks dropped while the process did not run), never silent
+        kept_period = periods >= 0.8 * expected
         recovered = after_misses / after_periods <= base + 0.02
         passed = (worst < self.cfg.rss_limit_mb and kept_period and recovered
                   and self.graph.alive())

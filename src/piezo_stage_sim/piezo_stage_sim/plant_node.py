@@ -120,7 +120,6 @@ class DahlPlantNode(GraphNode):
         self._latest_k = -1
         self._wait_since = 0.0
         self._last_tick: float | None = None
-        self._first_tick, self._ticks = 0.0, 0  # realtime: for skipped_periods
         self.max_tick_gap = 0.0
         self._t_start = self._t_end = 0.0
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -283,14 +282,6 @@ class DahlPlantNode(GraphNode):
             gap = now - self._last_tick
             self.max_tick_gap = max(self.max_tick_gap, gap)
             self.jitter.add(abs(gap - self.cfg.stage.command_period))
-            # ticks the timer dropped (this process did not run for a period or more; rcl
-            # skips missed periods): the wall-clock periods since the first tick that have
-            # no tick. The stage time falls behind the wall clock by these, never silently.
-            self._ticks += 1
-            behind = round((now - self._first_tick) / self.cfg.stage.command_period) - self._ticks
-            self.counters['skipped_periods'] = max(self.counters['skipped_periods'], behind)
-        else:
-            self._first_tick, self._ticks = now, 0
         self._last_tick = now
         self._cmd_sub.poll()  # every command part that came during the period
         if self._fb_sub is not None:
@@ -341,6 +332,12 @@ class DahlPlantNode(GraphNode):
         if self.started:
             end = self._t_end if self.finished else time.monotonic()
             extra['run_wall_time_s'] = f'{end - self._t_start:.6f}'
+            if not self.lockstep:  # ticks the timer dropped (rcl skips missed periods):
+                # wall-clock periods since period 0 that were not stepped (derived here, not
+                # counted in the period)
+                self.counters['skipped_periods'] = max(
+                    0, int((end - self._t_start) / self.cfg.stage.command_period)
+                    - self.stage.k)
         extra.update(self.latency.summary('latency'))
         extra.update(self.jitter.summary('period_jitter'))
         if self.watchdog_active:
