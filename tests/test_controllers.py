@@ -9,7 +9,7 @@ from piezo_controllers.adaptive_dither import AdaptiveDither, AdaptiveDitherPara
 from piezo_controllers.closed_loop import ControllerConfig, run_closed_loop
 from piezo_controllers.dither import DitherGenerator, DitherParams, WAVEFORMS
 from piezo_controllers.experiments import run_experiment
-from piezo_controllers.pid import PidGains, PositionPid
+from piezo_stage_sim.servo import PidGains, PositionPid
 from piezo_controllers.trajectories import Sine
 from piezo_controllers import metrics as mt
 from piezo_stage_sim.model import stage_profile
@@ -201,7 +201,7 @@ def test_period_sample_times_share_period_ends_exactly():
 def test_lab_pid_gains_follow_a_slower_command_rate():
     from dataclasses import replace
     from piezo_controllers.parameters import profile_controller
-    from piezo_controllers.pid import gains_for_rate
+    from piezo_stage_sim.servo import gains_for_rate
     assert gains_for_rate(1000.0) == PidGains() and gains_for_rate(5000.0) == PidGains()
     g = gains_for_rate(200.0)
     assert math.isclose(g.k_p, PidGains().k_p / 5) and math.isclose(g.k_i, PidGains().k_i / 25)

@@ -10,11 +10,13 @@ import yaml
 from piezo_controllers.closed_loop import ControllerConfig
 from piezo_controllers.parameters import (ADAPTIVE_SPECS, build_adaptive_config,
                                           build_feedforward_config, controller_values,
-                                          FEEDFORWARD_SPECS, profile_yaml, trajectory_values)
+                                          FEEDFORWARD_SPECS, profile_yaml, servo_values,
+                                          trajectory_values)
 from piezo_controllers.trajectories import circle, MultiSine, Sine
 from piezo_msgs_py.params import defaults, ParamSpec
 from piezo_stage_sim.model import stage_profile
-from piezo_stage_sim.parameters import plant_specs, plant_values, stage_params_from
+from piezo_stage_sim.parameters import (build_plant_config, plant_specs, plant_values,
+                                        stage_params_from)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -40,7 +42,11 @@ def test_controller_values_rebuild_the_config():
     adaptive, ff = controller_values(cfg)
     a = build_adaptive_config({**defaults(ADAPTIVE_SPECS), **adaptive})
     f = build_feedforward_config({**defaults(FEEDFORWARD_SPECS), **ff})
-    assert a.controller.pid == cfg.pid and a.feedback_enabled
+    plant = build_plant_config({**defaults(plant_specs('paper')), **servo_values(cfg)})
+    assert a.controller.adaptive == cfg.adaptive
+    assert plant.servo == cfg.pid and plant.servo_enabled  # the servo runs in the stage
+    assert not build_plant_config({**defaults(plant_specs('paper')), **servo_values(
+        ControllerConfig(name='pfc'))}).servo_enabled
     assert f.controller.dither == cfg.dither and f.controller.dither_amplitude == 2e-10
     assert (f.controller.model_x, f.controller.model_y) == (cfg.model_x, cfg.model_y)
 

@@ -24,14 +24,6 @@ adaptive_dither_pid:
     a_max: 10.0
     dither_unit: 1.0e-11
     window: 1.0
-    pid:
-      k_p: 50000000.0
-      k_i: 10000000000.0
-      k_d: 0.0
-      tau_d: 0.0002
-      u_min: -30.0
-      u_max: 30.0
-    feedback_enabled: true
 inverse_dahl_feedforward:
   ros__parameters:
     command_rate_hz: 1000.0

@@ -1,20 +1,16 @@
-"""``adaptive_dither_pid``: the adaptive dither law (eqs (8)-(10)) and the position PID.
+"""``adaptive_dither_pid``: the seed's adaptive dither law (eqs (8)-(10)), a slow loop.
 
 For each period k whose ``state`` (y_k) and ``reference`` (r(t_k)) have both arrived,
 matched by stamp, it calls the core ``ControlStack`` exactly as the batch loop does::
 
     a, a_eff = stack.dither_amplitude(r_k - y_k)      # eqs (8)-(10), both axes
-    u_fb = stack.pid.step(r_k, y_k, Ts)               # if feedback_enabled, else 0 V
 
-(``clipped_commands`` counts PID outputs at a limit) and publishes ``dither_amplitude``
-(position A_eff [m], velocity e_t [m], effort A) and ``feedback_command`` (effort u_fb [V]),
-both stamped t_k, every period (u_fb = 0 V while the PID is off, so the plant can always wait
-for it). ``feedback_command`` goes straight to the plant, which adds it to the feedforward's
-``command``; ``dither_amplitude`` of period k is what the feedforward uses for period k + d; it is
-published in bursts of ``publish_burst`` periods (an incomplete burst after 20 ms), so its
-subscribers wake once per burst.
-This node is the only one between the plant's state(t_k) and the command it causes, and the
-reference it needs was published ahead.
+and publishes ``dither_amplitude`` (position A_eff [m], velocity e_t [m], effort A) stamped
+t_k. The law works on a sliding 1 s RMS; the feedforward uses the amplitude of period k for
+period k + d (``amplitude_delay``), so nothing here is needed within the period it is for:
+``state`` is taken in blocks of ``publish_burst`` periods (a poll, one wake-up per block,
+not per sample) and the amplitudes go out in one burst per block. The position servo (spec
+section 5) is not here: it runs in the stage's own period step (``dahl_plant``, ``servo.*``).
 
 Late inputs: if period k+1's state arrives while period k still lacks its reference, k is
 dropped (counted as a deadline miss); the law then steps once for k+1.
@@ -26,7 +22,7 @@ import time
 import numpy as np
 
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.node_base import (GraphNode, joint_state_bytes, Periods, run_node)
+from piezo_msgs_py.node_base import GraphNode, joint_state_bytes, Periods, run_node
 from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.validation import (check_reference, check_state, prune_periods,
                                       reference_rows, StampWindow)
@@ -40,7 +36,7 @@ FLUSH_PERIOD = 0.02
 
 
 class AdaptiveDitherNode(GraphNode):
-    """``state`` + ``reference`` in, ``dither_amplitude`` + ``feedback_command`` out."""
+    """``state`` (in blocks) + ``reference`` in, ``dither_amplitude`` out."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__('adaptive_dither_pid', **kwargs)
@@ -55,8 +51,12 @@ class AdaptiveDitherNode(GraphNode):
         self._r: dict[int, np.ndarray] = {}
         self.window = StampWindow.for_period(self.cfg.period)
         self._amp_pub = self.topic_pub(tp.DITHER_AMPLITUDE)
-        self._fb_pub = self.topic_pub(tp.FEEDBACK_COMMAND)
-        self._state_sub = self.topic_sub(tp.STATE, self._on_state)
+        # lockstep: every state wakes it (the plant's clock says what is current); realtime:
+        # taken in blocks by a poll every publish_burst periods
+        self._state_sub = (self.topic_sub(tp.STATE, self._on_state)
+                           if self.cfg.mode == 'lockstep' else
+                           self.polled_sub(tp.STATE, self._on_state,
+                                           period=self.cfg.period * self.cfg.publish_burst))
         self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference,
                                        skip=self._already_used)
         self._amp_out: list[bytes] = []  # dither_amplitude messages not yet published
@@ -72,10 +72,6 @@ class AdaptiveDitherNode(GraphNode):
         if cfg.controller.adaptive != old.controller.adaptive:
             for law in self.stack.adaptive:
                 law.set_params(cfg.controller.adaptive)
-        if cfg.controller.pid != old.controller.pid:
-            self.stack.pid.set_gains(cfg.controller.pid)
-        if cfg.feedback_enabled and not old.feedback_enabled:
-            self.stack.pid.reset()  # a clean start of the loop
 
     def _on_state(self, msg) -> None:
         y, reason = check_state(msg)
@@ -111,7 +107,6 @@ class AdaptiveDitherNode(GraphNode):
             self._y.clear()
             self._r.clear()
             self.last_k = -1
-            self.stack.pid.reset()
         return True
 
     def _store(self, store: dict, k: int, value: np.ndarray) -> None:
@@ -136,15 +131,7 @@ class AdaptiveDitherNode(GraphNode):
             self._r.pop(j, None)
         self.last_k = k
         a, a_eff = self.stack.dither_amplitude(r0 - y)
-        if self.cfg.feedback_enabled:
-            u_fb = self.stack.pid.step(r0, y, self.stack.period)
-            g = self.stack.config.pid
-            self.counters['clipped_commands'] += int(np.count_nonzero(
-                (u_fb <= g.u_min) | (u_fb >= g.u_max)))
-        else:
-            u_fb = np.zeros(2)
         stamp = self.periods.stamp(k)
-        self._fb_pub.publish(joint_state_bytes(stamp, effort=u_fb))  # the critical path first
         e_t = [law.e_t for law in self.stack.adaptive]
         if not self._amp_out:
             self._amp_since = time.monotonic()
@@ -165,10 +152,9 @@ class AdaptiveDitherNode(GraphNode):
             self._flush()
 
     def health(self):
-        """Current A and e_t of x, and whether the PID runs."""
+        """Current A and e_t of x."""
         law = self.stack.adaptive[0]
         return 0, 'ok', dict(dither_level_x=f'{law.a:.4g}', e_t_x_m=f'{law.e_t:.4g}',
-                             feedback_enabled=self.cfg.feedback_enabled,
                              last_period=self.last_k)
 
 

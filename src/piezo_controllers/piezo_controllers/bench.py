@@ -190,7 +190,7 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
         values['inverse_dahl_feedforward'].get('dither.frequency', 100.0), rate_hz / 4)
     record = recorder_available() if record is None else record
     values['dahl_plant'].update({'max_steps': n, 'start_subscribers': 2 + int(record),
-                                 'start.reference': 2 + int(record),
+                                 'start.reference': 3 + int(record),
                                  'start.applied_command': int(record)})
     import tempfile
     from pathlib import Path

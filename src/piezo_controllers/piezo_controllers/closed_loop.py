@@ -5,19 +5,21 @@ same way (the nodes call the same objects in the same order), so a lockstep run 
 graph and a batch run give the same numbers::
 
     r(t_k + j Ts/2)  reference at the period's three nodes     (trajectory_generator,
-                     published ahead: off the critical path)
+                     published ahead, in bursts)
     u_ff,k           inverse-Dahl feedforward of r + A_eff,k-d w (inverse_dahl_feedforward,
-                     with an earlier period's amplitude: computed before y_k exists)
+                     with an earlier period's amplitude: computed ahead, in bursts)
     y_k              measured position at t_k                  (dahl_plant, topic state)
-    A_k, u_fb,k      adaptive dither level, position PID        (adaptive_dither_pid)
+    u_fb,k           position servo PID(r_k - y_k)             (dahl_plant: the stage's own
+                                                                fast loop, same step)
     u_k = u_ff,k + u_fb,k, held over [t_k, t_k + Ts)           (dahl_plant)
+    A_k              adaptive dither level, eqs (8)-(10)       (adaptive_dither_pid, from
+                                                                state taken in blocks)
 
 The feedforward of period k uses the dither amplitude of period k-d, d =
 ``amplitude_delay`` (default 10 periods; A_eff of periods before 0 is the constant
 ``dither_amplitude``, 0 for the adaptive law): a short delay on an amplitude adapted over a
-1 s window, which takes the feedforward and the trajectory off the per-period critical path,
-so only plant -> adaptive_dither_pid -> plant depends on y_k, and lets the amplitude,
-feedforward and reference messages travel in bursts (fewer wake-ups per period).
+1 s window. Only the stage's own step depends on y_k within the period: everything that
+crosses a process boundary is for a later period and travels ahead.
 """
 from __future__ import annotations
 
@@ -32,7 +34,7 @@ from piezo_stage_sim.stage import DahlStage
 from .adaptive_dither import AdaptiveDither, AdaptiveDitherParams
 from .dither import DitherGenerator, DitherParams
 from .feedforward import InverseDahlFeedforward
-from .pid import PidGains, PositionPid
+from piezo_stage_sim.servo import PidGains, PositionPid
 from .trajectories import period_sample_times
 
 CONTROLLERS = ('pfc', 'dither', 'adaptive', 'feedback')
@@ -113,7 +115,7 @@ class ControlStack:
         return np.zeros(2), np.full(2, amp)
 
     def feedback(self, r0: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Adaptive node's position PID part: u_fb [V]."""
+        """The stage's servo part (``dahl_plant`` runs the same ``PositionPid``): u_fb [V]."""
         if not self.config.feedback_on:
             return np.zeros(2)
         return self.pid.step(r0, y, self.period)
@@ -190,7 +192,7 @@ def run_closed_loop(stage_params: StageParams, trajectory, controller: Controlle
         out['f_h'][k] = stage.hysteresis_force()
         a, a_eff = stack.dither_amplitude(r[0] - y)
         u_fb = stack.feedback(r[0], y)
-        out['u'][k] = stage.step(u_ff + u_fb)  # the plant sums command and feedback_command
+        out['u'][k] = stage.step(u_ff + u_fb)  # the stage adds its servo to the command
         out['r'][k], out['rd'][k], out['y'][k] = r[0], rd[0], y
         out['a'][k], out['a_eff'][k] = a, a_eff
         out['e_t'][k] = [ad.e_t for ad in stack.adaptive]

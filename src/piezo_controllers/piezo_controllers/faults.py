@@ -171,20 +171,20 @@ def bad_reference(rng: random.Random, k_now: int, periods) -> tuple[object, str]
 
 
 RESTART_TOPICS = {'dahl_plant': '/state', 'trajectory_generator': '/reference',
-                  'adaptive_dither_pid': '/feedback_command',
+                  'adaptive_dither_pid': '/dither_amplitude',
                   'inverse_dahl_feedforward': '/command'}
 """What each restarted node publishes, where the recorder must mark the restart."""
 
 DIAG_AFTER_RESTART = ('periods', 'deadline_misses', 'watchdog_active', 'stale_commands',
                       'expired_inputs', 'matched_publishers.command',
-                      'matched_publishers.feedback_command', 'refused_inputs',
+                      'matched_publishers.reference_publishers', 'input_misses',
+                      'late_periods', 'realtime_factor', 'refused_inputs',
                       'last_refused_input', 'late_inputs', 'last_period', 'period_index')
 
 INPUTS = {  # topic -> (subscribers, how to build a bad message)
     'command': (('dahl_plant',), 'effort'),
     'state': (('trajectory_generator', 'adaptive_dither_pid'), 'position'),
-    'reference': (('adaptive_dither_pid', 'inverse_dahl_feedforward'), None),
-    'feedback_command': (('dahl_plant',), 'effort'),  # the plant adds u_fb to command
+    'reference': (('dahl_plant', 'adaptive_dither_pid', 'inverse_dahl_feedforward'), None),
     'dither_amplitude': (('inverse_dahl_feedforward',), 'position'),
 }
 
@@ -264,7 +264,6 @@ class Injector(BackgroundNode):
             tp.message_type(t), t.name, tp.qos_profile(t))
             for name, t in (('command', tp.COMMAND), ('state', tp.STATE),
                             ('reference', tp.REFERENCE),
-                            ('feedback_command', tp.FEEDBACK_COMMAND),
                             ('dither_amplitude', tp.DITHER_AMPLITUDE))}
 
     def expect(self, name: str, k_min: int | None = None) -> None:
@@ -720,7 +719,7 @@ class Run:
         t_kill = time.monotonic()
         time.sleep(self._restart_after())
         watch = {'dahl_plant': 'state', 'trajectory_generator': 'reference',
-                 'adaptive_dither_pid': 'feedback_command',
+                 'adaptive_dither_pid': 'dither_amplitude',
                  'inverse_dahl_feedforward': 'command'}[name]
         # what the killed node published reaches at most ~lookahead periods past the kill;
         # the plant has run >= 0.5 s since (100 periods at 200 Hz): a message of a later

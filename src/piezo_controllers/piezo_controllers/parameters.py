@@ -10,7 +10,8 @@ in ``config/`` are :func:`profile_yaml` of each profile.
 
 Live (take effect on the next command period): every gain, limit, dither amplitude, waveform,
 frequency and seed, the controller's model (the hats), the trajectory's shape and numbers,
-``enabled``, ``feedback_enabled``, ``adaptive_amplitude``. Read-only: ``command_rate_hz``,
+``enabled``, ``adaptive_amplitude`` (the position servo's gains are the stage's
+``servo.*``, :func:`servo_values`). Read-only: ``command_rate_hz``,
 ``lookahead``, ``mode``, ``dahl_form`` and ``evaluation`` (structure of the inverse model).
 """
 from __future__ import annotations
@@ -25,7 +26,7 @@ from .adaptive_dither import AdaptiveDitherParams
 from .closed_loop import ControllerConfig
 from .dither import DitherParams, WAVEFORMS
 from .feedforward import EVALUATIONS
-from .pid import PidGains
+from piezo_stage_sim.servo import PidGains
 from .trajectories import make_trajectory, MultiSine, Sine, SHAPES
 
 BIG = 1e15
@@ -47,9 +48,9 @@ TRAJECTORY_SPECS = COMMON + (
     ParamSpec('offset', 0.0, 'offset (sine, step) [m]', -1e-3, 1e-3),
     ParamSpec('enabled', True, 'true: the reference moves; false: it holds its last '
               'position (zero rate) and the trajectory time stops [bool]'),
-    ParamSpec('lookahead', 10, "periods the reference is published ahead of the plant's "
-              'state, in bursts of about half of it (keeps the trajectory off the critical '
-              'path) [count]', 1, 1000, read_only=True),
+    ParamSpec('lookahead', 40, "periods the reference is published ahead of the plant's "
+              'state, in bursts of about half of it (the feedforward and the stage get it '
+              'that far ahead of its deadline) [count]', 1, 1000, read_only=True),
 )
 
 ADAPTIVE_DOC = dict(
@@ -64,27 +65,14 @@ ADAPTIVE_DOC = dict(
     dither_unit=('metres per unit of A, A_eff = A dither_unit [m]', 0.0, 1e-3),
     window=('sliding RMS window of the tracking error e_t [s]', 1e-6, 1e3),
 )
-PID_DOC = dict(
-    k_p=('position PID proportional gain [V/m]', 0.0, BIG),
-    k_i=('position PID integral gain [V/(m s)]', 0.0, BIG),
-    k_d=('position PID derivative gain [V s/m]', 0.0, BIG),
-    tau_d=('position PID derivative filter time constant [s]', 0.0, 10.0),
-    u_min=('position PID output lower limit [V]', -1e4, 1e4),
-    u_max=('position PID output upper limit [V]', -1e4, 1e4),
-)
-
-
 def _dataclass_specs(prefix: str, default, doc: dict) -> tuple[ParamSpec, ...]:
     return tuple(ParamSpec(prefix + f.name, float(getattr(default, f.name)), d, lo, hi)
                  for f in fields(default) for d, lo, hi in [doc[f.name]])
 
 
-ADAPTIVE_SPECS = COMMON + _dataclass_specs('', AdaptiveDitherParams(), ADAPTIVE_DOC) + \
-    _dataclass_specs('pid.', PidGains(), PID_DOC) + (
-        ParamSpec('publish_burst', 5, 'dither_amplitude is published in bursts of this many '
-                  'periods (feedback_command every period) [count]', 1, 100, read_only=True),
-        ParamSpec('feedback_enabled', False, 'run the position PID (spec section 5) and '
-                  'publish its voltage on feedback_command; false: publish 0 V [bool]'),)
+ADAPTIVE_SPECS = COMMON + _dataclass_specs('', AdaptiveDitherParams(), ADAPTIVE_DOC) + (
+    ParamSpec('publish_burst', 5, 'state is taken, and dither_amplitude published, in '
+              'blocks of this many periods [count]', 1, 100, read_only=True),)
 
 
 def _model_specs(axis: str) -> tuple[ParamSpec, ...]:
@@ -123,7 +111,7 @@ class TrajectoryConfig:
     period: float
     mode: str
     enabled: bool
-    lookahead: int = 10
+    lookahead: int = 40
 
 
 @dataclass(frozen=True)
@@ -133,7 +121,6 @@ class AdaptiveConfig:
     controller: ControllerConfig
     period: float
     mode: str
-    feedback_enabled: bool
     publish_burst: int = 5
 
 
@@ -165,12 +152,11 @@ def build_adaptive_config(values: dict[str, Value]) -> AdaptiveConfig:
     """Builder of the adaptive_dither_pid node (ValueError if invalid)."""
     adaptive = AdaptiveDitherParams(**{f.name: values[f.name]
                                        for f in fields(AdaptiveDitherParams)})
-    pid = PidGains(**{f.name: values['pid.' + f.name] for f in fields(PidGains)})
     # this node runs no dither waveform; a valid one keeps ControlStack's check quiet
     dither = DitherParams(frequency=values['command_rate_hz'] / 4)
-    controller = ControllerConfig(name='adaptive', adaptive=adaptive, pid=pid, dither=dither)
+    controller = ControllerConfig(name='adaptive', adaptive=adaptive, dither=dither)
     return AdaptiveConfig(controller, _period(values), values['mode'],
-                          values['feedback_enabled'], int(values['publish_burst']))
+                          int(values['publish_burst']))
 
 
 def build_feedforward_config(values: dict[str, Value]) -> FeedforwardConfig:
@@ -220,13 +206,19 @@ def _axis_values(prefix: str, p: AxisParams) -> dict[str, float]:
     return {f'{prefix}.{f.name}': float(getattr(p, f.name)) for f in fields(AxisParams)}
 
 
+def servo_values(config: ControllerConfig) -> dict[str, Value]:
+    """The stage's ``servo.*`` parameters for a ControllerConfig (on for 'feedback')."""
+    values: dict[str, Value] = {'servo.' + f.name: float(getattr(config.pid, f.name))
+                                for f in fields(PidGains)}
+    values['servo.enabled'] = config.feedback_on
+    return values
+
+
 def controller_values(config: ControllerConfig) -> tuple[dict, dict]:
-    """Return (adaptive node, feedforward node) parameters for a ControllerConfig."""
+    """Return (adaptive node, feedforward node) parameters for a ControllerConfig (the
+    servo's are :func:`servo_values`, on the stage)."""
     adaptive = {f.name: float(getattr(config.adaptive, f.name))
                 for f in fields(AdaptiveDitherParams)}
-    adaptive.update({'pid.' + f.name: float(getattr(config.pid, f.name))
-                     for f in fields(PidGains)})
-    adaptive['feedback_enabled'] = config.feedback_on
     ff = dict(_axis_values('model.x', config.model_x))
     ff.update(_axis_values('model.y', config.model_y))
     ff.update({'dahl_form': config.dahl_form, 'evaluation': config.evaluation,
@@ -243,7 +235,7 @@ def profile_controller(profile: str, command_period: float = 1e-3) -> Controller
     """The controller a profile runs by default: feedforward only (paper), with the position
     PID (lab), spec sections 5 and 6; below 1 kHz the PID's gains follow the rate
     (:func:`pid.gains_for_rate`)."""
-    from .pid import gains_for_rate
+    from piezo_stage_sim.servo import gains_for_rate
     if profile == 'lab':
         return ControllerConfig(name='feedback', pid=gains_for_rate(1.0 / command_period))
     return ControllerConfig(name='pfc')
@@ -257,11 +249,12 @@ def graph_values(profile: str, mode: str = 'realtime', trajectory=None,
     stage = stage or stage_profile(profile)
     rate = 1.0 / stage.command_period
     common = {'command_rate_hz': rate, 'mode': mode}
-    adaptive, ff = controller_values(controller
-                                     or profile_controller(profile, stage.command_period))
+    controller = controller or profile_controller(profile, stage.command_period)
+    adaptive, ff = controller_values(controller)
     traj = trajectory_values(trajectory if trajectory is not None else Sine())
     plant = plant_values(stage, profile)
     plant['mode'] = mode
+    plant.update(servo_values(controller))
     return {'dahl_plant': plant,
             'trajectory_generator': {**common, **traj, 'enabled': True},
             'adaptive_dither_pid': {**common, **adaptive},

@@ -205,7 +205,7 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
                           controller, stage_params)
     # trajectory_generator, adaptive_dither_pid and the recorder or this process hear t_0
     values['dahl_plant'].update({'max_steps': n, 'start_subscribers': 3,
-                                 'start.reference': 3, 'start.dither_amplitude': 2,
+                                 'start.reference': 4, 'start.dither_amplitude': 2,
                                  'start.applied_command': 1})
     workdir = Path(tempfile.mkdtemp(prefix='piezo-ros-run-')) if workdir is None else workdir
     bag = workdir / 'bag'

@@ -516,9 +516,24 @@ def spin(nodes, poll: float = 0.1, executor: Callable[[Any], Any] | None = None)
     exe = (executor or make_executor)(context=context)
     for node in nodes:
         exe.add_node(node)
+    # a node that owns a fast loop (the stage: ``fast_loop`` = (due, step)) sets the pace:
+    # the executor runs until just before the loop's next deadline, then the loop busy-waits
+    # the last ``spin_tail`` and steps (absolute deadlines, ``piezo_msgs_py.realtime``)
+    loops = [n.fast_loop for n in nodes if getattr(n, 'fast_loop', None) is not None]
+    loop = loops[0] if loops else None
     try:
         while not stop and rclpy.ok(context=context):
-            exe.spin_once(timeout_sec=poll)
+            due = loop.due() if loop is not None else None
+            if due is None:
+                exe.spin_once(timeout_sec=poll)
+                continue
+            rest = due - time.monotonic() - loop.spin_tail
+            if rest > 0:
+                exe.spin_once(timeout_sec=min(rest, poll))
+                continue
+            while time.monotonic() < due:
+                pass
+            loop.step()
     finally:
         ignore_signals()
         # a stop that takes longer than STOP_DUMP_S prints every thread's stack to stderr

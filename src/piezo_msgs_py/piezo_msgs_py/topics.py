@@ -8,15 +8,17 @@ Per command period k (time t_k = k * Ts) the data flow is::
 
     trajectory_generator --reference(t_j .. t_{j+B-1}), j + B - 1 <= k + lookahead-->
                          (several periods per message, published ahead, buffered)
-    inverse_dahl_feedforward: reference(t_k) + dither_amplitude(t_{k-1}) --command(t_k)-->
-    dahl_plant --state(t_k)--> adaptive_dither_pid --feedback_command(t_k)--> dahl_plant
-                                                   --dither_amplitude(t_k)--> feedforward
+    inverse_dahl_feedforward: reference(t_k) + dither_amplitude(t_{k-d}) --command(t_k)-->
+    dahl_plant: state(t_k) out; u_k = command(t_k) + servo(reference(t_k) - y_k), in-process
+    dahl_plant --state(t_k), in blocks--> adaptive_dither_pid --dither_amplitude(t_k)-->
+                                                               feedforward (for t_{k+d})
 
-The plant holds ``command`` + ``feedback_command`` (u_ff + u_fb) of the same period over
-[t_k, t_k + Ts) (zero-order hold). Only plant -> adaptive_dither_pid -> plant depends on y_k
-(two hops, the critical path); the reference is a function of time and the feedforward uses
-the previous period's dither amplitude, so both are computed ahead. Message stamps carry t_k,
-so a consumer matches the inputs of one period by stamp.
+The plant holds u_k = u_ff + u_fb over [t_k, t_k + Ts) (zero-order hold); its servo's u_fb
+goes out on ``feedback_command`` for the record. Only the plant's own step depends on y_k
+within the period: the reference is a function of time and the feedforward uses the dither
+amplitude of d periods earlier, so everything that crosses a process boundary is computed
+ahead and sent in bursts. Message stamps carry t_k, so a consumer matches the inputs of one
+period by stamp.
 
 This module imports no rclpy; message classes are imported lazily by :func:`message_type`.
 """
@@ -63,8 +65,8 @@ COMMAND = Topic(
     'command', 'sensor_msgs/msg/JointState', 'control',
     (('header.stamp', 'period start t_k the command is for [s]'),
      ('name', "['x', 'y']"),
-     ('effort', 'feedforward voltage u_ff (with A_eff of period k - amplitude_delay); '
-      'the plant holds u_ff + u_fb over [t_k, t_k + Ts) [V]')),
+     ('effort', 'feedforward voltage u_ff (with A_eff of period k - amplitude_delay), '
+      'sent ahead; the plant holds u_ff + u_fb over [t_k, t_k + Ts) [V]')),
     'inverse_dahl_feedforward')
 APPLIED_COMMAND = Topic(
     'applied_command', 'sensor_msgs/msg/JointState', 'control',
@@ -87,14 +89,15 @@ FEEDBACK_COMMAND = Topic(
     'feedback_command', 'sensor_msgs/msg/JointState', 'control',
     (('header.stamp', 'period start t_k [s]'),
      ('name', "['x', 'y']"),
-     ('effort', 'position PID voltage u_fb, added to command by the plant [V]')),
-    'adaptive_dither_pid')
+     ('effort', "position servo voltage u_fb the stage added to command (its own servo, "
+      'in the period step; 0 while servo.enabled is false) [V]')),
+    'dahl_plant')
 DITHER_AMPLITUDE = Topic(
     'dither_amplitude', 'sensor_msgs/msg/JointState', 'control',
     (('header.stamp', 'period start t_k [s]'),
      ('name', "['x', 'y']"),
      ('position', 'effective dither amplitude A_eff = A * dither_unit [m]; the '
-      'feedforward of t_{k+1} uses it'),
+      'feedforward of t_{k+d} uses it (d = amplitude_delay)'),
      ('velocity', 'tracking error measure e_t (sliding RMS of r - x_m) [m]'),
      ('effort', 'dimensionless dither level A, in [A_min, A_max]')),
     'adaptive_dither_pid')

@@ -44,3 +44,11 @@ dahl_plant:
     command_rate_hz: 1000.0
     max_substep: 0.0001
     mode: realtime
+    servo:
+      k_p: 50000000.0
+      k_i: 10000000000.0
+      k_d: 0.0
+      tau_d: 0.0002
+      u_min: -30.0
+      u_max: 30.0
+      enabled: false

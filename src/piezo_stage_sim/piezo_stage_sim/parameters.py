@@ -7,7 +7,7 @@ core's ``StageParams`` (ValueError with a reason on any invalid combination).
 
 The plant's physics and timing are read-only while it runs (a simulated plant does not
 change its mass mid-run; change them with ``--params-file`` or ``-p`` at start-up). Live:
-``lockstep_timeout``, the command guard (``safety.u_min``, ``safety.u_max``,
+``lockstep_timeout``, the position servo (``servo.*``), the command guard (``safety.u_min``, ``safety.u_max``,
 ``safety.max_slew``: their ranges are the profile's hardware limits, so a live change can
 narrow them, never widen them) and the watchdog (``watchdog.*``).
 """
@@ -20,15 +20,16 @@ from piezo_msgs_py.params import ParamSpec, Value
 from .model import (AxisParams, DacParams, DAHL_FORMS, Disturbance, PROFILES, SensorParams,
                     StageParams, stage_profile)
 from .safety import GuardLimits, hardware_limits
+from .servo import gains_for_rate, PidGains
 
 MODES = ('realtime', 'lockstep')
 WATCHDOG_ACTIONS = ('hold', 'ramp')
 START_COUNTS = (
-    ('reference', 2, 'subscriptions to reference (adaptive_dither_pid, feedforward)'),
+    ('reference', 3, 'subscriptions to reference (the plant, adaptive_dither_pid, '
+     'feedforward)'),
     ('dither_amplitude', 1, 'subscriptions to dither_amplitude (feedforward)'),
-    ('feedback_command', 1, 'publishers of feedback_command (adaptive_dither_pid)'),
     ('applied_command', 0, 'subscriptions to applied_command'),
-    ('command', 1, 'publishers of command (feedforward)'),
+    ('command', 1, 'publishers of command (feedforward) matched to the plant'),
 )
 BIG = 1e12
 
@@ -59,8 +60,12 @@ class PlantConfig:
         and ``feedback_command`` count the publishers matched to the plant's own readers
     start_delay : extra wall time after that, for the rest of discovery [s]
     max_steps : stop after this many periods (0: run until stopped)
-    feedback_input : add ``feedback_command`` (u_fb) of each period to ``command`` (u_ff) and
-        wait for both (lockstep) / count a deadline miss without both (realtime)
+    start_reference_publishers : reference publishers matched to the plant's own reader
+        needed before period 0
+    start_lead : realtime: wall time from period 0's state to its deadline [s]
+    servo, servo_enabled : the position servo's gains and limits, and whether it runs
+    rt_priority : realtime: SCHED_FIFO priority of the fast loop, 0 = normal scheduling
+    rt_cpu : realtime: CPU the fast loop is pinned to, -1 = any
     """
 
     stage: StageParams
@@ -70,7 +75,12 @@ class PlantConfig:
     start_counts: tuple[tuple[str, int], ...] = ()
     start_delay: float = 0.5
     max_steps: int = 0
-    feedback_input: bool = True
+    start_reference_publishers: int = 1
+    start_lead: float = 0.05
+    servo: PidGains = PidGains()
+    servo_enabled: bool = False
+    rt_priority: int = 0
+    rt_cpu: int = -1
     guard: GuardLimits = GuardLimits()
     watchdog_periods: float = 5.0
     watchdog_action: str = 'ramp'
@@ -143,10 +153,41 @@ def plant_specs(profile: str = 'paper') -> tuple[ParamSpec, ...]:
                   "for the rest of the graph's discovery [s]", 0.0, 60.0, read_only=ro),
         ParamSpec('max_steps', 0, 'stop after this many periods, 0 = never [count]', 0,
                   2**31 - 1, read_only=ro),
-        ParamSpec('feedback_input', True, 'apply command + feedback_command of the same '
-                  'period (u_ff + u_fb); false: command alone [bool]', read_only=True),
+        ParamSpec('start.reference_publishers', 1, "reference publishers matched to the "
+                  "plant's own reader (its servo's setpoints) needed before period 0 [count]",
+                  0, 100, read_only=ro),
+        ParamSpec('start_lead', 0.05, "realtime: wall time from period 0's state to its "
+                  'deadline, for the first commands to arrive ahead [s]', 0.0, 10.0,
+                  read_only=ro),
+        ParamSpec('realtime.priority', 10, 'realtime: SCHED_FIFO priority of the fast loop '
+                  '(used where the process may), 0 = normal scheduling [1-99]', 0, 99,
+                  read_only=ro),
+        ParamSpec('realtime.cpu', -1, 'realtime: CPU the fast loop is pinned to, -1 = any '
+                  '[index]', -1, 1023, read_only=ro),
+        *servo_specs(profile, 1.0 / sp.command_period),
         *guard_specs(hardware_limits(sp)),
     ])
+
+
+SERVO_DOC = dict(
+    k_p=('proportional gain [V/m]', 0.0, 1e15),
+    k_i=('integral gain [V/(m s)]', 0.0, 1e15),
+    k_d=('derivative gain (on the measurement) [V s/m]', 0.0, 1e15),
+    tau_d=('derivative filter time constant [s]', 0.0, 10.0),
+    u_min=('output lower limit [V]', -1e4, 1e4),
+    u_max=('output upper limit [V]', -1e4, 1e4),
+)
+
+
+def servo_specs(profile: str, rate_hz: float) -> list[ParamSpec]:
+    """The position servo's parameters (spec section 5), live; on by default on ``lab``
+    with the gains designed for its rate (:func:`servo.gains_for_rate`)."""
+    gains = gains_for_rate(rate_hz)
+    return [ParamSpec('servo.enabled', profile == 'lab', 'run the position servo in the '
+                      "stage's period step: u = u_ff + PID(r - x_m) [bool]"),
+            *[ParamSpec(f'servo.{name}', float(getattr(gains, name)),
+                        f'position servo {doc}', lo, hi)
+              for name, (doc, lo, hi) in SERVO_DOC.items()]]
 
 
 def guard_specs(hw: GuardLimits) -> list[ParamSpec]:
@@ -195,6 +236,7 @@ def build_plant_config(values: dict[str, Value]) -> PlantConfig:
     stage = stage_params_from(values)
     guard = GuardLimits(values['safety.u_min'], values['safety.u_max'],
                         values['safety.max_slew'])
+    servo = PidGains(**{name: float(values[f'servo.{name}']) for name in SERVO_DOC})
     return PlantConfig(stage=stage, mode=values['mode'], guard=guard,
                        watchdog_periods=float(values['watchdog.timeout_periods']),
                        watchdog_action=values['watchdog.action'],
@@ -203,7 +245,11 @@ def build_plant_config(values: dict[str, Value]) -> PlantConfig:
                        start_subscribers=values['start_subscribers'],
                        start_counts=tuple((t, values[f'start.{t}']) for t, _, _ in START_COUNTS),
                        start_delay=values['start_delay'], max_steps=values['max_steps'],
-                       feedback_input=values['feedback_input'])
+                       start_reference_publishers=values['start.reference_publishers'],
+                       start_lead=float(values['start_lead']), servo=servo,
+                       servo_enabled=bool(values['servo.enabled']),
+                       rt_priority=int(values['realtime.priority']),
+                       rt_cpu=int(values['realtime.cpu']))
 
 
 def plant_values(stage: StageParams, profile: str = 'paper') -> dict[str, Value]:

@@ -1,51 +1,50 @@
-"""``dahl_plant``: the simulated two-axis stage (``DahlStage``) as a ROS node.
+"""``dahl_plant``: the simulated two-axis stage (``DahlStage``) and its servo, as a ROS node.
 
-Per command period k (stamps t_k = k Ts, see ``piezo_msgs_py.node_base.Periods``)::
+The stage's fast loop lives here, as in a digital piezo controller: per command period k
+(stamps t_k = k Ts, see ``piezo_msgs_py.node_base.Periods``)::
 
-    publish /clock t_k (lockstep only), then state(t_k) = measure(), velocity, F_h
-    wait for command(t_k) (u_ff, usually there already) and feedback_command(t_k) (u_fb)
-    step(u_k = u_ff + u_fb) (hold over [t_k, t_k + Ts)); publish applied_command(t_k)
+    y_k = measure(); publish state(t_k) (and /clock t_k in lockstep)
+    u_k = u_ff,k + servo(r_k, y_k)          u_ff,k: command(t_k), r_k: reference(t_k)
+    step(u_k) (hold over [t_k, t_k + Ts)); publish applied_command(t_k), feedback_command(t_k)
 
-Commands of later periods are buffered by stamp (the feedforward runs ahead: it does not
-depend on y_k). ``feedback_input = false``: command alone, no feedback_command.
-Timing in /diagnostics (whole run): ``latency_*_us`` from publishing state(t_k) to holding
-every input of period k (the graph's critical path plant -> adaptive_dither_pid -> plant),
-``period_jitter_*_us`` (realtime) |tick interval - Ts|, ``skipped_periods`` (realtime) periods
-whose tick the timer dropped because the process did not run for a whole period (the stage
-time falls behind the wall clock by as many).
+Nothing that crosses a process boundary is needed within the period it is for: the
+feedforward's ``command`` and the trajectory's ``reference`` are stamped for future periods
+and arrive in bursts, ahead; the plant keeps them in a bounded queue by period (at most
+``STAMP_AHEAD_S`` ahead). The position servo (spec section 5, ``servo.*``, live) runs in the
+same step on the stage's own measurement, as a controller's servo does; its output u_fb is
+published on ``feedback_command`` (in bursts, for the record).
 
 Modes (read-only parameter ``mode``):
 
-- ``realtime``: a steady-clock timer at the command rate. Tick k+1 applies command(t_k) (+
-  feedback_command(t_k)) if it has arrived; otherwise it counts a deadline miss and applies
-  the latest complete command (hold). Simulated time advances one period per tick.
-- ``lockstep``: the plant advances as soon as command(t_k) arrives, so the graph runs as fast
-  as it can compute; it is the graph's clock (/clock). If no command for t_k arrives within
-  ``lockstep_timeout`` of wall time, that is a counted fault and the latest command is held.
+- ``realtime``: the period step runs on absolute deadlines t_start + k Ts of the monotonic
+  clock (``piezo_msgs_py.realtime.DeadlineClock``; the spin loop sleeps in the executor, then
+  busy-waits the last ``SPIN_TAIL_S``), with the garbage collector frozen and, where the
+  process may, SCHED_FIFO and a CPU (``realtime.priority``, ``realtime.cpu``). Each period
+  takes whatever inputs arrived before it (one poll, no wake-up per message). A period whose
+  command (or, servo on, reference) is not there is an input miss: the last feedforward is
+  held and the servo follows the last reference. A period stepped more than Ts/2 after its
+  deadline is late; periods the loop had to skip (it did not run for ``MAX_LAG_PERIODS``)
+  are skipped. ``deadline_misses`` counts all three; ``realtime_factor`` (periods stepped per
+  period of wall time, last report window) shows a stage that runs slower than real time.
+- ``lockstep``: the plant advances as soon as period k's inputs are there, so the graph runs
+  as fast as it can compute; it is the graph's clock (/clock). If they do not arrive within
+  ``lockstep_timeout`` of wall time, that is a counted fault and the last command is held.
 
-Safety (issue 5): every command passes ``piezo_msgs_py.validation.check_command`` (names,
-lengths, finite, stamp not beyond ``STAMP_AHEAD_S`` in the future; refused ones are counted and
-the last accepted command is held), then the stage's always-on ``CommandGuard`` (live
-parameters ``safety.u_min``, ``safety.u_max``, ``safety.max_slew``, never wider than the
-hardware). Realtime watchdog: after ``watchdog.timeout_periods`` consecutive periods whose
-command did not arrive in time (each also a deadline miss; until then the last command is
-held) the plant enters its safe state (``watchdog.action``: hold the last command, or ramp it
-to 0 V at ``watchdog.ramp_slew``), counts ``watchdog_trips`` and reports ``watchdog_active``;
-the next period whose command is complete ends it. Only complete commands count: a graph whose
-feedforward died while the PID still sends ``feedback_command`` trips too. Lockstep keeps
-waiting for commands as before (``lockstep_timeout``).
-
-Inputs: in lockstep ``command`` and ``feedback_command`` wake the plant (a completed period
-advances at once); in realtime the plant takes whatever arrived at each period boundary (one
-poll, no wake-up per message; the latency is measured from the middleware's receive time).
+Safety (issue 5): every input passes ``piezo_msgs_py.validation`` (refused ones are counted),
+then the stage's always-on ``CommandGuard`` (live ``safety.u_min``, ``safety.u_max``,
+``safety.max_slew``, never wider than the hardware). Realtime watchdog: after
+``watchdog.timeout_periods`` consecutive input misses the plant enters its safe state
+(``watchdog.action``: hold the last command, or ramp it to 0 V at ``watchdog.ramp_slew``;
+the servo is paused), counts ``watchdog_trips`` and reports ``watchdog_active``; the next
+complete period ends it (the servo restarts from rest).
 
 Both modes wait before period 0 until ``start_subscribers`` subscriptions to ``state`` are
-matched, the plant's own ``command`` / ``feedback_command`` readers are matched with
-``start.command`` / ``start.feedback_command`` publishers (reported as
-``matched_publishers.<topic>``: the graph can list a writer seconds before the reader is
-matched with it, and a plant started then would sit in its watchdog's safe state) and the
-graph shows the ``start.<topic>`` subscriptions of the other topics (so every node, and a
-recorder, hears period 0), plus ``start_delay`` seconds for the rest of discovery.
+matched, the plant's own ``command`` and ``reference`` readers are matched with
+``start.command`` / ``start.reference_publishers`` publishers (reported as
+``matched_publishers.<topic>``), the graph shows the ``start.<topic>`` subscriptions of the
+other topics (so every node, and a recorder, hears period 0), plus ``start_delay`` seconds.
+Realtime: period 0's state goes out then, and its deadline is ``start_lead`` later, so the
+first commands have a lookahead's time to arrive.
 """
 from __future__ import annotations
 
@@ -57,21 +56,25 @@ from rclpy.clock import Clock, ClockType
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.node_base import (GraphNode, Histogram, joint_state_bytes, Periods, run_node)
 from piezo_msgs_py.params import ParameterSet, ParamSpec
-from piezo_msgs_py.validation import check_command, check_feedback, STAMP_AHEAD_S
+from piezo_msgs_py.realtime import DeadlineClock, RateWindow, realtime_setup
+from piezo_msgs_py.validation import (check_command, check_reference, reference_rows,
+                                      STAMP_AHEAD_S)
 
 from .model import PROFILES
 from .parameters import build_plant_config, plant_specs, PlantConfig
+from .servo import PositionPid
 from .stage import DahlStage
 
-APPLIED_BURST = 5
-"""applied_command goes out in bursts of this many periods (its subscribers, recorders, wake
-once per burst); the last, incomplete one when the run finishes."""
-WATCHDOG_PERIOD = 0.01
-"""Lockstep: how often the start gate and the timeout are checked [s]."""
+OUT_BURST = 5
+"""applied_command and feedback_command go out in bursts of this many periods (their
+subscribers, recorders, wake once per burst); the last, incomplete one when the run ends."""
+GATE_PERIOD = 0.01
+"""How often the start gate (both modes) and the lockstep timeout are checked [s]."""
 
 
 class DahlPlantNode(GraphNode):
-    """The plant: ``state`` and ``applied_command`` out, ``command`` in, /clock in lockstep."""
+    """The stage: ``command`` and ``reference`` in (ahead); ``state``, ``applied_command``,
+    ``feedback_command`` out, /clock in lockstep; the servo inside the period step."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__('dahl_plant', **kwargs)
@@ -88,52 +91,67 @@ class DahlPlantNode(GraphNode):
         self.stage = DahlStage(cfg.stage)
         DahlStage(cfg.stage).step(np.zeros(2))  # numba loads the kernel now, not in period 0
         self._set_guard(cfg)
+        self.servo = PositionPid(cfg.servo)
         self.periods = Periods(cfg.stage.command_period)
         self.lockstep = cfg.mode == 'lockstep'
-        self.expire_inputs(not self.lockstep)  # commands published > 0.5 s ago: a backlog
-        self.counters.update(lockstep_faults=0, stale_commands=0, skipped_periods=0,
-                             dac_clips=0, adc_clips=0,
-                             guard_voltage_clips=0, guard_slew_clips=0, watchdog_trips=0)
+        self.expire_inputs(not self.lockstep)  # inputs published > 0.5 s ago: a backlog
+        self.counters.update(lockstep_faults=0, stale_commands=0, input_misses=0,
+                             late_periods=0, skipped_periods=0, dac_clips=0, adc_clips=0,
+                             guard_voltage_clips=0, guard_slew_clips=0, watchdog_trips=0,
+                             servo_clips=0)
         self._ahead = max(10, int(STAMP_AHEAD_S / cfg.stage.command_period))
-        self._missing = 0  # consecutive realtime periods without their command
+        self._missing = 0  # consecutive periods without their inputs
         self.watchdog_active = False
         self._state_pub = self.topic_pub(tp.STATE)
         self._applied_pub = self.topic_pub(tp.APPLIED_COMMAND)
+        self._fb_pub = self.topic_pub(tp.FEEDBACK_COMMAND)
         self._clock_pub = self.topic_pub(tp.CLOCK) if self.lockstep else None
-        # lockstep: commands wake the plant (it advances when one completes a period);
-        # realtime: the plant takes them at each period boundary, as a DAC samples its input
+        # lockstep: inputs wake the plant (it advances when they complete a period);
+        # realtime: the period step takes what came, as a DAC samples its input
         sub = (self.topic_sub if self.lockstep
-               else lambda topic, cb: self.polled_sub(topic, cb, receive_time=True))
+               else lambda topic, cb, **kw: self.polled_sub(topic, cb, receive_time=True, **kw))
         self._cmd_sub = sub(tp.COMMAND, self._on_command)
-        self._fb_sub = (sub(tp.FEEDBACK_COMMAND, self._on_feedback)
-                        if cfg.feedback_input else None)
+        # references are consumed by three nodes: a stale duplicate is dropped unparsed
+        self._ref_sub = sub(tp.REFERENCE, self._on_reference, skip=self._stale_reference)
         self._ff: dict[int, np.ndarray] = {}  # command (u_ff) by period
-        self._fb: dict[int, np.ndarray] = {}  # feedback_command (u_fb) by period
-        self.latency = Histogram()
+        self._ref: dict[int, np.ndarray] = {}  # reference r(t_k) by period
+        self.lead = Histogram(limit=0.5)  # how long before its deadline a command came
+        self.jitter = Histogram()  # realtime: how late each period step started
         self._applied_out: list[bytes] = []  # applied_command messages not yet published
-        self._state_times = np.zeros(64)  # system time state(t_k) went out [s], by k mod 64
-        self.jitter = Histogram()
+        self._fb_out: list[bytes] = []  # feedback_command messages not yet published
         self.started = False
         self.finished = False
         self._gate_since: float | None = None
-        self._latest: np.ndarray | None = None
-        self._latest_k = -1
+        self._u_ff: np.ndarray | None = None  # the last complete feedforward (held)
+        self._r_last: np.ndarray | None = None  # the last reference the servo had
+        self._y = np.zeros(2)  # y_k, measured when state(t_k) went out
+        self._announced = -1  # last period whose state is out
         self._wait_since = 0.0
-        self._last_tick: float | None = None
-        self.max_tick_gap = 0.0
+        self._mono_offset = 0.0
         self._t_start = self._t_end = 0.0
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
-        period = cfg.stage.command_period if not self.lockstep else WATCHDOG_PERIOD
-        self._timer = self.create_timer(period, self._on_timer, clock=steady)
+        self.clock = DeadlineClock(cfg.stage.command_period)
+        self._rt_window = RateWindow(cfg.stage.command_period)
+        self.realtime_factor = float('nan')
+        self.realtime_setup = ''
+        self.fast_loop = None if self.lockstep else self  # node_base.spin keeps its pace
+        self.spin_tail = self.clock.spin_tail
+        self._timer = self.create_timer(GATE_PERIOD, self._on_timer,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
-            f'{cfg.mode} plant, profile {profile}, Ts = {cfg.stage.command_period:g} s; '
+            f'{cfg.mode} plant, profile {profile}, Ts = {cfg.stage.command_period:g} s, '
+            f'servo {"on" if cfg.servo_enabled else "off"}; '
             f'waiting for {cfg.start_subscribers} state subscriber(s)')
 
     # parameters -------------------------------------------------------------------------
 
     def _apply(self, cfg: PlantConfig, changed: set[str]) -> None:
-        self.cfg = cfg  # live: lockstep_timeout, safety.*, watchdog.*; the rest is read-only
+        old = self.cfg
+        self.cfg = cfg  # live: lockstep_timeout, safety.*, watchdog.*, servo.*
         self._set_guard(cfg)
+        if cfg.servo != old.servo:
+            self.servo.set_gains(cfg.servo)
+        if cfg.servo_enabled and not old.servo_enabled:
+            self.servo.reset()  # a clean start of the loop
 
     def _set_guard(self, cfg: PlantConfig) -> None:
         try:
@@ -141,98 +159,181 @@ class DahlPlantNode(GraphNode):
         except ValueError as exc:  # empty intersection with this stage's DAC range
             self.get_logger().error(f'guard limits kept: {exc}')
 
-    # period cycle -----------------------------------------------------------------------
+    # inputs -----------------------------------------------------------------------------
 
-    def _publish_period(self) -> None:
+    def _on_command(self, msg, rx_ns: int | None = None) -> None:
+        u, reason = check_command(msg)
+        if reason:
+            self.refuse('command', reason)
+            return
+        k = self.periods.index(msg.header.stamp)
+        if not self._admit('command', k):
+            return
+        if rx_ns is not None and self.clock.running:  # realtime: its lead on the deadline
+            due = self.clock.due() + (k - self.stage.k) * self.periods.period
+            self.lead.add(due - (rx_ns * 1e-9 + self._mono_offset))
+        self._ff[k] = u
+        self._maybe_advance(k)
+
+    def _on_reference(self, msg, rx_ns: int | None = None) -> None:
+        arrays, reason = check_reference(msg, period=self.periods.period)
+        if reason:
+            self.refuse('reference', reason)
+            return
+        k = self.periods.index(msg.header.stamp)
+        if not self._admit('reference', k):
+            return
+        for m, (r, _, _) in reference_rows(arrays):
+            if k + m >= self.stage.k:
+                self._ref[k + m] = r[0]
+        self._maybe_advance(self.stage.k)
+
+    def _stale_reference(self, stamp_ns: int, periods: int) -> bool:
+        """A reference whose periods were all stepped already (recently: an old stamp is
+        judged, not dropped)."""
+        k = self.periods.index_ns(stamp_ns)
+        return self.started and self.stage.k - self._ahead <= k and \
+            k + periods - 1 < self.stage.k
+
+    def _admit(self, topic: str, k: int) -> bool:
+        """An input of period k: stale (already stepped), too far ahead, or kept."""
+        if not self.started or self.finished:
+            self.counters['stale_commands'] += 1
+            return False
+        if k > self.stage.k + self._ahead:
+            self.refuse(topic, f'stamp period {k} beyond {self._ahead} periods ahead of '
+                        f'the plant ({self.stage.k})')
+            return False
+        if k < self.stage.k and topic == 'command':
+            self.counters['stale_commands'] += 1
+            return False
+        return True
+
+    def _maybe_advance(self, k: int) -> None:
+        """Lockstep: advance when period k, the current one, is complete."""
+        if self.lockstep and k == self.stage.k and self._complete(k):
+            self._advance()
+
+    def _complete(self, k: int) -> bool:
+        """Every input of period k is there."""
+        return k in self._ff and (not self.cfg.servo_enabled or k in self._ref)
+
+    # the period step --------------------------------------------------------------------
+
+    def _announce(self) -> None:
         """Sample the sensor and announce period k (/clock, then state)."""
         k = self.stage.k
         stamp = self.periods.stamp(k)
         if self._clock_pub is not None:
             self._clock_pub.publish(tp.message_type(tp.CLOCK)(clock=stamp))
-        y = self.stage.measure()
-        msg = joint_state_bytes(stamp, y, self.stage.velocity, self.stage.hysteresis_force())
+        self._y = self.stage.measure()
         self._wait_since = time.monotonic()
-        self._state_times[k % 64] = time.time()
-        self._state_pub.publish(msg)
+        self._state_pub.publish(joint_state_bytes(stamp, self._y, self.stage.velocity,
+                                                  self.stage.hysteresis_force()))
+        self._announced = k
 
-    def _advance(self, u) -> None:
-        """Hold ``u`` over the current period, publish what was applied, announce the next."""
+    def _period_command(self) -> tuple[np.ndarray, np.ndarray, bool]:
+        """(u_k, u_fb,k, complete) for the current period; drops its and older inputs."""
         k = self.stage.k
+        complete = self._complete(k)
+        if complete:
+            self._u_ff = self._ff[k]
+            self._missing = 0
+        else:
+            self._missing += 1
+        if k in self._ref:
+            self._r_last = self._ref[k]
+        for store in (self._ff, self._ref):
+            for j in [j for j in store if j <= k]:
+                del store[j]
+        if not self.lockstep and self._missing > self.cfg.watchdog_periods:
+            if not self.watchdog_active:
+                self.watchdog_active = True
+                self.counters['watchdog_trips'] += 1
+                self.get_logger().warning(
+                    f'watchdog: no command for {self._missing - 1} periods: safe state '
+                    f'({self.cfg.watchdog_action})')
+            return self._safe_command(), np.zeros(2), False
+        if self.watchdog_active:
+            self.watchdog_active = False
+            self.servo.reset()
+            self.get_logger().info('commands are back: watchdog released')
+        u_ff = self._u_ff if self._u_ff is not None else self.stage.last_command
+        u_fb = np.zeros(2)
+        if self.cfg.servo_enabled and self._r_last is not None:
+            u_fb = self.servo.step(self._r_last, self._y, self.periods.period)
+            g = self.cfg.servo
+            self.counters['servo_clips'] += int(np.count_nonzero(
+                (u_fb <= g.u_min) | (u_fb >= g.u_max)))
+        return u_ff + u_fb, u_fb, complete
+
+    def _step(self) -> bool:
+        """Step the current period; False if it was incomplete."""
+        k = self.stage.k
+        u, u_fb, complete = self._period_command()
         applied = self.stage.step(u)
         c, g = self.stage.counters, self.stage.guard.counters
         self.counters.update(dac_clips=c.dac_clips, adc_clips=c.adc_clips,
                              guard_voltage_clips=g.voltage_clips,
                              guard_slew_clips=g.slew_clips,
                              clipped_commands=c.dac_clips + g.clips)
-        self._applied_out.append(joint_state_bytes(self.periods.stamp(k), effort=applied))
+        stamp = self.periods.stamp(k)
+        self._applied_out.append(joint_state_bytes(stamp, effort=applied))
+        self._fb_out.append(joint_state_bytes(stamp, effort=u_fb))
         self.periods_done.tick()
+        if not complete:
+            self.counters['input_misses'] += 1
         if self.cfg.max_steps and self.stage.k >= self.cfg.max_steps:
-            self._flush_applied()
+            self._flush_out()
             self.finished = True
+            self.fast_loop = None
             self._t_end = time.monotonic()
             self.get_logger().info(f'finished after {self.stage.k} periods')
             self.publish_diagnostics()  # the final counters, at once
-            return
-        self._publish_period()
-        if len(self._applied_out) >= APPLIED_BURST:  # after state: off the critical path
-            self._flush_applied()
+        elif len(self._applied_out) >= OUT_BURST:
+            self._flush_out()
+        return complete
 
-    def _flush_applied(self) -> None:
+    def _advance(self) -> None:
+        """Lockstep: step the current period, then announce the next."""
+        self._step()
+        if not self.finished:
+            self._announce()
+            self._maybe_advance(self.stage.k)  # its inputs may all be here already
+
+    def due(self) -> float | None:
+        """Realtime: monotonic time the next period step is due (``node_base.spin``)."""
+        return self.clock.due() if self.started and not self.finished else None
+
+    def step(self) -> None:
+        """Realtime: the period step at its deadline (``node_base.spin`` calls it)."""
+        now = time.monotonic()
+        late = now - self.clock.due()
+        skipped = self.clock.take(now)
+        if skipped:  # the process did not run for a long time: those periods are lost
+            self.counters['skipped_periods'] += skipped
+            self.counters['deadline_misses'] += skipped
+            self.get_logger().warning(f'{skipped} periods skipped (the process did not run '
+                                      f'for {skipped * self.periods.period:.3f} s)')
+        self.jitter.add(max(0.0, late) if not skipped else 0.0)
+        self._cmd_sub.poll()  # every input that came during the period
+        self._ref_sub.poll()
+        if self._announced < self.stage.k:
+            self._announce()
+        complete = self._step()
+        is_late = late > 0.5 * self.periods.period and not skipped
+        if is_late:
+            self.counters['late_periods'] += 1
+        if is_late or not complete:
+            self.counters['deadline_misses'] += 1
+
+    def _flush_out(self) -> None:
         out, self._applied_out = self._applied_out, []
         for raw in out:
             self._applied_pub.publish(raw)
-
-    def _held(self) -> np.ndarray:
-        return self._latest if self._latest is not None else self.stage.last_command
-
-    def _complete(self, k: int) -> bool:
-        """Every input of period k is there."""
-        return k in self._ff and (self._fb_sub is None or k in self._fb)
-
-    def _take_period(self) -> np.ndarray:
-        """The command of the current period: u_ff + u_fb if complete (it becomes the held
-        command), else the held one; drops the inputs of this and earlier periods."""
-        k = self.stage.k
-        if self._complete(k):
-            u = self._ff[k] + self._fb[k] if self._fb_sub is not None else self._ff[k]
-            self._latest, self._latest_k = u, k
-        else:
-            u = self._held()
-        for store in (self._ff, self._fb):
-            for j in [j for j in store if j <= k]:
-                del store[j]
-        return u
-
-    def _input(self, store: dict, k: int, u: np.ndarray) -> None:
-        """A command part of period k arrived (lockstep: advance when complete)."""
-        store[k] = u
-        if self.lockstep and k == self.stage.k and self._complete(k):
-            self._advance(self._take_period())
-
-    def _on_feedback(self, msg, rx_ns: int | None = None) -> None:
-        self._command_in(msg, 'feedback_command', self._fb, rx_ns)
-
-    def _on_command(self, msg, rx_ns: int | None = None) -> None:
-        self._command_in(msg, 'command', None, rx_ns)
-
-    def _command_in(self, msg, topic: str, store: dict | None, rx_ns: int | None) -> None:
-        """A command part arrived (``rx_ns``: when the middleware received it, polled)."""
-        u, reason = (check_command if store is None else check_feedback)(msg)
-        if reason:
-            self.refuse(topic, reason)
-            return
-        k = self.periods.index(msg.header.stamp)
-        if (store is not None or self._fb_sub is None) and 0 <= self.stage.k - k < 64:
-            now = time.time() if rx_ns is None else rx_ns * 1e-9
-            self.latency.add(now - self._state_times[k % 64])  # late ones too
-        if not self.started or self.finished or k < self.stage.k:
-            self.counters['stale_commands'] += 1
-            return
-        if k > self.stage.k + self._ahead:
-            self.refuse(topic, f'stamp period {k} beyond {self._ahead} periods ahead of '
-                        f'the plant ({self.stage.k})')
-            return
-        self._input(self._ff if store is None else store, k, u)
+        out, self._fb_out = self._fb_out, []
+        for raw in out:
+            self._fb_pub.publish(raw)
 
     def _gate_open(self) -> bool:
         ready = self._state_pub.get_subscription_count() >= self.cfg.start_subscribers
@@ -243,6 +344,7 @@ class DahlPlantNode(GraphNode):
             have = (inputs[topic] if topic in inputs
                     else self.count_subscribers(self.resolve_topic_name(topic)))
             ready = ready and have >= count
+        ready = ready and inputs['reference_publishers'] >= self.cfg.start_reference_publishers
         if not ready:
             self._gate_since = None
             return False
@@ -252,60 +354,34 @@ class DahlPlantNode(GraphNode):
         return now - self._gate_since >= self.cfg.start_delay
 
     def _input_publishers(self) -> dict[str, int]:
-        """Publishers matched to the plant's own ``command`` (and ``feedback_command``)
-        readers."""
-        out = {'command': self._cmd_sub.get_publisher_count()}
-        out['feedback_command'] = (self._fb_sub.get_publisher_count()
-                                   if self._fb_sub is not None else 0)
-        return out
+        """Publishers matched to the plant's own ``command`` and ``reference`` readers."""
+        return {'command': self._cmd_sub.get_publisher_count(),
+                'reference_publishers': self._ref_sub.get_publisher_count()}
 
     def _on_timer(self) -> None:
         if self.finished:
             return
         if not self.started:
             if self._gate_open():
-                self.started = True
-                self._t_start = time.monotonic()
-                self.get_logger().info('period 0')
-                self._publish_period()
+                self._start()
             return
-        if self.lockstep:
-            if time.monotonic() - self._wait_since > self.cfg.lockstep_timeout:
-                self.counters['lockstep_faults'] += 1
-                self.get_logger().warning(
-                    f'no command for t_k = {self.periods.t(self.stage.k):.6f} s within '
-                    f'{self.cfg.lockstep_timeout:g} s: holding the last command')
-                self._advance(self._take_period())
-            return
-        now = time.monotonic()
-        if self._last_tick is not None:
-            gap = now - self._last_tick
-            self.max_tick_gap = max(self.max_tick_gap, gap)
-            self.jitter.add(abs(gap - self.cfg.stage.command_period))
-        self._last_tick = now
-        self._cmd_sub.poll()  # every command part that came during the period
-        if self._fb_sub is not None:
-            self._fb_sub.poll()
-        if self._complete(self.stage.k):
-            self._missing = 0
-            if self.watchdog_active:
-                self.watchdog_active = False
-                self.get_logger().info('commands are back: watchdog released')
-            self._advance(self._take_period())
-            return
-        self.counters['deadline_misses'] += 1
-        self._missing += 1
-        if self._missing > self.cfg.watchdog_periods:
-            if not self.watchdog_active:
-                self.watchdog_active = True
-                self.counters['watchdog_trips'] += 1
-                self.get_logger().warning(
-                    f'watchdog: no command for {self._missing - 1} periods: safe state '
-                    f'({self.cfg.watchdog_action})')
-            self._take_period()  # drops what came for this period (incomplete)
-            self._advance(self._safe_command())
-            return
-        self._advance(self._take_period())
+        if self.lockstep and time.monotonic() - self._wait_since > self.cfg.lockstep_timeout:
+            self.counters['lockstep_faults'] += 1
+            self.get_logger().warning(
+                f'no inputs for t_k = {self.periods.t(self.stage.k):.6f} s within '
+                f'{self.cfg.lockstep_timeout:g} s: holding the last command')
+            self._advance()
+
+    def _start(self) -> None:
+        self.started = True
+        self._t_start = time.monotonic()
+        self._mono_offset = time.monotonic() - time.time()  # system -> monotonic clock [s]
+        self.get_logger().info('period 0')
+        self._announce()
+        if not self.lockstep:
+            self.realtime_setup = realtime_setup(self.cfg.rt_priority, self.cfg.rt_cpu)
+            self.get_logger().info(f'fast loop: {self.realtime_setup}')
+            self.clock.start(time.monotonic() + self.cfg.start_lead)
 
     def _safe_command(self) -> np.ndarray:
         """Watchdog safe state: the last applied command, or it moved toward 0 V."""
@@ -313,32 +389,33 @@ class DahlPlantNode(GraphNode):
         if self.cfg.watchdog_action == 'hold':
             return last
         step = self.cfg.watchdog_ramp_slew * self.cfg.stage.command_period
-        safe = np.sign(last) * np.maximum(np.abs(last) - step, 0.0)
-        self._latest = safe  # when commands stop for good, the ramp is what is held
-        return safe
+        return np.sign(last) * np.maximum(np.abs(last) - step, 0.0)
 
     def health(self):
-        """Mode, plant time and the stage's refusals."""
+        """Mode, plant time, real-time factor, the stage's refusals."""
         extra = dict(mode=self.cfg.mode, period_index=self.stage.k,
                      plant_time_s=f'{self.stage.time:.6f}', started=self.started,
                      finished=self.finished, watchdog_active=self.watchdog_active,
+                     servo_enabled=self.cfg.servo_enabled,
                      guard_limits=(f'[{self.stage.guard.limits.u_min:g}, '
                                    f'{self.stage.guard.limits.u_max:g}] V, '
                                    f'{self.stage.guard.limits.max_slew:g} V/s'),
                      stage_refused_commands=self.stage.counters.refused_commands,
-                     max_tick_gap_ms=f'{1e3 * self.max_tick_gap:.3f}',
+                     queued_commands=len(self._ff), queued_references=len(self._ref),
                      **{f'matched_publishers.{t}': n
                         for t, n in self._input_publishers().items()})
         if self.started:
             end = self._t_end if self.finished else time.monotonic()
             extra['run_wall_time_s'] = f'{end - self._t_start:.6f}'
-            if not self.lockstep:  # ticks the timer dropped (rcl skips missed periods):
-                # wall-clock periods since period 0 that were not stepped (derived here, not
-                # counted in the period)
-                self.counters['skipped_periods'] = max(
-                    0, int((end - self._t_start) / self.cfg.stage.command_period)
-                    - self.stage.k)
-        extra.update(self.latency.summary('latency'))
+            if not self.lockstep:
+                self.realtime_factor = self._rt_window.factor(self.stage.k)
+                extra['realtime_factor'] = f'{self.realtime_factor:.4f}'
+                wall = self.clock.wall_periods(end)
+                extra['realtime_factor_run'] = (f'{self.stage.k / wall:.4f}' if wall > 0
+                                                else 'nan')
+                extra['realtime_setup'] = self.realtime_setup
+                extra['max_late_ms'] = f'{1e3 * self.clock.counters.max_late_s:.3f}'
+        extra.update(self.lead.summary('command_lead'))
         extra.update(self.jitter.summary('period_jitter'))
         if self.watchdog_active:
             return 2, 'watchdog: no commands, safe state', extra

@@ -1,4 +1,4 @@
-"""Position PID on r - x_m (spec section 5), its output added to the feedforward voltage.
+"""The stage's position servo: a PID on r - x_m (spec section 5), run in the stage's period step.
 
 Parallel form with a first-order filtered derivative (time constant ``tau_d``) on the
 measurement, output limits, and conditional-integration anti-windup (the integrator does

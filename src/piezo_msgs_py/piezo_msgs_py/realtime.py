@@ -1,0 +1,187 @@
+"""Real-time timing of a fast loop: absolute deadlines, scheduling, and the lateness floor.
+
+No ROS here. The stage node's fast loop (plant or device plus servo, one step per command
+period) keeps time with a :class:`DeadlineClock`: period k is due at ``t0 + k Ts`` on the
+monotonic clock (absolute deadlines: a late period does not shift the ones after it). The
+spin loop (``node_base.spin``) sleeps in the executor until ``spin_tail`` before the
+deadline, then busy-waits the tail, so the step starts within a few microseconds of its
+deadline when the process is scheduled. A step that starts more than half a period late is
+a late period; when the loop falls more than ``max_lag`` behind (the process did not run for
+that long), the periods in between are skipped and counted, and the clock re-anchors: the
+stage time then lags the wall clock, which the real-time factor shows.
+
+:func:`realtime_setup` freezes the garbage collector (everything allocated during start-up
+is moved out of the collector's generations, so a collection in the loop has little to
+scan), and asks for SCHED_FIFO and a CPU affinity for the calling thread where the process
+may (one line saying what was applied or why not).
+
+:func:`lateness_floor` is the same-run floor the benchmarks compare with: a bare Python loop
+sleeping to absolute deadlines, no ROS.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import gc
+import os
+import time
+
+import numpy as np
+
+SPIN_TAIL_S = 2e-4
+"""Busy-wait this long before each deadline [s] (the sleep before it is coarser)."""
+MAX_LAG_PERIODS = 200
+"""Behind by more than this many periods, the loop skips them instead of catching up."""
+
+
+@dataclass
+class LoopCounters:
+    """What a :class:`DeadlineClock` counted since the start."""
+
+    steps: int = 0
+    late: int = 0
+    skipped: int = 0
+    max_late_s: float = 0.0
+
+
+class DeadlineClock:
+    """Absolute deadlines ``t0 + k period`` on ``time.monotonic``.
+
+    Parameters
+    ----------
+    period : command period Ts [s]
+    spin_tail : busy-wait before each deadline [s]
+    max_lag : periods behind after which the clock skips ahead (re-anchors)
+    """
+
+    def __init__(self, period: float, spin_tail: float = SPIN_TAIL_S,
+                 max_lag: int = MAX_LAG_PERIODS) -> None:
+        if not period > 0.0:
+            raise ValueError('period must be > 0')
+        self.period = float(period)
+        self.spin_tail = float(spin_tail)
+        self.max_lag = int(max_lag)
+        self.t0: float | None = None
+        self.k = 0  # index of the next period due (clock periods, skipped ones included)
+        self.counters = LoopCounters()
+        self._wall0 = 0.0
+
+    def start(self, t0: float | None = None) -> None:
+        """Period 0 is due at ``t0`` (default now)."""
+        self.t0 = time.monotonic() if t0 is None else t0
+        self._wall0 = self.t0
+        self.k = 0
+
+    @property
+    def running(self) -> bool:
+        """True once started."""
+        return self.t0 is not None
+
+    def due(self) -> float | None:
+        """Monotonic time the next period is due (None before start)."""
+        if self.t0 is None:
+            return None
+        return self.t0 + self.k * self.period
+
+    def take(self, now: float | None = None) -> int:
+        """The next period starts now: count it (late if more than Ts/2 after its
+        deadline); returns how many clock periods were skipped before it (0 normally)."""
+        now = time.monotonic() if now is None else now
+        late = now - self.due()
+        skipped = 0
+        if late > self.max_lag * self.period:  # did not run for long: skip, do not race
+            skipped = int(late / self.period)
+            self.k += skipped
+            self.counters.skipped += skipped
+            late = now - self.due()
+        c = self.counters
+        c.steps += 1
+        if late > 0.5 * self.period:
+            c.late += 1
+        c.max_late_s = max(c.max_late_s, late)
+        self.k += 1
+        return skipped
+
+    def wall_periods(self, now: float | None = None) -> float:
+        """Periods of wall time since the start."""
+        if self.t0 is None:
+            return 0.0
+        now = time.monotonic() if now is None else now
+        return (now - self._wall0) / self.period
+
+    def wait(self) -> None:
+        """Sleep, then busy-wait, until the next deadline (for loops without an executor)."""
+        due = self.due()
+        rest = due - time.monotonic() - self.spin_tail
+        if rest > 0:
+            time.sleep(rest)
+        while time.monotonic() < due:
+            pass
+
+
+class RateWindow:
+    """Real-time factor over report windows: periods stepped per period of wall time."""
+
+    def __init__(self, period: float) -> None:
+        self.period = period
+        self._t = time.monotonic()
+        self._n = 0
+
+    def factor(self, steps: int) -> float:
+        """Stepped periods per wall period since the previous call."""
+        now = time.monotonic()
+        dt = now - self._t
+        f = (steps - self._n) * self.period / dt if dt > 0 else float('nan')
+        self._t, self._n = now, steps
+        return f
+
+
+def realtime_setup(priority: int, cpu: int) -> str:
+    """Prepare the calling thread for its fast loop; return one line saying what was done.
+
+    Freezes the garbage collector (``gc.freeze``: start-up objects leave the collected
+    generations). ``priority`` > 0: SCHED_FIFO at that priority (1..99); ``cpu`` >= 0: pin
+    the thread to that CPU. Each that the process may not do is said, not raised.
+    """
+    gc.collect()
+    gc.freeze()
+    done = ['gc frozen']
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+            done.append(f'SCHED_FIFO priority {priority}')
+        except (OSError, AttributeError, ValueError) as exc:
+            done.append(f'SCHED_FIFO refused ({exc}), normal scheduling')
+    if cpu >= 0:
+        try:
+            if cpu >= (os.cpu_count() or 1):
+                raise ValueError(f'no CPU {cpu} (this machine has {os.cpu_count()})')
+            os.sched_setaffinity(0, {int(cpu)})
+            done.append(f'pinned to CPU {cpu}')
+        except (OSError, AttributeError, ValueError) as exc:
+            done.append(f'affinity refused ({exc})')
+    return ', '.join(done)
+
+
+def lateness_floor(period: float = 1e-3, seconds: float = 5.0,
+                   spin_tail: float = SPIN_TAIL_S) -> dict[str, float]:
+    """A bare Python loop waking at absolute deadlines (sleep, then the spin tail), no ROS:
+    how late each wake-up is. The floor this machine sets for any Python loop at ``period``.
+
+    Returns ``lateness_p50_us``, ``lateness_p99_us``, ``lateness_p999_us``,
+    ``late_half_period_fraction`` (late by more than Ts/2) and ``samples``.
+    """
+    clock = DeadlineClock(period, spin_tail, max_lag=10**9)
+    n = int(seconds / period)
+    late = np.empty(n)
+    clock.start(time.monotonic() + period)
+    for i in range(n):
+        clock.wait()
+        now = time.monotonic()
+        late[i] = now - clock.due()
+        clock.take(now)
+    us = late * 1e6
+    return dict(lateness_p50_us=float(np.percentile(us, 50)),
+                lateness_p99_us=float(np.percentile(us, 99)),
+                lateness_p999_us=float(np.percentile(us, 99.9)),
+                late_half_period_fraction=float(np.mean(late > 0.5 * period)),
+                samples=n)
