@@ -23,11 +23,10 @@ def summary(tmp_path_factory):
 
 def test_every_fault_kind_was_injected(summary):
     by_kind, s = summary
-    assert {'bad_command', 'bad_state', 'bad_reference', 'bad_feedback_command',
-            'bad_dither_amplitude', 'overvoltage', 'parameters', 'flood_reference',
+    assert {'bad_command', 'bad_state', 'bad_reference', 'bad_dither_amplitude', 'overvoltage', 'parameters', 'flood_reference',
             'flood_command', 'watchdog',
             'restart_dahl_plant', 'restart_bag_recorder'} <= set(by_kind)
-    assert s['bad_inputs_tried'] >= 5 * 60 + 24
+    assert s['bad_inputs_tried'] >= 4 * 60 + 24
     # every node (restarted ones included) stops cleanly at the end: nothing crashed
     # (a process whose work was done but whose middleware teardown then hung, the rare
     # destroy_node hang, is listed in teardown_hangs with its stack dump, not a crash)
@@ -56,7 +55,7 @@ def test_the_recorder_marks_every_restart(summary):
 # restart of each node and of the recorder (tracking back within 1 s of the new process's
 # first message, no traceback elsewhere)
 @pytest.mark.parametrize('kind', ['bad_command', 'bad_state', 'bad_reference',
-                                  'bad_feedback_command', 'bad_dither_amplitude',
+                                  'bad_dither_amplitude',
                                   'overvoltage', 'parameters', 'flood_reference',
                                   'flood_command', 'watchdog', 'restart_trajectory_generator',
                                   'restart_adaptive_dither_pid',

@@ -53,17 +53,27 @@ class AdaptiveDitherNode(GraphNode):
         self._amp_pub = self.topic_pub(tp.DITHER_AMPLITUDE)
         # lockstep: every state wakes it (the plant's clock says what is current); realtime:
         # taken in blocks by a poll every publish_burst periods
-        self._state_sub = (self.topic_sub(tp.STATE, self._on_state)
-                           if self.cfg.mode == 'lockstep' else
-                           self.polled_sub(tp.STATE, self._on_state,
-                                           period=self.cfg.period * self.cfg.publish_burst))
-        self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference,
-                                       skip=self._already_used)
+        if self.cfg.mode == 'lockstep':
+            self._state_sub = self.topic_sub(tp.STATE, self._on_state)
+            self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference,
+                                           skip=self._already_used)
+        else:
+            self._ref_sub = self.polled_sub(tp.REFERENCE, self._on_reference,
+                                            skip=self._already_used)
+            self._state_sub = self.polled_sub(tp.STATE, self._on_state)
+            from rclpy.clock import Clock, ClockType
+            self.create_timer(self.cfg.period * self.cfg.publish_burst, self._poll,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._amp_out: list[bytes] = []  # dither_amplitude messages not yet published
         self._amp_since = 0.0
         from rclpy.clock import Clock, ClockType
         self._flush_timer = self.create_timer(
             FLUSH_PERIOD, self._flush_stale, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _poll(self) -> None:
+        """Realtime: take the references, then the states, that came (one block)."""
+        self._ref_sub.poll()
+        self._state_sub.poll()
 
     def _apply(self, cfg: AdaptiveConfig, changed: set[str]) -> None:
         old = self.cfg

@@ -72,10 +72,17 @@ from piezo_msgs_py.validation import (check_command, check_reference, check_stat
                                       reference_rows)
 
 FAULT_DOMAIN = 151
-BAD_AHEAD = 40
+def _bad_ahead() -> int:
+    from .parameters import TRAJECTORY_SPECS
+    lookahead = next(s.default for s in TRAJECTORY_SPECS if s.name == 'lookahead')
+    return lookahead + 30
+
+
+BAD_AHEAD = _bad_ahead()
 """Bad references are stamped this many periods after the plant's current one: later than any
-period a consumer has computed (the reference is published ``lookahead`` = 10 ahead), so they
-are validated and refused, not dropped unparsed as already used."""
+period a consumer has computed (the reference is published ``lookahead`` periods ahead), so
+they are validated and refused, not dropped unparsed as already used (and inside every
+node's stamp window)."""
 
 
 @dataclass
@@ -256,6 +263,7 @@ class Injector(BackgroundNode):
         subs = [(tp.STATE, self._on_state), (tp.REFERENCE, self._on_ref),
                 (tp.APPLIED_COMMAND, self._on_applied), (tp.COMMAND, self._on_cmd),
                 (tp.FEEDBACK_COMMAND, self._seen('feedback_command')),
+                (tp.DITHER_AMPLITUDE, self._seen('dither_amplitude')),
                 (tp.DIAGNOSTICS, self._on_diag)]
         for topic, cb in subs:
             self.node.create_subscription(tp.message_type(topic), topic.name, cb,
@@ -454,7 +462,9 @@ class Run:
         recorder): the data flow may change, the checks follow it."""
         from .graph import NODES
         infos = self.inj.node.get_subscriptions_info_by_topic('/' + topic)
-        return tuple(sorted({i.node_name for i in infos if i.node_name in NODES}))
+        # a polled input lives on the node's hidden reader node, _<node>_reader
+        names = {i.node_name.removeprefix('_').removesuffix('_reader') for i in infos}
+        return tuple(sorted(names & set(NODES)))
 
     def fault_bad(self, topic: str) -> dict:
         _, field = INPUTS[topic]
@@ -599,6 +609,8 @@ class Run:
         base_misses, base_periods = self._plant_misses(self.cfg.flood_s + 1.0)  # baseline
         inj.fresh_diag(['dahl_plant'])
         misses0 = inj.value('dahl_plant', 'deadline_misses')
+        inputs0 = inj.value('dahl_plant', 'input_misses')
+        late0 = inj.value('dahl_plant', 'late_periods')
         periods0 = inj.value('dahl_plant', 'periods')
         skipped0 = inj.value('dahl_plant', 'skipped_periods')
         plant_wall0 = inj.value('dahl_plant', 'run_wall_time_s')  # the plant's own clock
@@ -624,6 +636,8 @@ class Run:
         wall = time.monotonic() - t0
         achieved = n / wall
         misses = inj.value('dahl_plant', 'deadline_misses') - misses0
+        input_misses = inj.value('dahl_plant', 'input_misses') - inputs0
+        late = inj.value('dahl_plant', 'late_periods') - late0
         periods = max(1.0, inj.value('dahl_plant', 'periods') - periods0)
         skipped = inj.value('dahl_plant', 'skipped_periods') - skipped0
         plant_wall = inj.value('dahl_plant', 'run_wall_time_s') - plant_wall0
@@ -646,6 +660,7 @@ class Run:
                     rss_growth_mb={k: round(v, 2) for k, v in growth.items()},
                     periods=periods, skipped_periods=skipped, periods_expected=round(expected),
                     kept_period=kept_period, deadline_misses=misses,
+                    input_misses=input_misses, late_periods=late,
                     miss_fraction=round(misses / periods, 4),
                     baseline_miss_fraction=round(base, 4),
                     after_miss_fraction=round(after_misses / after_periods, 4),

@@ -13,6 +13,9 @@ u_fb,k (``feedback_command``) is added at the plant, so nothing here waits for y
 reference published ahead, command(t_k) is out before the plant publishes state(t_k), and the
 per-period critical path is plant -> adaptive_dither_pid -> plant.
 
+Realtime: the inputs are polled every ``POLL_PERIODS`` periods (one wake-up for all that
+came, a stale duplicate dropped unparsed); lockstep: every message wakes the node.
+
 Late inputs (realtime): when the amplitude of a later period arrives while period k still
 waits for A_eff,k-d, k is computed with the latest amplitude received (counted in
 ``late_inputs``); a reference that never came is skipped (counted too), so the inverse model's
@@ -31,6 +34,11 @@ from piezo_msgs_py.validation import (check_dither_amplitude, check_reference, p
 from .closed_loop import ControlStack
 from .dither import DitherGenerator
 from .parameters import build_feedforward_config, FEEDFORWARD_SPECS, FeedforwardConfig
+
+
+POLL_PERIODS = 5
+"""Realtime: the inputs are taken every this many command periods (they come ahead: the
+reference ``lookahead`` periods before the plant needs the command)."""
 
 
 class FeedforwardNode(GraphNode):
@@ -55,9 +63,22 @@ class FeedforwardNode(GraphNode):
         # numba loads the inverse model's kernels now (~0.4 s), not on the first reference
         z = np.zeros((3, 2))
         ControlStack(self.cfg.controller, self.cfg.period).command(0.0, z, z, z, np.zeros(2))
-        self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference,
-                                       skip=self._already_used)
-        self._amp_sub = self.topic_sub(tp.DITHER_AMPLITUDE, self._on_amplitude)
+        if self.cfg.mode == 'lockstep':  # every input wakes it: the plant waits for it
+            self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference,
+                                           skip=self._already_used)
+            self._amp_sub = self.topic_sub(tp.DITHER_AMPLITUDE, self._on_amplitude)
+        else:  # realtime: its inputs come ahead; taken every POLL_PERIODS in one wake-up
+            self._amp_sub = self.polled_sub(tp.DITHER_AMPLITUDE, self._on_amplitude)
+            self._ref_sub = self.polled_sub(tp.REFERENCE, self._on_reference,
+                                            skip=self._already_used)
+            from rclpy.clock import Clock, ClockType
+            self.create_timer(self.cfg.period * POLL_PERIODS, self._poll,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _poll(self) -> None:
+        """Realtime: take every amplitude, then every reference, that came."""
+        self._amp_sub.poll()
+        self._ref_sub.poll()
 
     def _apply(self, cfg: FeedforwardConfig, changed: set[str]) -> None:
         old = self.cfg.controller

@@ -219,9 +219,9 @@ class Graph:
 class _Watcher(BackgroundNode):
     """Subscribes to /diagnostics in this process and keeps the last status of each node."""
 
-    def __init__(self) -> None:
+    def __init__(self, domain_id: int | None = None) -> None:
         from piezo_msgs_py import topics as tp
-        super().__init__('piezo_lab_up')
+        super().__init__('piezo_lab_up', domain_id)
         self.status: dict[str, dict[str, str]] = {}
         self.node.create_subscription(tp.message_type(tp.DIAGNOSTICS), tp.DIAGNOSTICS.name,
                                       self._on_diag, tp.qos_profile(tp.DIAGNOSTICS))
@@ -235,8 +235,9 @@ def status_line(name: str, proc_state: str, diag: dict[str, str] | None) -> str:
     """One line of ``piezo-lab up``'s status table."""
     if not diag:
         return f'  {name:26s} {proc_state:10s} (no diagnostics yet)'
-    keys = ('rate_hz', 'periods', 'deadline_misses', 'lockstep_faults', 'clipped_commands',
-            'refused_inputs', 'parameter_refusals')
+    keys = ('rate_hz', 'periods', 'realtime_factor', 'deadline_misses', 'input_misses',
+            'late_periods', 'skipped_periods', 'watchdog_trips', 'lockstep_faults',
+            'clipped_commands', 'refused_inputs', 'parameter_refusals')
     vals = ' '.join(f'{k}={diag[k]}' for k in keys if k in diag)
     return f'  {name:26s} {proc_state:10s} {vals}'
 
@@ -262,7 +263,7 @@ def cmd_up(args) -> int:
         print(f'piezo-lab up: profile {args.profile}, mode {args.mode}, ROS_DOMAIN_ID '
               f'{env.get("ROS_DOMAIN_ID", "0")}, logs in {graph.workdir}; Ctrl-C stops',
               flush=True)
-        watcher = _Watcher()
+        watcher = _Watcher(int(env['ROS_DOMAIN_ID']) if env.get('ROS_DOMAIN_ID') else None)
         from piezo_msgs_py.ros_util import restart_delay
         delay = restart_delay(env)
         due: dict[str, float] = {}  # dead process -> when to start it again

@@ -23,5 +23,14 @@
         </builtin>
       </rtps>
     </participant>
+    <!-- Reliable writers announce what they sent (heartbeat) every 50 ms instead of 3 s: a
+         sample a busy reader's transport dropped (its shared-memory port full under a flood)
+         is repaired within a lookahead, not seconds later, when it is long stale. -->
+    <data_writer profile_name="piezo_graph_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
+        <nackResponseDelay><sec>0</sec><nanosec>1000000</nanosec></nackResponseDelay>
+      </times>
+    </data_writer>
   </profiles>
 </dds>

@@ -382,6 +382,7 @@ class DahlPlantNode(GraphNode):
             self.realtime_setup = realtime_setup(self.cfg.rt_priority, self.cfg.rt_cpu)
             self.get_logger().info(f'fast loop: {self.realtime_setup}')
             self.clock.start(time.monotonic() + self.cfg.start_lead)
+            self._timer.cancel()  # the fast loop keeps time from here on
 
     def _safe_command(self) -> np.ndarray:
         """Watchdog safe state: the last applied command, or it moved toward 0 V."""
