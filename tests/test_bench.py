@@ -10,11 +10,11 @@ import pytest
 
 pytestmark = pytest.mark.ros
 
-GRAPH_KEYS = ('period_jitter_p50_us', 'period_jitter_p99_us', 'period_jitter_max_us',
-              'deadline_misses', 'deadline_miss_fraction', 'latency_p50_us', 'latency_p99_us',
-              'pingpong_rtt_p50_us', 'pingpong_rtt_p99_us', 'latency_ratio_vs_rclpy_pingpong',
-              'lockstep_steps_per_s', 'cpu_us_per_period', 'realtime', 'pingpong',
-              'realtime_composed')
+RUN_KEYS = ('deadline_miss_fraction', 'watchdog_trips', 'period_jitter_p99_us', 'rms_error_nm',
+            'lockstep_rms_error_nm', 'cpu_us_per_period', 'cpu_us_per_period_total',
+            'targets_met', 'realtime_factor_run', 'input_misses', 'late_periods')
+PLATFORM_KEYS = ('lateness_p50_us', 'lateness_p99_us', 'lateness_p999_us',
+                 'late_half_period_fraction', 'rclpy_timer_cpu_us_per_tick')
 NODES = ('dahl_plant', 'trajectory_generator', 'adaptive_dither_pid', 'inverse_dahl_feedforward')
 
 
@@ -25,16 +25,22 @@ def test_bench_quick_writes_every_section(tmp_path: Path):
                          timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     bench = json.loads((tmp_path / 'bench.json').read_text())
-    assert {'machine', 'quick', 'batch', 'graph', 'recorder', 'memory'} <= set(bench)
+    assert {'machine', 'quick', 'batch', 'platform', 'graph', 'recorder', 'memory'} <= set(bench)
     assert 'axis_steps_per_s' in bench['batch']
+    for key in PLATFORM_KEYS:
+        assert bench['platform'][key] >= 0, key
     g = bench['graph']
-    for key in GRAPH_KEYS:
-        assert key in g, key
-    assert g['realtime']['periods'] > 0
-    # the composed run: one process ran the four nodes for every period
-    c = g['realtime_composed']
-    assert c['composed'] and c['periods'] == g['realtime']['periods']
-    assert set(c['cpu_us_per_period']) >= {'composed_graph'}
+    for name in ('realtime_separate', 'realtime_composed'):
+        run = g[name]
+        for key in RUN_KEYS:
+            assert key in run, (name, key)
+        # every period of the run was stepped, and its error was measured from the bag
+        assert run['periods'] == 10_000 and run['rms_error_nm'] > 0, run
+        assert set(run['targets_met']) == {'deadline_miss_fraction', 'watchdog_trips',
+                                           'rms_error_nm', 'cpu_us_per_period_total',
+                                           'period_jitter_p99_us'}
+    assert set(g['realtime_composed']['cpu_us_per_period']) >= {'composed_graph'}
+    assert g['lockstep_steps_per_s'] > 0
     for node in NODES:
         assert bench['memory'][node]['peak_rss_mib'] > 0, node
     rec = bench['recorder']
@@ -47,4 +53,4 @@ def test_bench_quick_writes_every_section(tmp_path: Path):
     assert sum(rec['recorder_reported_dropped_by_topic'].values()) == rec['dropped']
     assert rec['analyze']['errors'] == 0 and rec['analyze']['messages'] >= 4 * 10_000
     md = (tmp_path / 'bench.md').read_text()
-    assert 'latency ratio vs ping-pong' in md and 'Sustained without a drop' in md
+    assert 'Floors of this run' in md and 'Sustained without a drop' in md

@@ -5,19 +5,22 @@ Section ``batch``: the compiled plant's RK4 sub-steps per second for one axis, a
 the cost of one 1 kHz plant period of both axes (what the realtime node pays), and the
 wall time of the 20-point ``sr-sweep``. Figures are distributions or same-run ratios.
 
-Section ``graph``: the node graph as separate processes (plant, trajectory, adaptive,
-feedforward, plus bag_recorder when installed) on an isolated ROS domain: realtime at the
-command rate for 30 s (10 s ``--quick``): deadline misses, command-period jitter
-|tick interval - Ts| and the latency from the plant's state(t_k) to the command it causes
-(the plant measures both; whole-run percentiles from its /diagnostics), against a bare rclpy
-ping-pong between two processes with the same message types and QoS measured in the same run
-(``pingpong``, ratio ``latency_ratio_vs_rclpy_pingpong``: graph latency p50 over ping-pong
-round trip p50); the same realtime run without the recorder
-(``realtime_without_recorder``) and with the four nodes composed in one ``composed_graph``
-process (``realtime_composed``, recorder on); the full run also at 250 Hz
-(``realtime_250hz``); then
-lockstep periods per second, separate and composed. ``memory``: each node's peak RSS
-(VmHWM) during the realtime run; ``cpu_us_per_period``: each node's CPU time per period.
+Section ``platform``: the floors of this machine in the same run: a bare Python loop to
+absolute 1 kHz deadlines, no ROS (``lateness_p50_us``, ``lateness_p99_us``,
+``lateness_p999_us``, ``late_half_period_fraction``: late by more than Ts/2), and a bare rclpy
+node whose 1 kHz timer publishes one JointState per tick (``rclpy_timer_cpu_us_per_tick``).
+
+Section ``graph``: the node graph in realtime at 1 kHz, lab profile, feedback controller,
+tracking, recorder on, 60 s (10 s ``--quick``), as separate processes
+(``realtime_separate``) and with the four nodes composed in one ``composed_graph`` process
+(``realtime_composed``): ``deadline_miss_fraction`` (late, skipped or input-missing periods),
+``watchdog_trips``, ``period_jitter_p99_us`` (how late each period step started against its
+absolute deadline), ``rms_error_nm`` (from the recorded bag, after ``settling_s``) beside
+``lockstep_rms_error_nm`` (the same experiment and duration in lockstep; lockstep equals batch
+bit for bit, so the batch engine computes it), ``cpu_us_per_period`` per process and
+``cpu_us_per_period_total``; ``targets_met`` judges each against the floors; then lockstep
+periods per second, separate and composed. ``memory``: each process's peak RSS (VmHWM)
+during the separate realtime run.
 
 Section ``recorder``: ``bag_recorder`` as a process recording one two-axis JointState topic
 that the bench publishes (pre-serialized, control QoS) at rising rates; the bag is read back
@@ -144,30 +147,46 @@ def _proc_status(pid: int) -> dict[str, float]:
     return out
 
 
-def pingpong(duration: float, domain_id: int, rate: float = 1000.0) -> dict:
-    """Bare rclpy ping-pong (``piezo_controllers.pingpong``) between two processes."""
+def timer_floor(duration: float, domain_id: int) -> dict:
+    """A bare rclpy node whose 1 kHz timer publishes one JointState per tick
+    (``piezo_controllers.timer_floor``), in a process of its own."""
     import json
     import subprocess
     import sys
     from .graph import ros_env
     env = ros_env(domain_id)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    cmd = [sys.executable, '-m', 'piezo_controllers.pingpong']
-    echo = subprocess.Popen(cmd + ['echo', '--duration', str(duration + 30)], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        res = subprocess.run(cmd + ['ping', '--duration', str(duration), '--rate', str(rate)],
-                             env=env, capture_output=True, text=True, timeout=duration + 60)
-    finally:
-        echo.terminate()
-        try:
-            echo.wait(10)
-        except subprocess.TimeoutExpired:
-            echo.kill()
-            echo.wait()
+    res = subprocess.run([sys.executable, '-m', 'piezo_controllers.timer_floor', '--duration',
+                          str(duration)], env=env, capture_output=True, text=True,
+                         timeout=duration + 60)
     if res.returncode != 0:
-        raise RuntimeError(f'pingpong failed: {res.stderr.strip()[-500:]}')
+        raise RuntimeError(f'timer_floor failed: {res.stderr.strip()[-500:]}')
     return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def bench_platform(quick: bool, domain_id: int) -> dict:
+    """The floors of this machine, taken in the same run as the graph: a bare Python loop to
+    absolute 1 kHz deadlines (no ROS) and a bare rclpy 1 kHz timer's CPU per tick."""
+    from piezo_msgs_py.realtime import lateness_floor
+    out = lateness_floor(1e-3, 5.0 if quick else 20.0)
+    out['rclpy_timer_cpu_us_per_tick'] = timer_floor(
+        5.0 if quick else 10.0, domain_id)['rclpy_timer_cpu_us_per_tick']
+    return out
+
+
+def bag_tracking_rms_nm(bag, settling: float) -> float:
+    """RMS tracking error (the ``tracking`` experiment's ``rms_error_nm``: r - x_m on x,
+    periods after ``settling`` s) of a realtime run, from its recorded bag."""
+    from piezo_msgs_py.bag_reader import read_joint_states, read_trajectory_points
+    from . import metrics as mt
+    st = read_joint_states(bag, '/' + 'state')
+    ref = read_trajectory_points(bag, '/' + 'reference')
+    r_by_stamp = {round(t, 9): r for t, r in zip(ref['stamp'] + ref['time_from_start'],
+                                                   ref['positions'][:, 0])}
+    t = st['stamp']
+    e = np.array([r_by_stamp[round(tk, 9)] - y for tk, y in zip(t, st['position'][:, 0])
+                  if round(tk, 9) in r_by_stamp])
+    tt = np.array([tk for tk in t if round(tk, 9) in r_by_stamp])
+    return mt.nm(mt.rms(e[mt.settled(tt - tt[0], settling)]))
 
 
 def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
@@ -222,9 +241,16 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
         collector.close()
     d = collector.plant_diag
     periods = int(d.get('periods', n))
+    rms_nm = float('nan')
+    if record and (workdir / 'bag').exists():
+        from .metrics import DEFAULT_SETTLING_S
+        rms_nm = bag_tracking_rms_nm(workdir / 'bag', DEFAULT_SETTLING_S)
     cpu0 = cpu0 or {}
     run_periods = max(periods - k0, 1)
     misses = int(d.get('deadline_misses', 0))
+
+    cpu = {k: 1e6 * (v.get('cpu_s', float('nan')) - cpu0.get(k, 0.0)) / run_periods
+           for k, v in procs.items()}
 
     def f(key: str) -> float:
         return float(d.get(key, 'nan'))
@@ -243,62 +269,68 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
         command_lead_p50_us=f('command_lead_p50_us'),
         command_lead_p99_us=f('command_lead_p99_us'),
         realtime_setup=d.get('realtime_setup', ''),
+        rms_error_nm=rms_nm,
         memory={k: v.get('peak_rss_mib', float('nan')) for k, v in procs.items()},
-        cpu_us_per_period={k: 1e6 * (v.get('cpu_s', float('nan')) - cpu0.get(k, 0.0))
-                           / run_periods for k, v in procs.items()})
+        cpu_us_per_period=cpu,
+        cpu_us_per_period_total=sum(cpu.values()))
 
 
-def bench_graph(quick: bool, domain_id: int | None = None) -> dict:
-    """The ``graph`` section (see the module docstring)."""
-    from .experiments import controller_config, experiment
+def targets(platform: dict, run: dict) -> dict[str, bool]:
+    """The real-time targets of a realtime run against the same run's floors."""
+    return dict(
+        deadline_miss_fraction=run['deadline_miss_fraction'] <= max(
+            2 * platform['late_half_period_fraction'], 0.005),
+        watchdog_trips=run['watchdog_trips'] == 0,
+        rms_error_nm=run['rms_error_nm'] <= 1.5 * run['lockstep_rms_error_nm'],
+        cpu_us_per_period_total=run['cpu_us_per_period_total'] <= 4 * platform[
+            'rclpy_timer_cpu_us_per_tick'],
+        period_jitter_p99_us=run['period_jitter_p99_us'] <= 1.5 * platform['lateness_p99_us'])
+
+
+def bench_graph(quick: bool, domain_id: int | None = None) -> tuple[dict, dict]:
+    """The ``platform`` and ``graph`` sections (see the module docstring)."""
+    from .closed_loop import run_closed_loop
+    from .experiments import controller_config, experiment, tracking_metrics
     from .graph import recorder_available
+    from .metrics import DEFAULT_SETTLING_S
     from .ros_engine import run_closed_loop_ros
     from piezo_msgs_py.node_base import EXECUTOR_ENV
     from piezo_stage_sim.model import stage_profile
     if domain_id is None:
         domain_id = int(os.environ.get('PIEZO_BENCH_DOMAIN_ID', GRAPH_DOMAIN_ID))
-    rt = realtime_run(10.0 if quick else 30.0, domain_id)
-    bare = None
-    if rt['recorder']:  # the four nodes alone: what the recorder's load costs
-        bare = realtime_run(10.0 if quick else 30.0, domain_id + 3, record=False)
-        bare = {k: v for k, v in bare.items() if k not in ('memory', 'cpu_us_per_period')}
-    # the same realtime run with the four nodes composed in one process (recorder apart)
-    composed = realtime_run(10.0 if quick else 30.0, domain_id + 5, composed=True)
-    composed.pop('memory')
-    slower = None
-    if not quick:  # what a lower command rate buys on this machine (same graph, recorder on)
-        slower = realtime_run(30.0, domain_id + 4, rate_hz=250.0)
-        slower = {k: v for k, v in slower.items() if k not in ('memory', 'cpu_us_per_period')}
-    pp = pingpong(5.0 if quick else 10.0, domain_id + 1)
-    lock = run_closed_loop_ros(stage_profile('paper'), experiment('tracking').trajectory,
+    duration = 10.0 if quick else 60.0
+    platform_floor = bench_platform(quick, domain_id + 1)
+    # the same experiment in lockstep: lockstep equals batch bit for bit (tested), so the
+    # batch engine gives its error for the realtime run's whole duration
+    exp = experiment('tracking')
+    lock_run = run_closed_loop(stage_profile('lab'), exp.trajectory, controller_config(
+        'feedback'), duration)
+    lock_rms = tracking_metrics(lock_run, exp.axes, DEFAULT_SETTLING_S)['rms_error_nm']
+    runs = {}
+    for key, composed, dom in (('realtime_separate', False, domain_id),
+                               ('realtime_composed', True, domain_id + 5)):
+        run = realtime_run(duration, dom, profile='lab', controller='feedback',
+                           composed=composed)
+        run['lockstep_rms_error_nm'] = lock_rms
+        run['targets_met'] = targets(platform_floor, run)
+        runs[key] = run
+    lock = run_closed_loop_ros(stage_profile('paper'), exp.trajectory,
                                controller_config('adaptive'), 2.0 if quick else 10.0,
                                domain_id=domain_id + 2, allow_lockstep_faults=True)
-    lock_c = run_closed_loop_ros(stage_profile('paper'), experiment('tracking').trajectory,
+    lock_c = run_closed_loop_ros(stage_profile('paper'), exp.trajectory,
                                  controller_config('adaptive'), 2.0 if quick else 10.0,
                                  domain_id=domain_id + 6, allow_lockstep_faults=True,
                                  composed=True)
-    memory = rt.pop('memory')
-    cpu = rt.pop('cpu_us_per_period')
-    return dict(
-        executor=os.environ.get(EXECUTOR_ENV, 'events'), realtime=rt, pingpong=pp,
-        realtime_without_recorder=bare, realtime_250hz=slower, realtime_composed=composed,
-        period_jitter_p50_us=rt['period_jitter_p50_us'],
-        period_jitter_p99_us=rt['period_jitter_p99_us'],
-        period_jitter_max_us=rt['period_jitter_max_us'],
-        deadline_misses=rt['deadline_misses'],
-        deadline_miss_fraction=rt['deadline_miss_fraction'],
-        latency_p50_us=rt['latency_p50_us'], latency_p99_us=rt['latency_p99_us'],
-        pingpong_rtt_p50_us=pp['rtt_p50_us'], pingpong_rtt_p99_us=pp['rtt_p99_us'],
-        latency_ratio_vs_rclpy_pingpong=rt['latency_p50_us'] / pp['rtt_p50_us'],
-        latency_p99_ratio_vs_rclpy_pingpong=rt['latency_p99_us'] / pp['rtt_p99_us'],
-        latency_ratio_composed_vs_rclpy_pingpong=composed['latency_p50_us'] / pp['rtt_p50_us'],
+    memory = runs['realtime_separate'].pop('memory')
+    runs['realtime_composed'].pop('memory')
+    return platform_floor, dict(
+        executor=os.environ.get(EXECUTOR_ENV, 'events'), **runs,
         lockstep_steps_per_s=lock.counters['steps_per_s'],
         lockstep_periods=lock.counters['steps'], lockstep_recorded=recorder_available(),
         lockstep_faults=lock.counters['lockstep_faults'],
         lockstep_composed_steps_per_s=lock_c.counters['steps_per_s'],
         lockstep_composed_faults=lock_c.counters['lockstep_faults'],
-        memory={k: dict(peak_rss_mib=v) for k, v in memory.items()},
-        cpu_us_per_period=cpu)
+        memory={k: dict(peak_rss_mib=v) for k, v in memory.items()})
 
 
 RECORDER_TOPIC = 'bench_load'
@@ -462,45 +494,45 @@ def markdown(result: dict) -> str:
             f'{b["sr_sweep_wall_s"]:.1f} s | seconds |']
     g = result.get('graph')
     if g:
-        rt = g['realtime']
-        rows += ['', f'Node graph ({g["executor"]} executor; realtime {rt["duration_s"]:g} s at '
-                 f'1 kHz, {rt["periods"]} periods, recorder {"on" if rt["recorder"] else "off"}):',
-                 '', '| figure | value | target |', '|---|---|---|',
-                 f'| realtime deadline misses | {rt["deadline_misses"]} '
-                 f'({100 * rt["deadline_miss_fraction"]:.2f} %) | small |',
-                 f'| command-period jitter p50 / p99 / max [us] | '
-                 f'{g["period_jitter_p50_us"]:.0f} / {g["period_jitter_p99_us"]:.0f} / '
-                 f'{g["period_jitter_max_us"]:.0f} | |',
-                 f'| latency state -> command p50 / p99 [us] | {g["latency_p50_us"]:.0f} / '
-                 f'{g["latency_p99_us"]:.0f} | |',
-                 f'| bare rclpy ping-pong round trip p50 / p99 [us] (same run) | '
-                 f'{g["pingpong_rtt_p50_us"]:.0f} / {g["pingpong_rtt_p99_us"]:.0f} | |',
-                 f'| latency ratio vs ping-pong (p50; p99) | '
-                 f'{g["latency_ratio_vs_rclpy_pingpong"]:.2f}; '
-                 f'{g["latency_p99_ratio_vs_rclpy_pingpong"]:.2f} | <= 1.5 |',
-                 f'| latency ratio vs ping-pong, composed (p50) | '
-                 f'{g.get("latency_ratio_composed_vs_rclpy_pingpong", float("nan")):.2f} | '
-                 '<= 1.5 |',
-                 f'| lockstep periods per second | {g["lockstep_steps_per_s"]:.0f} | >= 1000 |',
-                 f'| lockstep periods per second, composed | '
-                 f'{g.get("lockstep_composed_steps_per_s", float("nan")):.0f} | >= 1000 |']
-        for key, label in (('realtime_without_recorder', 'without the recorder'),
-                           ('realtime_250hz', 'at 250 Hz (recorder on)'),
-                           ('realtime_composed', 'composed: the four nodes in one process, '
-                            '1 kHz (recorder on)')):
-            r = g.get(key)
-            if r:
-                rows.append(f'| {label}: deadline misses; latency p50 / p99 [us]; '
-                            f'jitter p99 [us] | {100 * r["deadline_miss_fraction"]:.2f} %; '
-                            f'{r["latency_p50_us"]:.0f} / {r["latency_p99_us"]:.0f}; '
-                            f'{r["period_jitter_p99_us"]:.0f} | |')
-        rows += ['', '| node | peak RSS [MiB] | CPU per period [us] |', '|---|---|---|']
-        rows += [f'| {n} | {m["peak_rss_mib"]:.0f} | {g["cpu_us_per_period"].get(n, 0):.0f} |'
+        pf = result['platform']
+        rows += ['', 'Floors of this run: a bare Python loop to absolute 1 kHz deadlines was late '
+                 f'by p50 {pf["lateness_p50_us"]:.0f} / p99 {pf["lateness_p99_us"]:.0f} / '
+                 f'p99.9 {pf["lateness_p999_us"]:.0f} us, {100 * pf["late_half_period_fraction"]:.2f}'
+                 ' % of its wake-ups more than Ts/2; a bare rclpy 1 kHz timer publishing one '
+                 f'JointState per tick used {pf["rclpy_timer_cpu_us_per_tick"]:.0f} us of CPU per '
+                 'tick.', '',
+                 f'Realtime node graph, lab profile, feedback, tracking, 1 kHz, '
+                 f'{g["realtime_separate"]["duration_s"]:g} s, recorder on '
+                 f'({g["executor"]} executor):', '',
+                 '| figure | separate processes | composed | target |', '|---|---|---|---|']
+        sep, com = g['realtime_separate'], g['realtime_composed']
+
+        def row(label, key, fmt, target):
+            ok = lambda r: '' if key not in r['targets_met'] else (
+                ' (met)' if r['targets_met'][key] else ' (NOT met)')
+            rows.append(f'| {label} | {fmt(sep[key])}{ok(sep)} | {fmt(com[key])}{ok(com)} | '
+                        f'{target} |')
+        pct = lambda v: f'{100 * v:.2f} %'
+        row('deadline misses', 'deadline_miss_fraction', pct,
+            f'<= max(2 x {pct(pf["late_half_period_fraction"])}, 0.5 %)')
+        row('watchdog trips', 'watchdog_trips', str, '0')
+        row('period jitter p99 [us]', 'period_jitter_p99_us', lambda v: f'{v:.0f}',
+            f'<= 1.5 x {pf["lateness_p99_us"]:.0f}')
+        row('RMS tracking error [nm]', 'rms_error_nm', lambda v: f'{v:.2f}',
+            f'<= 1.5 x {sep["lockstep_rms_error_nm"]:.2f} (lockstep)')
+        row('CPU per period, all processes [us]', 'cpu_us_per_period_total',
+            lambda v: f'{v:.0f}', f'<= 4 x {pf["rclpy_timer_cpu_us_per_tick"]:.0f}')
+        row('input misses (command or reference not there)', 'input_misses', str, '')
+        row('late periods (> Ts/2)', 'late_periods', str, '')
+        row('real-time factor (run)', 'realtime_factor_run', lambda v: f'{v:.4f}', '1')
+        row('command lead p50 [us]', 'command_lead_p50_us', lambda v: f'{v:.0f}', '')
+        rows += [f'| lockstep periods per second | {g["lockstep_steps_per_s"]:.0f} | '
+                 f'{g.get("lockstep_composed_steps_per_s", float("nan")):.0f} | |']
+        rows += ['', '| process | peak RSS [MiB] | CPU per period [us] |', '|---|---|---|']
+        rows += [f'| {n} | {m["peak_rss_mib"]:.0f} | {sep["cpu_us_per_period"].get(n, 0):.0f} |'
                  for n, m in result['memory'].items()]
-        c = g.get('realtime_composed')
-        if c:
-            rows += ['', 'Composed run, CPU per period [us]: ' + ', '.join(
-                f'{n} {v:.0f}' for n, v in c['cpu_us_per_period'].items()) + '.']
+        rows += ['', 'Composed run, CPU per period [us]: ' + ', '.join(
+            f'{n} {v:.0f}' for n, v in com['cpu_us_per_period'].items()) + '.']
     rec = result.get('recorder')
     if rec:
         rows += ['', 'Recorder (bag_recorder process; one two-axis JointState topic published '
@@ -530,7 +562,7 @@ def run_bench(quick: bool, graph: bool = True) -> dict:
     """All sections this build has (``graph=False``: the batch section only)."""
     out = dict(machine=machine(), quick=quick, batch=bench_batch(quick))
     if graph:
-        out['graph'] = bench_graph(quick)
+        out['platform'], out['graph'] = bench_graph(quick)
         out['memory'] = out['graph'].pop('memory')  # peak RSS of each node, realtime run
         out['recorder'] = bench_recorder(quick)
     else:
