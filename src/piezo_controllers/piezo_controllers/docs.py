@@ -1,10 +1,19 @@
-"""Reference tables for the README, generated from the code: ``python -m piezo_controllers.docs``.
+"""The docs pages' reference tables, generated from the code: ``python -m piezo_controllers.docs``.
 
 The topic table comes from :mod:`piezo_msgs_py.topics`, the parameter tables from each node's
-parameter specs, so the README cannot silently drift from what the nodes declare (a test
-checks that every parameter name appears in README.md).
+parameter specs, so the docs cannot silently drift from what the nodes declare. Each table sits
+between a pair of markers in its page (``docs/node-graph.md``: parameter tables;
+``docs/topics.md``: topic table); ``tests/test_docs.py`` fails when a table is stale.
+
+    python -m piezo_controllers.docs                  # print both tables
+    python -m piezo_controllers.docs --write-docs     # rewrite them in docs/ (from the checkout)
+    python -m piezo_controllers.docs --check-docs     # exit 1 if a page's table is stale
+    python -m piezo_controllers.docs --write PAGE.md  # rewrite the tables one page has
 """
 from __future__ import annotations
+
+import sys
+from pathlib import Path
 
 from piezo_msgs_py.topics import markdown_table
 
@@ -42,22 +51,92 @@ def parameter_tables() -> str:
 
 BEGIN = '<!-- parameter-tables:begin -->'
 END = '<!-- parameter-tables:end -->'
+TOPICS_BEGIN = '<!-- topic-table:begin -->'
+TOPICS_END = '<!-- topic-table:end -->'
+
+DOCS_PAGES = {'node-graph.md': (BEGIN,), 'topics.md': (TOPICS_BEGIN,)}
+"""The pages under ``docs/`` that hold generated tables, and the tables each must hold."""
 
 
-def with_tables(readme: str) -> str:
-    """Return ``readme`` with the generated parameter tables between the markers."""
-    head, rest = readme.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    return f'{head}{BEGIN}\n{parameter_tables()}\n{END}{tail}'
+def _generated(begin: str) -> str:
+    return parameter_tables() if begin == BEGIN else markdown_table()
+
+
+def _replace(text: str, begin: str, end: str, body: str) -> str:
+    head, rest = text.split(begin, 1)
+    if end not in rest:
+        raise ValueError(f'{begin} without {end}')
+    _, tail = rest.split(end, 1)
+    return f'{head}{begin}\n{body}\n{end}{tail}'
+
+
+def with_tables(text: str) -> str:
+    """Return ``text`` with every generated table it has markers for brought up to date."""
+    for begin, end in ((BEGIN, END), (TOPICS_BEGIN, TOPICS_END)):
+        if begin in text:
+            text = _replace(text, begin, end, _generated(begin))
+    return text
+
+
+def docs_dir() -> Path:
+    """``docs/`` of the checkout this module runs from, else of the current directory."""
+    here = Path(__file__).resolve().parents[3] / 'docs'
+    return here if here.is_dir() else Path.cwd() / 'docs'
+
+
+def stale_pages(docs: Path | None = None) -> list[str]:
+    """Names of the generated pages whose tables (or markers) are not current."""
+    docs = docs or docs_dir()
+    stale = []
+    for name, begins in DOCS_PAGES.items():
+        text = (docs / name).read_text()
+        if any(b not in text for b in begins) or with_tables(text) != text:
+            stale.append(name)
+    return stale
+
+
+def write_docs(docs: Path | None = None) -> list[Path]:
+    """Rewrite the generated tables of every page in :data:`DOCS_PAGES`; return the pages."""
+    docs = docs or docs_dir()
+    pages = []
+    for name, begins in DOCS_PAGES.items():
+        path = docs / name
+        text = path.read_text()
+        missing = [b for b in begins if b not in text]
+        if missing:
+            raise ValueError(f'{path}: no {", ".join(missing)} marker')
+        path.write_text(with_tables(text))
+        pages.append(path)
+    return pages
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) == 2 and argv[0] == '--write':
+        path = Path(argv[1])
+        text = path.read_text()
+        if BEGIN not in text and TOPICS_BEGIN not in text:
+            print(f'docs: {path} has no table markers', file=sys.stderr)
+            return 2
+        path.write_text(with_tables(text))
+        return 0
+    if argv == ['--write-docs']:
+        for path in write_docs():
+            print(f'docs: wrote {path}')
+        return 0
+    if argv == ['--check-docs']:
+        stale = stale_pages()
+        for name in stale:
+            print(f'docs: docs/{name} is stale (python -m piezo_controllers.docs --write-docs)',
+                  file=sys.stderr)
+        return 1 if stale else 0
+    if argv:
+        print(__doc__.split('\n\n', 2)[2].rstrip(), file=sys.stderr)
+        return 2
+    print(markdown_table())
+    print()
+    print(parameter_tables())
+    return 0
 
 
 if __name__ == '__main__':
-    import sys
-    if len(sys.argv) == 3 and sys.argv[1] == '--write':
-        from pathlib import Path
-        path = Path(sys.argv[2])
-        path.write_text(with_tables(path.read_text()))
-    else:
-        print(markdown_table())
-        print()
-        print(parameter_tables())
+    sys.exit(main(sys.argv[1:]))
