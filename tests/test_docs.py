@@ -1,4 +1,5 @@
-"""The docs are the code's: the generated tables in ``docs/`` are current and links resolve.
+"""The docs are the code's: the generated tables in ``docs/`` are current, links resolve, the
+README stays a short user guide whose layout table matches the tree.
 
 Regenerate the tables with ``python -m piezo_controllers.docs --write-docs`` when a parameter
 or topic changes."""
@@ -14,6 +15,8 @@ from piezo_msgs_py.topics import ALL_TOPICS, markdown_table
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / 'README.md'
 DOCS = ROOT / 'docs'
+README_MAX_BYTES = 12_000
+"""At most 12 KB, whichever way a KB is counted."""
 
 
 def _between(text: str, begin: str, end: str) -> str:
@@ -56,6 +59,14 @@ def test_generator_finds_the_pages_and_detects_staleness(tmp_path):
     assert docs.stale_pages(tmp_path) == []
     assert node_graph.read_text() == (DOCS / 'node-graph.md').read_text()
     assert topics.read_text() == (DOCS / 'topics.md').read_text()
+
+
+def test_readme_is_a_short_user_guide():
+    size = len(README.read_bytes())
+    assert size <= README_MAX_BYTES, f'README.md is {size} bytes; move detail into docs/'
+    text = README.read_text()
+    for command in ('./lab main', './lab test'):
+        assert command in text
 
 
 def _pages() -> list[Path]:
@@ -105,3 +116,32 @@ def test_relative_links_resolve(page):
         assert dest.is_relative_to(ROOT), f'{page.name}: link leaves the repository: {target}'
         if anchor and dest.suffix == '.md':
             assert anchor in _anchors(dest), f'{page.name}: no heading for {target}'
+
+
+def test_every_docs_page_is_linked_from_the_readme():
+    linked = {(README.parent / t.partition('#')[0]).resolve() for t in _links(README)}
+    pages = sorted(DOCS.glob('*.md'))
+    assert pages
+    for page in pages:
+        assert page.resolve() in linked, f'{page.name} is not linked from README.md'
+
+
+def _layout_paths() -> list[str]:
+    text = README.read_text()
+    section = text.split('\n## Layout\n', 1)[1].split('\n## ', 1)[0]
+    rows = [line for line in section.splitlines() if line.startswith('| `')]
+    return [re.match(r'\| `([^`]+)`', row).group(1).rstrip('/') for row in rows]
+
+
+def test_readme_layout_table_matches_the_tree():
+    paths = _layout_paths()
+    assert paths, 'no layout table under "## Layout" in README.md'
+    for path in paths:
+        assert (ROOT / path).exists(), f'README layout lists {path}, which does not exist'
+    listed = {p for p in paths if p.startswith('src/') and p.count('/') == 1}
+    packages = {f'src/{d.name}' for d in (ROOT / 'src').iterdir()
+                if d.is_dir() and not d.name.startswith(('.', '_')) and
+                not d.name.endswith('.egg-info')}
+    assert packages, 'no package under src/'
+    assert listed == packages, f'README layout: missing {packages - listed}, ' \
+                               f'not in src/ {listed - packages}'
