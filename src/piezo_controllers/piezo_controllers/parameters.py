@@ -49,8 +49,8 @@ TRAJECTORY_SPECS = COMMON + (
     ParamSpec('enabled', True, 'true: the reference moves; false: it holds its last '
               'position (zero rate) and the trajectory time stops [bool]'),
     ParamSpec('lookahead', 50, "periods the reference is published ahead of the plant's "
-              'state, in bursts of about half of it (the feedforward and the stage get it '
-              'that far ahead of its deadline) [count]', 1, 1000, read_only=True),
+              'state (3/4 to all of it, in bursts of a quarter; the feedforward and the stage '
+              'get it about that far ahead of its deadline) [count]', 1, 1000, read_only=True),
 )
 
 ADAPTIVE_DOC = dict(

@@ -140,7 +140,8 @@ def realtime_setup(priority: int, cpu: int) -> str:
 
     Freezes the garbage collector (``gc.freeze``: start-up objects leave the collected
     generations). ``priority`` > 0: SCHED_FIFO at that priority (1..99); ``cpu`` >= 0: pin
-    the thread to that CPU. Each that the process may not do is said, not raised.
+    the thread to that CPU, -2: to the last CPU the process may use, -1: no pinning. Each
+    that the process may not do is said, not raised.
     """
     gc.collect()
     gc.freeze()
@@ -151,6 +152,11 @@ def realtime_setup(priority: int, cpu: int) -> str:
             done.append(f'SCHED_FIFO priority {priority}')
         except (OSError, AttributeError, ValueError) as exc:
             done.append(f'SCHED_FIFO refused ({exc}), normal scheduling')
+    if cpu == -2:
+        try:
+            cpu = max(os.sched_getaffinity(0))
+        except (OSError, AttributeError):
+            cpu = -1
     if cpu >= 0:
         try:
             if cpu >= (os.cpu_count() or 1):

@@ -65,7 +65,7 @@ class PlantConfig:
     start_lead : realtime: wall time from period 0's state to its deadline [s]
     servo, servo_enabled : the position servo's gains and limits, and whether it runs
     rt_priority : realtime: SCHED_FIFO priority of the fast loop, 0 = normal scheduling
-    rt_cpu : realtime: CPU the fast loop is pinned to, -1 = any
+    rt_cpu : realtime: CPU the fast loop is pinned to, -1 = any, -2 = the last one
     """
 
     stage: StageParams
@@ -162,8 +162,9 @@ def plant_specs(profile: str = 'paper') -> tuple[ParamSpec, ...]:
         ParamSpec('realtime.priority', 10, 'realtime: SCHED_FIFO priority of the fast loop '
                   '(used where the process may), 0 = normal scheduling [1-99]', 0, 99,
                   read_only=ro),
-        ParamSpec('realtime.cpu', -1, 'realtime: CPU the fast loop is pinned to, -1 = any '
-                  '[index]', -1, 1023, read_only=ro),
+        ParamSpec('realtime.cpu', -2, 'realtime: CPU the fast loop is pinned to (used where '
+                  'the process may), -1 = any, -2 = the last one [index]', -2, 1023,
+                  read_only=ro),
         *servo_specs(profile, 1.0 / sp.command_period),
         *guard_specs(hardware_limits(sp)),
     ])

@@ -1,0 +1,81 @@
+"""The fast loop's clock (``piezo_msgs_py.realtime``): absolute deadlines, late and skipped
+periods, the real-time factor; and the setup a process may or may not be allowed."""
+import gc
+import os
+import time
+
+import pytest
+
+from piezo_msgs_py.realtime import DeadlineClock, lateness_floor, RateWindow, realtime_setup
+
+
+def test_deadlines_are_absolute_a_late_period_does_not_shift_the_next():
+    c = DeadlineClock(1e-3)
+    c.start(100.0)
+    assert c.due() == 100.0
+    c.take(100.0004)  # on time (less than Ts/2 late)
+    assert c.due() == pytest.approx(100.001)
+    c.take(100.0019)  # 0.9 ms late: a late period
+    assert c.due() == pytest.approx(100.002)  # still on the grid t0 + k Ts
+    assert (c.counters.steps, c.counters.late, c.counters.skipped) == (2, 1, 0)
+    assert c.counters.max_late_s == pytest.approx(0.0009)
+
+
+def test_catching_up_after_a_short_stall_steps_every_period_counting_them_late():
+    c = DeadlineClock(1e-3, max_lag=200)
+    c.start(0.0)
+    now = 0.050  # the process did not run for 50 ms: 50 periods are due
+    while c.due() <= now:
+        assert c.take(now) == 0
+    assert c.counters.steps == 51 and c.counters.skipped == 0
+    assert c.counters.late == 50  # period 50 itself is on time
+
+
+def test_a_long_stall_skips_periods_counts_them_and_re_anchors():
+    c = DeadlineClock(1e-3, max_lag=200)
+    c.start(0.0)
+    skipped = c.take(1.0)  # one second without running: 1000 periods behind
+    assert skipped == 1000
+    assert c.counters.skipped == 1000 and c.counters.steps == 1
+    assert c.due() == pytest.approx(1.001)  # the grid goes on from now
+    # wall periods since the start count the skipped ones: the stage ran slower than real time
+    assert c.wall_periods(1.001) == pytest.approx(1001)
+
+
+def test_rate_window_is_periods_stepped_per_period_of_wall_time():
+    w = RateWindow(1e-3)
+    time.sleep(0.05)
+    f = w.factor(25)  # 25 periods in about 50 ms of wall time
+    assert 0.2 < f < 0.55
+
+
+def test_wait_reaches_each_deadline_and_never_returns_early():
+    c = DeadlineClock(2e-3)
+    c.start(time.monotonic() + 2e-3)
+    for _ in range(20):
+        c.wait()
+        assert time.monotonic() >= c.due()
+        c.take()
+    assert c.counters.steps == 20
+
+
+def test_lateness_floor_reports_its_distribution():
+    f = lateness_floor(1e-3, 0.2)
+    assert f['samples'] == 200
+    assert 0 <= f['lateness_p50_us'] <= f['lateness_p99_us'] <= f['lateness_p999_us']
+    assert 0.0 <= f['late_half_period_fraction'] <= 1.0
+
+
+def test_realtime_setup_says_what_it_did_and_never_raises():
+    before = os.sched_getscheduler(0), os.sched_getaffinity(0)
+    try:
+        line = realtime_setup(priority=0, cpu=-1)
+        assert line == 'gc frozen' and gc.get_freeze_count() > 0
+        line = realtime_setup(priority=5, cpu=10**6)  # no such CPU: said, not raised
+        assert 'SCHED_FIFO' in line and 'affinity refused' in line
+        line = realtime_setup(priority=0, cpu=-2)  # the last CPU the process may use
+        assert f'pinned to CPU {max(before[1])}' in line
+    finally:
+        os.sched_setscheduler(0, before[0], os.sched_param(0))
+        os.sched_setaffinity(0, before[1])
+        gc.unfreeze()
