@@ -15,7 +15,7 @@ import pytest
 
 from piezo_controllers.closed_loop import ControllerConfig
 from piezo_controllers.graph import Graph
-from piezo_controllers.parameters import graph_values
+from piezo_controllers.parameters import graph_values, TRAJECTORY_SPECS
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.node_base import Periods
 from ros_helpers import env_for, next_domain, RosClient, wait_for
@@ -24,6 +24,7 @@ pytestmark = pytest.mark.ros
 PERIODS = Periods(1e-3)
 ADAPTIVE = 'adaptive_dither_pid'
 FF = 'inverse_dahl_feedforward'
+LOOKAHEAD = next(s.default for s in TRAJECTORY_SPECS if s.name == 'lookahead')
 MAX_LAG = 250
 """Periods between the last one this process saw and the first with a new value. The lockstep
 graph runs at about 1000 periods/s and does not pause for a set: the window covers the
@@ -36,7 +37,7 @@ def graph():
     domain = next_domain()
     values = graph_values('paper', 'lockstep', controller=ControllerConfig(name='adaptive'))
     # this test hears t_0 too: reference (adaptive, ff, test), dither_amplitude (ff, test)
-    values['dahl_plant'].update({'start.reference': 3, 'start.dither_amplitude': 2})
+    values['dahl_plant'].update({'start.reference': 4, 'start.dither_amplitude': 2})
     client = RosClient(domain)
     for topic in (tp.DITHER_AMPLITUDE, tp.REFERENCE, tp.DIAGNOSTICS):
         client.listen(topic)
@@ -111,7 +112,7 @@ def test_live_change_takes_effect_within_the_next_periods(graph):
     (ADAPTIVE, 'a_max', 1e9, 'range|<='),
     (ADAPTIVE, 'k_i', 'fast', '[Tt]ype|double'),
     (ADAPTIVE, 'a_min', 20.0, 'a_min'),
-    (ADAPTIVE, 'pid.u_min', 50.0, 'u_min'),
+    ('dahl_plant', 'servo.u_min', 50.0, 'u_min'),
     (ADAPTIVE, 'command_rate_hz', 500.0, 'read-only'),
     (FF, 'dither.waveform', 'sawtooth', 'waveform'),
     (FF, 'dither.frequency', 600.0, 'half the command rate'),
@@ -150,14 +151,14 @@ def test_refusals_leave_the_law_running_and_are_counted_in_diagnostics(graph):
 def test_trajectory_stop_holds_the_reference(graph):
     _, client = graph
     assert client.set_param('trajectory_generator', 'enabled', False).successful
-    # references already published (up to lookahead = 10 periods ahead, some still in
-    # flight) were evaluated before the set: judge those after k0 + 2 lookaheads
+    # references already published (up to lookahead periods ahead, some still in flight)
+    # were evaluated before the set: judge those after k0 + 2 lookaheads
     k0 = PERIODS.index(client.latest('reference').header.stamp)
-    assert wait_for(lambda: PERIODS.index(client.latest('reference').header.stamp) > k0 + 40,
-                    10)
+    assert wait_for(lambda: PERIODS.index(client.latest('reference').header.stamp)
+                    > k0 + 4 * LOOKAHEAD, 10)
     with client.lock:
         held = [m for m in client.messages['reference']
-                if PERIODS.index(m.header.stamp) > k0 + 20]
+                if PERIODS.index(m.header.stamp) > k0 + 2 * LOOKAHEAD]
     assert held and all(p.velocities[0] == 0.0 for m in held for p in m.points)
     assert len({m.points[0].positions[0] for m in held}) == 1
     assert client.set_param('trajectory_generator', 'enabled', True).successful

@@ -174,27 +174,22 @@ def bench_platform(quick: bool, domain_id: int) -> dict:
 
 
 def bag_tracking_rms_nm(bag, settling: float) -> float:
-    """RMS tracking error (the ``tracking`` experiment's ``rms_error_nm``: r - x_m on x,
-    periods after ``settling`` s) of a realtime run, from its recorded bag."""
-    from piezo_msgs_py.bag_reader import read_joint_states, read_trajectory_points
-    from . import metrics as mt
-    st = read_joint_states(bag, '/' + 'state')
-    ref = read_trajectory_points(bag, '/' + 'reference')
-    r_by_stamp = {round(t, 9): r for t, r in zip(ref['stamp'] + ref['time_from_start'],
-                                                   ref['positions'][:, 0])}
-    t = st['stamp']
-    e = np.array([r_by_stamp[round(tk, 9)] - y for tk, y in zip(t, st['position'][:, 0])
-                  if round(tk, 9) in r_by_stamp])
-    tt = np.array([tk for tk in t if round(tk, 9) in r_by_stamp])
-    return mt.nm(mt.rms(e[mt.settled(tt - tt[0], settling)]))
+    """RMS tracking error of a realtime run from its recorded bag: the ``tracking``
+    experiment's ``rms_error_nm`` (``experiments.tracking_metrics``, periods after
+    ``settling`` s), on the bag read back as ``piezo-lab analyze`` reads it."""
+    from .experiments import experiment, tracking_metrics
+    from .recording import read_run_bag
+    run, _ = read_run_bag(bag)
+    return tracking_metrics(run, experiment('tracking').axes, settling)['rms_error_nm']
 
 
 def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
                  controller: str = 'adaptive', record: bool | None = None,
-                 rate_hz: float = 1000.0, composed: bool = False) -> dict:
+                 rate_hz: float = 1000.0, composed: bool = False,
+                 plant: dict | None = None) -> dict:
     """The graph in realtime mode at ``rate_hz`` for ``duration`` s: the plant's final timing
     figures, each process's peak RSS and CPU time per period (``composed``: the four nodes
-    in one ``composed_graph`` process)."""
+    in one ``composed_graph`` process; ``plant``: parameters of the stage that differ)."""
     from piezo_msgs_py import topics as tp
     from .experiments import controller_config, experiment
     from .graph import Graph, RECORDER, recorder_available, ros_env
@@ -208,6 +203,7 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
     values['inverse_dahl_feedforward']['dither.frequency'] = min(
         values['inverse_dahl_feedforward'].get('dither.frequency', 100.0), rate_hz / 4)
     record = recorder_available() if record is None else record
+    values['dahl_plant'].update(plant or {})
     values['dahl_plant'].update({'max_steps': n, 'start_subscribers': 2 + int(record),
                                  'start.reference': 3 + int(record),
                                  'start.applied_command': int(record)})

@@ -48,7 +48,7 @@ TRAJECTORY_SPECS = COMMON + (
     ParamSpec('offset', 0.0, 'offset (sine, step) [m]', -1e-3, 1e-3),
     ParamSpec('enabled', True, 'true: the reference moves; false: it holds its last '
               'position (zero rate) and the trajectory time stops [bool]'),
-    ParamSpec('lookahead', 50, "periods the reference is published ahead of the plant's "
+    ParamSpec('lookahead', 100, "periods the reference is published ahead of the plant's "
               'state (3/4 to all of it, in bursts of a quarter; the feedforward and the stage '
               'get it about that far ahead of its deadline) [count]', 1, 1000, read_only=True),
 )
@@ -111,7 +111,7 @@ class TrajectoryConfig:
     period: float
     mode: str
     enabled: bool
-    lookahead: int = 50
+    lookahead: int = 100
 
 
 @dataclass(frozen=True)

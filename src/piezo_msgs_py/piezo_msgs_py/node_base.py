@@ -516,17 +516,32 @@ def spin(nodes, poll: float = 0.1, executor: Callable[[Any], Any] | None = None)
     exe = (executor or make_executor)(context=context)
     for node in nodes:
         exe.add_node(node)
-    # a node that owns a fast loop (the stage: ``fast_loop`` = (due, step)) sets the pace:
-    # the executor runs until just before the loop's next deadline, then the loop busy-waits
-    # the last ``spin_tail`` and steps (absolute deadlines, ``piezo_msgs_py.realtime``)
+    # a node that owns a fast loop (the stage) keeps its pace on absolute deadlines: alone in
+    # its process, on a thread of its own (:func:`run_fast_loop`; the executor serves the
+    # rest); composed with other nodes, between their callbacks on this thread (they hold
+    # the GIL for whole callbacks: a second thread would wait for it)
     loops = [n.fast_loop for n in nodes if getattr(n, 'fast_loop', None) is not None]
-    loop = loops[0] if loops else None
+    loop = loops[0] if loops and len(nodes) > 1 else None
+    fast = None
+    if loops and loop is None:
+        import sys
+        import threading
+        sys.setswitchinterval(FAST_SWITCH_INTERVAL_S)
+        fast = threading.Thread(target=run_fast_loop, args=(loops[0], stop),
+                                name='fast_loop', daemon=True)
+        fast.start()
+    prepared = False
     try:
         while not stop and rclpy.ok(context=context):
             due = loop.due() if loop is not None else None
             if due is None:
                 exe.spin_once(timeout_sec=poll)
+                if fast is not None and not fast.is_alive():
+                    break  # the fast loop failed: its traceback is on stderr
                 continue
+            if not prepared:
+                loop.prepare()
+                prepared = True
             rest = due - time.monotonic() - loop.spin_tail
             if rest > 0:
                 exe.spin_once(timeout_sec=min(rest, poll))
@@ -535,6 +550,9 @@ def spin(nodes, poll: float = 0.1, executor: Callable[[Any], Any] | None = None)
                 pass
             loop.step()
     finally:
+        stop.append(0)
+        if fast is not None:
+            fast.join(1.0)
         ignore_signals()
         # a stop that takes longer than STOP_DUMP_S prints every thread's stack to stderr
         # (the node's log), so a hang on the way out can be found
@@ -542,6 +560,36 @@ def spin(nodes, poll: float = 0.1, executor: Callable[[Any], Any] | None = None)
         for node in nodes:
             exe.remove_node(node)
         exe.shutdown()
+
+
+FAST_SWITCH_INTERVAL_S = 2e-4
+"""Python's thread switch interval in a process with a fast loop (default 5 ms): a thread
+running a long callback yields the GIL to the waiting loop within this long."""
+
+
+def run_fast_loop(loop: Any, stop: list) -> None:
+    """The stage's fast loop, on its own thread until ``stop`` is non-empty: ``loop.due()``
+    is the monotonic time its next period is due (None: not started, or finished),
+    ``loop.prepare()`` runs once on this thread before the first period (scheduling, see
+    ``realtime.realtime_setup``), ``loop.step()`` runs each period. It sleeps until
+    ``loop.spin_tail`` before each deadline, then busy-waits to it."""
+    prepared = False
+    while not stop:
+        due = loop.due()
+        if due is None:
+            time.sleep(0.001)
+            continue
+        if not prepared:
+            loop.prepare()
+            prepared = True
+            continue
+        rest = due - time.monotonic() - loop.spin_tail
+        if rest > 0:
+            time.sleep(min(rest, 0.05))
+            continue
+        while time.monotonic() < due:
+            pass
+        loop.step()
 
 
 def ignore_signals() -> None:

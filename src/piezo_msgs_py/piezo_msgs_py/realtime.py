@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-SPIN_TAIL_S = 2e-4
+SPIN_TAIL_S = 1e-4
 """Busy-wait this long before each deadline [s] (the sleep before it is coarser)."""
 MAX_LAG_PERIODS = 200
 """Behind by more than this many periods, the loop skips them instead of catching up."""

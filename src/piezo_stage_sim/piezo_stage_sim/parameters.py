@@ -62,7 +62,7 @@ class PlantConfig:
     max_steps : stop after this many periods (0: run until stopped)
     start_reference_publishers : reference publishers matched to the plant's own reader
         needed before period 0
-    start_lead : realtime: wall time from period 0's state to its deadline [s]
+    start_lead : realtime: longest wait from period 0's state for its inputs [s]
     servo, servo_enabled : the position servo's gains and limits, and whether it runs
     rt_priority : realtime: SCHED_FIFO priority of the fast loop, 0 = normal scheduling
     rt_cpu : realtime: CPU the fast loop is pinned to, -1 = any, -2 = the last one
@@ -76,7 +76,7 @@ class PlantConfig:
     start_delay: float = 0.5
     max_steps: int = 0
     start_reference_publishers: int = 1
-    start_lead: float = 0.05
+    start_lead: float = 2.0
     servo: PidGains = PidGains()
     servo_enabled: bool = False
     rt_priority: int = 0
@@ -156,9 +156,9 @@ def plant_specs(profile: str = 'paper') -> tuple[ParamSpec, ...]:
         ParamSpec('start.reference_publishers', 1, "reference publishers matched to the "
                   "plant's own reader (its servo's setpoints) needed before period 0 [count]",
                   0, 100, read_only=ro),
-        ParamSpec('start_lead', 0.05, "realtime: wall time from period 0's state to its "
-                  'deadline, for the first commands to arrive ahead [s]', 0.0, 10.0,
-                  read_only=ro),
+        ParamSpec('start_lead', 2.0, "realtime: period 0 is stepped once its inputs and 10 "
+                  "periods of commands are queued, or this long after period 0's state at "
+                  'the latest [s]', 0.0, 60.0, read_only=ro),
         ParamSpec('realtime.priority', 10, 'realtime: SCHED_FIFO priority of the fast loop '
                   '(used where the process may), 0 = normal scheduling [1-99]', 0, 99,
                   read_only=ro),

@@ -43,8 +43,9 @@ matched, the plant's own ``command`` and ``reference`` readers are matched with
 ``start.command`` / ``start.reference_publishers`` publishers (reported as
 ``matched_publishers.<topic>``), the graph shows the ``start.<topic>`` subscriptions of the
 other topics (so every node, and a recorder, hears period 0), plus ``start_delay`` seconds.
-Realtime: period 0's state goes out then, and its deadline is ``start_lead`` later, so the
-first commands have a lookahead's time to arrive.
+Realtime: period 0's state goes out then; the fast loop starts (period 0 due at once) when
+period 0's inputs and 10 periods of commands are queued (the first inputs travel the graph
+once), or ``start_lead`` seconds later at the latest.
 """
 from __future__ import annotations
 
@@ -130,6 +131,7 @@ class DahlPlantNode(GraphNode):
         self._mono_offset = 0.0
         self._t_start = self._t_end = 0.0
         self.clock = DeadlineClock(cfg.stage.command_period)
+        self._start_queue = 10  # realtime: periods of commands queued before period 0
         self._rt_window = RateWindow(cfg.stage.command_period)
         self.realtime_factor = float('nan')
         self.realtime_setup = ''
@@ -243,9 +245,8 @@ class DahlPlantNode(GraphNode):
             self._missing += 1
         if k in self._ref:
             self._r_last = self._ref[k]
-        for store in (self._ff, self._ref):
-            for j in [j for j in store if j <= k]:
-                del store[j]
+        self._ff.pop(k, None)  # older periods never enter (``_admit``, ``_on_reference``)
+        self._ref.pop(k, None)
         if not self.lockstep and self._missing > self.cfg.watchdog_periods:
             if not self.watchdog_active:
                 self.watchdog_active = True
@@ -303,7 +304,7 @@ class DahlPlantNode(GraphNode):
 
     def due(self) -> float | None:
         """Realtime: monotonic time the next period step is due (``node_base.spin``)."""
-        return self.clock.due() if self.started and not self.finished else None
+        return self.clock.due() if self.clock.running and not self.finished else None
 
     def step(self) -> None:
         """Realtime: the period step at its deadline (``node_base.spin`` calls it)."""
@@ -365,6 +366,14 @@ class DahlPlantNode(GraphNode):
             if self._gate_open():
                 self._start()
             return
+        if not self.lockstep:
+            if not self.clock.running:  # the first inputs travel the graph once
+                self._cmd_sub.poll()
+                self._ref_sub.poll()
+                if (self._complete(0) and len(self._ff) >= self._start_queue) or \
+                        time.monotonic() - self._t_start >= self.cfg.start_lead:
+                    self._start_clock()
+            return
         if self.lockstep and time.monotonic() - self._wait_since > self.cfg.lockstep_timeout:
             self.counters['lockstep_faults'] += 1
             self.get_logger().warning(
@@ -378,11 +387,18 @@ class DahlPlantNode(GraphNode):
         self._mono_offset = time.monotonic() - time.time()  # system -> monotonic clock [s]
         self.get_logger().info('period 0')
         self._announce()
-        if not self.lockstep:
-            self.realtime_setup = realtime_setup(self.cfg.rt_priority, self.cfg.rt_cpu)
-            self.get_logger().info(f'fast loop: {self.realtime_setup}')
-            self.clock.start(time.monotonic() + self.cfg.start_lead)
-            self._timer.cancel()  # the fast loop keeps time from here on
+
+    def _start_clock(self) -> None:
+        """Realtime: period 0's inputs are queued (or ``start_lead`` has passed): the fast
+        loop starts, period 0 due now."""
+        self.get_logger().info(f'fast loop starts, {len(self._ff)} commands queued')
+        self._timer.cancel()  # the fast loop keeps time from here on
+        self.clock.start(time.monotonic())
+
+    def prepare(self) -> None:
+        """Realtime, on the fast loop's thread before period 0 (``node_base.spin``)."""
+        self.realtime_setup = realtime_setup(self.cfg.rt_priority, self.cfg.rt_cpu)
+        self.get_logger().info(f'fast loop: {self.realtime_setup}')
 
     def _safe_command(self) -> np.ndarray:
         """Watchdog safe state: the last applied command, or it moved toward 0 V."""
