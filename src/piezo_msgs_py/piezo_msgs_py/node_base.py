@@ -169,12 +169,13 @@ class RateMeter:
 
 
 class Histogram:
-    """Durations in 1 us bins up to ``limit`` [s] (beyond: one overflow bin), O(1) per sample:
-    percentiles of a whole run without keeping the samples (the plant's latency and period
-    jitter, reported in /diagnostics at 1 Hz)."""
+    """Durations in bins of ``resolution`` [s] up to ``limit`` [s] (beyond: one overflow
+    bin), O(1) per sample: percentiles of a whole run without keeping the samples (the
+    plant's period jitter and command lead, reported in /diagnostics at 1 Hz)."""
 
-    def __init__(self, limit: float = 0.05) -> None:
-        self.bins = np.zeros(int(limit * 1e6) + 1, dtype=np.int64)
+    def __init__(self, limit: float = 0.05, resolution: float = 1e-6) -> None:
+        self.resolution_us = resolution * 1e6
+        self.bins = np.zeros(int(limit / resolution) + 1, dtype=np.int64)
         self._top = len(self.bins) - 1
         self.count = 0
         self.max = 0.0
@@ -182,25 +183,30 @@ class Histogram:
     def add(self, seconds: float) -> None:
         """Count one duration [s]."""
         us = seconds * 1e6
-        i = int(us)
+        i = int(us / self.resolution_us)
         self.bins[i if 0 <= i < self._top else (0 if i < 0 else self._top)] += 1
         self.count += 1
         if us > self.max:
             self.max = us
 
+    def percentiles(self, qs: Sequence[float]) -> list[float]:
+        """The q-th percentiles [us] (bin centres; nan if empty), one pass over the bins."""
+        if self.count == 0:
+            return [float('nan')] * len(qs)
+        c = np.cumsum(self.bins)
+        return [float((np.searchsorted(c, q / 100.0 * self.count) + 0.5) * self.resolution_us)
+                for q in qs]
+
     def percentile(self, q: float) -> float:
         """The q-th percentile [us] (bin centre; nan if empty)."""
-        if self.count == 0:
-            return float('nan')
-        c = np.cumsum(self.bins)
-        return float(np.searchsorted(c, q / 100.0 * self.count) + 0.5)
+        return self.percentiles([q])[0]
 
     def summary(self, prefix: str) -> dict[str, str]:
         """``<prefix>_p50_us``, ``_p99_us``, ``_max_us`` and ``_samples`` as strings."""
         if self.count == 0:
             return {}
-        return {f'{prefix}_p50_us': f'{self.percentile(50):.1f}',
-                f'{prefix}_p99_us': f'{self.percentile(99):.1f}',
+        p50, p99 = self.percentiles([50, 99])
+        return {f'{prefix}_p50_us': f'{p50:.1f}', f'{prefix}_p99_us': f'{p99:.1f}',
                 f'{prefix}_max_us': f'{self.max:.1f}', f'{prefix}_samples': str(self.count)}
 
 
@@ -530,7 +536,8 @@ def spin(nodes, poll: float = 0.1, executor: Callable[[Any], Any] | None = None)
         fast = threading.Thread(target=run_fast_loop, args=(loops[0], stop),
                                 name='fast_loop', daemon=True)
         fast.start()
-    prepared = False
+    if loop is not None:
+        loop.prepare()
     try:
         while not stop and rclpy.ok(context=context):
             due = loop.due() if loop is not None else None
@@ -539,9 +546,6 @@ def spin(nodes, poll: float = 0.1, executor: Callable[[Any], Any] | None = None)
                 if fast is not None and not fast.is_alive():
                     break  # the fast loop failed: its traceback is on stderr
                 continue
-            if not prepared:
-                loop.prepare()
-                prepared = True
             rest = due - time.monotonic() - loop.spin_tail
             if rest > 0:
                 exe.spin_once(timeout_sec=min(rest, poll))
@@ -570,18 +574,14 @@ running a long callback yields the GIL to the waiting loop within this long."""
 def run_fast_loop(loop: Any, stop: list) -> None:
     """The stage's fast loop, on its own thread until ``stop`` is non-empty: ``loop.due()``
     is the monotonic time its next period is due (None: not started, or finished),
-    ``loop.prepare()`` runs once on this thread before the first period (scheduling, see
+    ``loop.prepare()`` runs once on this thread first (scheduling, see
     ``realtime.realtime_setup``), ``loop.step()`` runs each period. It sleeps until
     ``loop.spin_tail`` before each deadline, then busy-waits to it."""
-    prepared = False
+    loop.prepare()
     while not stop:
         due = loop.due()
         if due is None:
             time.sleep(0.001)
-            continue
-        if not prepared:
-            loop.prepare()
-            prepared = True
             continue
         rest = due - time.monotonic() - loop.spin_tail
         if rest > 0:

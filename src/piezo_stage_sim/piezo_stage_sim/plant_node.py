@@ -69,6 +69,11 @@ from .stage import DahlStage
 OUT_BURST = 5
 """applied_command and feedback_command go out in bursts of this many periods (their
 subscribers, recorders, wake once per burst); the last, incomplete one when the run ends."""
+POLL_COMMANDS = 8
+POLL_REFERENCES = 1
+"""Realtime: most ``command`` / ``reference`` messages taken per period step (a reference
+message of B periods costs about 13 us per period to check; the inputs come a lookahead
+ahead, so a burst is taken over a few periods instead of making one period late)."""
 GATE_PERIOD = 0.01
 """How often the start gate (both modes) and the lockstep timeout are checked [s]."""
 
@@ -116,7 +121,7 @@ class DahlPlantNode(GraphNode):
         self._ref_sub = sub(tp.REFERENCE, self._on_reference, skip=self._stale_reference)
         self._ff: dict[int, np.ndarray] = {}  # command (u_ff) by period
         self._ref: dict[int, np.ndarray] = {}  # reference r(t_k) by period
-        self.lead = Histogram(limit=0.5)  # how long before its deadline a command came
+        self.lead = Histogram(limit=1.0, resolution=1e-4)  # a command's lead on its deadline
         self.jitter = Histogram()  # realtime: how late each period step started
         self._applied_out: list[bytes] = []  # applied_command messages not yet published
         self._fb_out: list[bytes] = []  # feedback_command messages not yet published
@@ -243,6 +248,11 @@ class DahlPlantNode(GraphNode):
             self._missing = 0
         else:
             self._missing += 1
+            self.get_logger().warning(
+                f'period {k}: {"command" if k not in self._ff else "reference"} not there '
+                f'(queued: {len(self._ff)} commands, {len(self._ref)} references, up to '
+                f'{max(self._ff, default=None)} / {max(self._ref, default=None)})',
+                throttle_duration_sec=1.0)
         if k in self._ref:
             self._r_last = self._ref[k]
         self._ff.pop(k, None)  # older periods never enter (``_admit``, ``_on_reference``)
@@ -317,8 +327,10 @@ class DahlPlantNode(GraphNode):
             self.get_logger().warning(f'{skipped} periods skipped (the process did not run '
                                       f'for {skipped * self.periods.period:.3f} s)')
         self.jitter.add(max(0.0, late) if not skipped else 0.0)
-        self._cmd_sub.poll()  # every input that came during the period
-        self._ref_sub.poll()
+        # what came during the period, a bounded amount per period: a burst is spread over
+        # the next periods (it came a lookahead ahead), not paid for in one
+        self._cmd_sub.poll(POLL_COMMANDS)
+        self._ref_sub.poll(POLL_REFERENCES)
         if self._announced < self.stage.k:
             self._announce()
         complete = self._step()
@@ -396,7 +408,7 @@ class DahlPlantNode(GraphNode):
         self.clock.start(time.monotonic())
 
     def prepare(self) -> None:
-        """Realtime, on the fast loop's thread before period 0 (``node_base.spin``)."""
+        """Realtime, on the fast loop's thread when it starts (``node_base.spin``)."""
         self.realtime_setup = realtime_setup(self.cfg.rt_priority, self.cfg.rt_cpu)
         self.get_logger().info(f'fast loop: {self.realtime_setup}')
 
