@@ -72,13 +72,14 @@ from piezo_msgs_py.validation import (check_command, check_reference, check_stat
                                       reference_rows)
 
 FAULT_DOMAIN = 151
-def _bad_ahead() -> int:
+def _lookahead() -> int:
     from .parameters import TRAJECTORY_SPECS
-    lookahead = next(s.default for s in TRAJECTORY_SPECS if s.name == 'lookahead')
-    return lookahead + 30
+    return next(s.default for s in TRAJECTORY_SPECS if s.name == 'lookahead')
 
 
-BAD_AHEAD = _bad_ahead()
+LOOKAHEAD = _lookahead()
+"""Periods the graph's inputs run ahead of the stage (the trajectory's ``lookahead``)."""
+BAD_AHEAD = LOOKAHEAD + 30
 """Bad references are stamped this many periods after the plant's current one: later than any
 period a consumer has computed (the reference is published ``lookahead`` periods ahead), so
 they are validated and refused, not dropped unparsed as already used (and inside every
@@ -95,6 +96,8 @@ class FaultConfig:
     flood_factor: int = 20
     flood_s: float = 2.0
     stall_s: float = 0.5
+    """How long the feedforward is stopped beyond the lookahead of commands the stage holds
+    [s]."""
     settle_s: float = 3.0
     track_limit_m: float = 10e-6
     rss_limit_mb: float = 30.0
@@ -673,7 +676,8 @@ class Run:
         trips0 = inj.value('dahl_plant', 'watchdog_trips')
         os.kill(ff.popen.pid, signal.SIGSTOP)
         t_stop = time.monotonic()
-        time.sleep(self.cfg.stall_s)
+        # the stage holds a lookahead of commands: the stall outlasts them by stall_s
+        time.sleep(self.cfg.stall_s + LOOKAHEAD / self.cfg.rate_hz)
         with inj.lock:
             k_last = inj.last_cmd[0]
         inj.fresh_diag(['dahl_plant'])

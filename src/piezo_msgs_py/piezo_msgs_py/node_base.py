@@ -365,12 +365,13 @@ class GraphNode(_node_base()):
         from .validation import reference_periods
         trajectory = parse is parse_trajectory
 
-        def on_raw(buf: bytes, info: dict | None) -> None:
+        def on_raw(buf: bytes, info: dict | None) -> bool:
+            """Handle one message; False if it was dropped unparsed."""
             if self.max_input_age_ns is not None and info:
                 src = info.get('source_timestamp', 0)
                 if src and time.time_ns() - src > self.max_input_age_ns:
                     self.counters['expired_inputs'] += 1
-                    return
+                    return False
             if skip is not None:
                 ns = raw_stamp_ns(buf)
                 n = 1
@@ -379,11 +380,13 @@ class GraphNode(_node_base()):
                     n = reference_periods(points) if points else 1
                 if ns is not None and skip(ns, n):
                     self.counters['stale_inputs'] += 1
-                    return
+                    return False
             if receive_time:
-                callback(parse(buf), (info or {}).get('received_timestamp', time.time_ns()))
+                out = callback(parse(buf), (info or {}).get('received_timestamp',
+                                                             time.time_ns()))
             else:
-                callback(parse(buf))
+                out = callback(parse(buf))
+            return out is not False  # a callback returns False for a message it dropped
         return on_raw
 
     def destroy_node(self) -> None:
@@ -406,21 +409,23 @@ class PolledSubscription:
         self.on_raw = on_raw
 
     def poll(self, limit: int = 1000) -> int:
-        """Take up to ``limit`` waiting messages, then handle them in order; returns how many."""
+        """Take waiting messages in order and handle each, until ``limit`` were handled (a
+        message dropped, unparsed as stale or expired or by the callback returning False,
+        does not count: a flood of those is taken in full) or none is left; returns how many
+        were taken."""
         from rclpy.exceptions import InvalidHandle
-        taken = []
-        try:
-            with self.sub.handle:
-                while len(taken) < limit:
+        taken = handled = 0
+        while handled < limit:
+            try:
+                with self.sub.handle:
                     t = self.sub.handle.take_message(self.sub.msg_type, True)
-                    if t is None:
-                        break
-                    taken.append(t)
-        except InvalidHandle:
-            return 0  # destroyed while shutting down
-        for buf, info in taken:
-            self.on_raw(buf, info)
-        return len(taken)
+            except InvalidHandle:
+                return taken  # destroyed while shutting down
+            if t is None:
+                break
+            taken += 1
+            handled += bool(self.on_raw(*t))
+        return taken
 
     def get_publisher_count(self) -> int:
         """Publishers matched to this subscription."""

@@ -168,19 +168,22 @@ class DahlPlantNode(GraphNode):
 
     # inputs -----------------------------------------------------------------------------
 
-    def _on_command(self, msg, rx_ns: int | None = None) -> None:
+    def _on_command(self, msg, rx_ns: int | None = None) -> bool:
+        """A command; False if it was not kept (refused or stale: a poll does not count it
+        against its per-period budget)."""
         u, reason = check_command(msg)
         if reason:
             self.refuse('command', reason)
-            return
+            return False
         k = self.periods.index(msg.header.stamp)
         if not self._admit('command', k):
-            return
+            return False
         if rx_ns is not None and self.clock.running:  # realtime: its lead on the deadline
             due = self.clock.due() + (k - self.stage.k) * self.periods.period
             self.lead.add(due - (rx_ns * 1e-9 + self._mono_offset))
         self._ff[k] = u
         self._maybe_advance(k)
+        return True
 
     def _on_reference(self, msg, rx_ns: int | None = None) -> None:
         arrays, reason = check_reference(msg, period=self.periods.period)
