@@ -10,6 +10,7 @@ from rcl_interfaces.msg import ParameterType
 import pytest
 
 from piezo_controllers.graph import executable, NODES
+from piezo_msgs_py import topics as tp
 from piezo_stage_sim.model import LAB_PLANT_FACTORS, AxisParams
 from ros_helpers import env_for, next_domain, NodeProc, RosClient, wait_for
 
@@ -17,14 +18,27 @@ pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _reporting(client) -> set[str]:
+    """Nodes whose /diagnostics this client has received."""
+    with client.lock:
+        return {st.name.split('/')[-1] for m in client.messages['/diagnostics']
+                for st in m.status}
+
+
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_each_node_exits_cleanly(sig):
-    env = env_for(next_domain())
+    domain = next_domain()
+    env = env_for(domain)
+    client = RosClient(domain)
+    client.listen(tp.DIAGNOSTICS)
     procs = [NodeProc(name, ['--ros-args', '-p', 'mode:=lockstep'], env) for name in NODES]
     try:
-        time.sleep(4.0)  # all four up and spinning
+        # all four up and spinning: each has published its /diagnostics (a fixed start-up
+        # sleep was too short for four Python processes starting at once on a busy machine)
+        assert wait_for(lambda: _reporting(client) >= set(NODES), 60), _reporting(client)
         assert all(p.popen.poll() is None for p in procs), [p.output() for p in procs]
     finally:
+        client.close()
         codes = {p.name: p.stop(sig) for p in procs}
     for p in procs:
         assert codes[p.name] == 0, (p.name, codes[p.name], p.output())
