@@ -17,7 +17,7 @@ queue_limit : messages waiting for the writer thread before new ones are counted
 Every message is written as the exact CDR bytes rclpy received from a raw subscription, with
 log_time = receive time and publish_time = source time of the sample. Each topic's QoS
 follows its publishers (reliable unless a publisher is best effort, transient local only if
-all publishers are), depth 1000. Each wake-up of a subscription takes every message waiting
+all publishers are), depth ``SUBSCRIPTION_DEPTH``. Each wake-up of a subscription takes every message waiting
 on it (up to ``DRAIN_MAX``), not one per executor cycle: measured with ``piezo-lab bench``,
 no drop up to 30000 msg/s where one message per cycle dropped from about 6000-10000 msg/s.
 Drops are counted, never silent: writer-queue overflow; gaps in the publication sequence
@@ -75,7 +75,10 @@ GAP_TYPE = 'diagnostic_msgs/msg/DiagnosticStatus'
 EVENT_TOPICS = frozenset({'/rosout', PARAMETER_EVENTS, '/diagnostics'})
 """Topics of events, not streams: no gap markers there."""
 PARAMETER_EVENT_TYPE = 'rcl_interfaces/msg/ParameterEvent'
-SUBSCRIPTION_DEPTH = 1000
+SUBSCRIPTION_DEPTH = 10000
+"""Each recorded topic's reader keeps this many samples the recorder has not taken yet (its
+Python side stalled: the middleware still receives): 5 s of a lockstep graph at 2000
+periods/s. With 1000, a composed lockstep run lost 2000 periods to a 1.4 s stall here."""
 DRAIN_MAX = 500
 """At most this many further messages are taken per wake-up of one subscription (then the
 executor serves the other topics, timers and services)."""
