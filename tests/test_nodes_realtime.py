@@ -1,0 +1,87 @@
+"""The realtime stage against the wall clock: it tracks with its own servo, accounts for every
+period of wall time (a stall it could not step through is counted, and the real-time factor
+shows it), and its inputs arrive ahead.
+
+One realtime graph (four node processes, lab profile: feedforward + the stage's servo) at
+200 Hz, so a busy 2-core machine keeps it; the stage process is then stopped (SIGSTOP) for
+1.5 s, far longer than its catch-up window of ``MAX_LAG_PERIODS``.
+"""
+import os
+import signal
+import time
+
+import pytest
+
+from piezo_controllers.graph import Graph
+from piezo_controllers.parameters import graph_values
+from piezo_msgs_py import topics as tp
+from piezo_msgs_py.realtime import MAX_LAG_PERIODS
+from piezo_stage_sim.model import stage_profile
+from ros_helpers import env_for, next_domain, RosClient, wait_for
+
+pytestmark = pytest.mark.ros
+RATE = 200.0
+
+
+def _plant(client) -> dict[str, str]:
+    with client.lock:
+        for m in reversed(client.messages['/diagnostics']):
+            for st in m.status:
+                if st.name == 'piezo/dahl_plant':
+                    return {kv.key: kv.value for kv in st.values}
+    return {}
+
+
+def _fresh(client, after: float, timeout: float = 10.0) -> dict[str, str]:
+    """The plant's first report sent after monotonic time ``after``."""
+    time.sleep(max(0.0, after - time.monotonic()))
+    with client.lock:
+        start = len(client.messages['/diagnostics'])
+    assert wait_for(lambda: any(st.name == 'piezo/dahl_plant'
+                                for m in client.messages['/diagnostics'][start:]
+                                for st in m.status), timeout)
+    return _plant(client)
+
+
+def test_stage_keeps_wall_time_and_counts_a_stall_it_could_not_step():
+    domain = next_domain()
+    stage = stage_profile('lab', command_period=1.0 / RATE)
+    values = graph_values('lab', 'realtime', stage=stage)
+    values['inverse_dahl_feedforward']['dither.frequency'] = RATE / 4
+    values['dahl_plant'].update({'start_subscribers': 3, 'start.reference': 4})
+    client = RosClient(domain)
+    for topic in (tp.DIAGNOSTICS, tp.STATE, tp.REFERENCE):
+        client.listen(topic)
+    g = Graph(values, env_for(domain)).start()
+    try:
+        assert wait_for(lambda: int(_plant(client).get('periods', 0)) > 2 * RATE, 60), \
+            ('graph did not start', g.failed())
+        d0 = _fresh(client, time.monotonic())
+        # the servo runs in the stage: enabled, and the stage's own inputs came ahead
+        assert d0['servo_enabled'] == 'True'
+        assert float(d0['command_lead_p50_us']) > 1e6 * 10 / RATE, d0  # > 10 periods ahead
+        assert d0['realtime_setup'].startswith('gc frozen'), d0
+        plant = next(p for p in g.procs if p.name == 'dahl_plant')
+        pid = plant.popen.pid
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(1.5)
+        os.kill(pid, signal.SIGCONT)
+        t_cont = time.monotonic()
+        d1 = _fresh(client, t_cont + 1.2)
+        skipped = int(d1['skipped_periods']) - int(d0['skipped_periods'])
+        misses = int(d1['deadline_misses']) - int(d0['deadline_misses'])
+        # 1.5 s = 300 periods not stepped: beyond the catch-up window they are skipped,
+        # counted, and every one of them is a deadline miss
+        assert skipped >= 1.5 * RATE - MAX_LAG_PERIODS - 5 and skipped > 0, (d0, d1)
+        assert misses >= skipped, (d0, d1)
+        # the run's real-time factor shows the periods the stage lost
+        lost = 1.0 - float(d1['realtime_factor_run'])
+        assert lost > 0.5 * skipped / (RATE * float(d1['run_wall_time_s'])), (d0, d1)
+        # and it runs at the wall clock's pace again afterwards
+        d2 = _fresh(client, time.monotonic() + 1.1)
+        assert abs(float(d2['realtime_factor']) - 1.0) < 0.1, d2
+        assert g.alive(), g.failed()
+    finally:
+        codes = g.stop()
+        client.close()
+    assert all(c == 0 for c in codes.values()), codes
