@@ -20,7 +20,7 @@ RUN grep -E '^(numba|llvmlite|mcap|mcap-ros2-support|rosbags|lz4|zstandard|ruame
 WORKDIR /ws
 COPY src/ src/
 RUN source /opt/ros/jazzy/setup.bash \
-    && colcon build --packages-select piezo_msgs_py piezo_stage_sim piezo_controllers \
+    && colcon build --packages-select piezo_msgs_py piezo_stage_sim piezo_controllers piezo_lab \
     && rm -rf build log
 
 ENV NUMBA_CACHE_DIR=/tmp/numba-cache MPLBACKEND=Agg

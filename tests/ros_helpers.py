@@ -15,7 +15,7 @@ import subprocess
 import tempfile
 import time
 
-from piezo_controllers.graph import executable, ros_env
+from piezo_lab.graph import executable, ros_env
 from piezo_msgs_py.ros_util import BackgroundNode
 
 _LOW, _HIGH = (int(v) for v in os.environ.get('PIEZO_TEST_DOMAINS', '20-59').split('-'))

@@ -7,7 +7,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from piezo_controllers.cli import main
+from piezo_lab.cli import main
 
 VOLATILE = ('figures', 'wall_time_s', 'bags')
 
@@ -96,7 +96,7 @@ def test_parameter_changes_and_gap_markers_are_placed_at_run_time(tmp_path):
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
     from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterValue
     from rclpy.serialization import serialize_message
-    from piezo_controllers.analysis import _events
+    from piezo_lab.analysis import _events
     from piezo_msgs_py.bag import BagWriter
     from piezo_msgs_py.node_base import joint_state, Periods
     from piezo_msgs_py.topics import GAPS_TOPIC

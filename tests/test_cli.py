@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from piezo_controllers.cli import main
+from piezo_lab.cli import main
 
 BIN = Path(sys.executable).parent
 

@@ -8,7 +8,7 @@ import pytest
 from piezo_controllers.adaptive_dither import AdaptiveDither, AdaptiveDitherParams, SlidingRms
 from piezo_controllers.closed_loop import ControllerConfig, run_closed_loop
 from piezo_controllers.dither import DitherGenerator, DitherParams, WAVEFORMS
-from piezo_controllers.experiments import run_experiment
+from piezo_lab.experiments import run_experiment
 from piezo_stage_sim.servo import PidGains, PositionPid
 from piezo_controllers.trajectories import Sine
 from piezo_controllers import metrics as mt

@@ -1,15 +1,15 @@
 """The docs are the code's: the generated tables in ``docs/`` are current, links resolve, the
 README stays a short user guide whose layout table matches the tree.
 
-Regenerate the tables with ``python -m piezo_controllers.docs --write-docs`` when a parameter
+Regenerate the tables with ``python -m piezo_lab.docs --write-docs`` when a parameter
 or topic changes."""
 import re
 from pathlib import Path
 
 import pytest
 
-from piezo_controllers import docs
-from piezo_controllers.docs import node_specs, with_tables
+from piezo_lab import docs
+from piezo_lab.docs import node_specs, with_tables
 from piezo_msgs_py.topics import ALL_TOPICS, markdown_table
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -26,7 +26,7 @@ def _between(text: str, begin: str, end: str) -> str:
 
 def test_parameter_tables_in_docs_are_current():
     text = (DOCS / 'node-graph.md').read_text()
-    assert with_tables(text) == text, 'stale: python -m piezo_controllers.docs --write-docs'
+    assert with_tables(text) == text, 'stale: python -m piezo_lab.docs --write-docs'
     tables = _between(text, docs.BEGIN, docs.END)
     assert tables.strip() == docs.parameter_tables().strip()
     for node, specs in node_specs().items():
@@ -37,7 +37,7 @@ def test_parameter_tables_in_docs_are_current():
 
 def test_topic_table_in_docs_is_current():
     text = (DOCS / 'topics.md').read_text()
-    assert with_tables(text) == text, 'stale: python -m piezo_controllers.docs --write-docs'
+    assert with_tables(text) == text, 'stale: python -m piezo_lab.docs --write-docs'
     table = _between(text, docs.TOPICS_BEGIN, docs.TOPICS_END)
     assert table.strip() == markdown_table()
     for topic in ALL_TOPICS:

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from piezo_controllers.faults import FaultConfig, run_faults, summary_line
+from piezo_lab.faults import FaultConfig, run_faults, summary_line
 
 pytestmark = pytest.mark.ros
 

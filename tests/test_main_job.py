@@ -2,7 +2,7 @@
 computing runs side by side does not change a number."""
 import json
 
-from piezo_controllers.cli import main
+from piezo_lab.cli import main
 
 
 def test_quick_main_job_writes_report_table_figures_and_bags(tmp_path):

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from piezo_controllers.closed_loop import run_closed_loop
-from piezo_controllers.experiments import controller_config, experiment
-from piezo_controllers.ros_engine import run_closed_loop_ros
+from piezo_lab.experiments import controller_config, experiment
+from piezo_lab.ros_engine import run_closed_loop_ros
 from piezo_stage_sim.model import stage_profile
 from ros_helpers import next_domain
 

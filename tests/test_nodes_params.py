@@ -14,7 +14,7 @@ from rcl_interfaces.msg import ParameterType
 import pytest
 
 from piezo_controllers.closed_loop import ControllerConfig
-from piezo_controllers.graph import Graph
+from piezo_lab.graph import Graph
 from piezo_controllers.parameters import graph_values, TRAJECTORY_SPECS
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.node_base import Periods

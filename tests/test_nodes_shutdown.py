@@ -9,7 +9,7 @@ import time
 from rcl_interfaces.msg import ParameterType
 import pytest
 
-from piezo_controllers.graph import executable, NODES
+from piezo_lab.graph import executable, NODES
 from piezo_msgs_py import topics as tp
 from piezo_stage_sim.model import LAB_PLANT_FACTORS, AxisParams
 from ros_helpers import env_for, next_domain, NodeProc, RosClient, wait_for
@@ -205,7 +205,7 @@ def test_graph_tells_a_teardown_hang_from_a_crash(tmp_path):
     """A process that hung in its teardown (the stack dump of bounded_teardown in its log,
     status 1) is a teardown hang; one that failed otherwise is not."""
     import sys
-    from piezo_controllers.graph import Graph, Proc
+    from piezo_lab.graph import Graph, Proc
     progs = {'hung': ('import re\nfrom piezo_msgs_py.node_base import bounded_teardown\n'
                       "bounded_teardown(lambda: re.match(r'(a+)+$', 'a' * 40 + 'b'), 0.5, 'x')\n"),
              'crashed': 'raise SystemExit(1)\n', 'clean': 'pass\n'}

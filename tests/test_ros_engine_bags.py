@@ -7,7 +7,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from piezo_controllers.cli import main
+from piezo_lab.cli import main
 
 pytestmark = pytest.mark.ros
 

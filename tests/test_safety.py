@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from piezo_controllers.closed_loop import run_closed_loop
-from piezo_controllers.experiments import controller_config, experiment
+from piezo_lab.experiments import controller_config, experiment
 from piezo_stage_sim.model import stage_profile
 from piezo_stage_sim.safety import (CommandGuard, GuardLimits, HARDWARE_MAX_SLEW,
                                     hardware_limits)

@@ -23,11 +23,10 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'trajectory_generator = piezo_controllers.trajectory_node:main',
-            'inverse_dahl_feedforward = piezo_controllers.feedforward_node:main',
-            'adaptive_dither_pid = piezo_controllers.adaptive_dither_node:main',
-            'composed_graph = piezo_controllers.composed_graph:main',
-            'piezo-lab = piezo_controllers.cli:main',
+            'trajectory_generator = piezo_controllers.nodes.trajectory_node:main',
+            'inverse_dahl_feedforward = piezo_controllers.nodes.feedforward_node:main',
+            'adaptive_dither_pid = piezo_controllers.nodes.adaptive_dither_node:main',
+            'composed_graph = piezo_controllers.nodes.composed_graph:main',
         ],
     },
 )

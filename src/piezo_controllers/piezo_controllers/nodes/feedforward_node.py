@@ -31,9 +31,9 @@ from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.validation import (check_dither_amplitude, check_reference, prune_periods,
                                       reference_rows, StampWindow)
 
-from .closed_loop import ControlStack
-from .dither import DitherGenerator
-from .parameters import build_feedforward_config, FEEDFORWARD_SPECS, FeedforwardConfig
+from piezo_controllers.closed_loop import ControlStack
+from piezo_controllers.dither import DitherGenerator
+from piezo_controllers.parameters import build_feedforward_config, FEEDFORWARD_SPECS, FeedforwardConfig
 
 
 POLL_PERIODS = 5

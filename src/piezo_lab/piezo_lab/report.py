@@ -3,18 +3,17 @@ profile, Table II, the figures, and a Markdown report that embeds them."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-import os
 from pathlib import Path
 import platform
 import time
 
+from piezo_controllers.closed_loop import CONTROLLERS
+
 from . import plotting as pl
 from .experiments import (SEED_TABLE2, SWEEP_AMPLITUDES, controller_config, run_experiment,
                           sweep, table2, table2_markdown)
+from .outputs import bag_recorder, write_json
 from .parallel import PrefetchRunner, dry_jobs
-
-CONTROLLERS = ('pfc', 'dither', 'adaptive', 'feedback')
-
 
 @dataclass(frozen=True)
 class Plan:
@@ -71,11 +70,11 @@ def main_job(out: Path, profiles, runner, engine: str, say, workers: int = 1,
     (for the node graph: concurrent graphs on their own ROS_DOMAIN_IDs) and then served to
     the same sequential code, so the results do not depend on ``workers``.
     """
-    from .cli import bag_recorder, write_json
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if workers > 1 or engine == 'ros':  # (the cache also runs each distinct run once)
-        base_id = int(os.environ.get('PIEZO_ROS_DOMAIN_ID', '200'))
+        from .graph import default_domain_id
+        base_id = default_domain_id()
         runner = PrefetchRunner(runner, workers,
                                 (lambda i: {'domain_id': base_id + i}) if engine == 'ros'
                                 else None)

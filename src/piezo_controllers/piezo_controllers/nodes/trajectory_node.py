@@ -29,8 +29,8 @@ from piezo_msgs_py.node_base import (GraphNode, Periods, run_node, trajectory_by
 from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.validation import check_state, MAX_REFERENCE_PERIODS, StampWindow
 
-from .parameters import build_trajectory_config, TRAJECTORY_SPECS, TrajectoryConfig
-from .trajectories import period_sample_times
+from piezo_controllers.parameters import build_trajectory_config, TRAJECTORY_SPECS, TrajectoryConfig
+from piezo_controllers.trajectories import period_sample_times
 
 
 BURST_PERIODS = 10

@@ -1,6 +1,6 @@
 """The rclpy floor of a 1 kHz loop: a bare node whose timer publishes one JointState per tick.
 
-``python -m piezo_controllers.timer_floor --duration S [--rate HZ]`` prints one JSON line:
+``python -m piezo_lab.timer_floor --duration S [--rate HZ]`` prints one JSON line:
 ``ticks``, ``cpu_s`` (this process, user + system, over the ticking time) and
 ``rclpy_timer_cpu_us_per_tick``. ``piezo-lab bench`` runs it on its own ROS domain in the same
 run as the graph: what any rclpy node pays per period before it does any work.

@@ -13,7 +13,7 @@ import sys
 import threading
 from typing import Callable
 
-from .closed_loop import RunResult
+from piezo_controllers.closed_loop import RunResult
 
 Job = tuple  # (stage_params, trajectory, controller, duration): frozen, hashable
 

@@ -3,7 +3,7 @@
 Bags are grouped into experiments by the run description they carry (experiment, profile,
 controller): a tracking bag is one experiment; the 21 bags of an ``sr-sweep`` are one; a
 ``hysteresis`` bag and its undithered baseline are one. Each group's metrics are computed by
-the same functions as a live run (:mod:`piezo_controllers.experiments`), so a run's
+the same functions as a live run (:mod:`piezo_lab.experiments`), so a run's
 ``metrics.json`` and the analysis of its bags agree.
 """
 from __future__ import annotations
@@ -21,7 +21,7 @@ from . import plotting as pl
 from .experiments import (EXPERIMENTS, SEED_TABLE2, error_definition, hysteresis_metrics,
                           run_metrics,
                           sweep_summary, table2_markdown, tracking_metrics)
-from .metrics import percent_reduction
+from piezo_controllers.metrics import percent_reduction
 from .recording import read_run_bag
 
 IDENTITY = ('experiment', 'profile', 'controller', 'engine', 'settling_s')

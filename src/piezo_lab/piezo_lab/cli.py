@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
 from pathlib import Path
 import sys
@@ -15,15 +14,13 @@ import time
 
 import numpy as np
 
+from .outputs import bag_recorder, CliError, write_json
+
 CONTROLLER_HELP = ('pfc = inverse-Dahl feedforward only; dither = feedforward with the best '
                    'constant dither (the minimum of the profile\'s sr-sweep, or '
                    '--dither-amplitude); adaptive = the seed\'s PID-adapted dither (eqs 8-10); '
                    'feedback = feedforward plus position PID (with --dither-amplitude if '
                    'given)')
-
-
-class CliError(Exception):
-    """A user error: printed as one line, exit status 2."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -33,30 +30,6 @@ class _Parser(argparse.ArgumentParser):
 
 def _say(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
-
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o))
-
-
-def _clean(o):
-    """Replace NaN by None so metrics.json is strict JSON."""
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
-    return o
-
-
-def write_json(path: Path, data) -> None:
-    """Write ``data`` as indented strict JSON."""
-    path.write_text(json.dumps(_clean(data), indent=2, default=_json_default) + '\n')
 
 
 def _out_dir(path: str) -> Path:
@@ -70,7 +43,7 @@ def _out_dir(path: str) -> Path:
 
 def _runner(engine: str):
     if engine == 'batch':
-        from .closed_loop import run_closed_loop
+        from piezo_controllers.closed_loop import run_closed_loop
         return run_closed_loop
     if engine == 'ros':
         from .ros_engine import run_closed_loop_ros
@@ -96,29 +69,6 @@ def experiment_figures(name: str, metrics: dict, runs: dict, out: Path) -> list[
     if metrics['controller'] == 'adaptive':
         figs.append(pl.dither_level(runs, out / 'dither_level.png'))
     return [f.name for f in figs]
-
-
-def bag_recorder(bag_dir: Path):
-    """An ``on_run`` callback writing each batch run as a bag under ``bag_dir``."""
-    from .recording import adopt_graph_bag, write_run_bag
-    bag_dir.mkdir(parents=True, exist_ok=True)
-    written: list[Path] = []
-
-    def on_run(meta: dict, run) -> None:
-        label = f'{len(written):03d}_{meta["experiment"]}_{meta["profile"]}_{meta["controller"]}'
-        if meta.get('sweep_point', -1) >= 0:
-            label += f'_{meta["sweep_point"]:02d}'
-        if meta.get('baseline'):
-            label += '_baseline'
-        path = bag_dir / label
-        if path.exists():
-            raise CliError(f'bag {path} exists already; choose a new --out')
-        if run.bag is not None and Path(run.bag).is_dir():  # the graph recorded it: keep that
-            written.append(adopt_graph_bag(Path(run.bag), path, meta, run.counters))
-        else:
-            written.append(write_run_bag(run, path, meta))
-    on_run.written = written
-    return on_run
 
 
 def cmd_experiment(args) -> int:
@@ -254,7 +204,7 @@ def cmd_main(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
-    from .closed_loop import CONTROLLERS
+    from piezo_controllers.closed_loop import CONTROLLERS
     from .experiments import EXPERIMENTS
     from piezo_stage_sim.model import PROFILES
 
@@ -268,7 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
                              'DAC, sensor noise, coupling, 0.02 N step disturbance at 2 s')
         sp.add_argument('--engine', choices=('batch', 'ros'), default='batch',
                         help='batch: in-process simulation; ros: the node graph in lockstep '
-                             '(separate processes, ROS_DOMAIN_ID $PIEZO_ROS_DOMAIN_ID or 42)')
+                             '(separate processes, ROS_DOMAIN_ID $PIEZO_ROS_DOMAIN_ID or 200)')
         sp.add_argument('--settling', type=float, default=0.5,
                         help='seconds left out of every metric at the start [s]')
         sp.add_argument('--out', required=True, help='output directory')

@@ -73,7 +73,7 @@ from piezo_msgs_py.validation import (check_command, check_reference, check_stat
 
 FAULT_DOMAIN = 151
 def _lookahead() -> int:
-    from .parameters import TRAJECTORY_SPECS
+    from piezo_controllers.parameters import TRAJECTORY_SPECS
     return next(s.default for s in TRAJECTORY_SPECS if s.name == 'lookahead')
 
 
@@ -525,7 +525,7 @@ class Run:
     def fault_parameters(self) -> dict:
         from piezo_msgs_py.params import defaults
         from piezo_stage_sim.parameters import build_plant_config, plant_specs
-        from . import parameters as cp
+        from piezo_controllers import parameters as cp
         nodes = {'dahl_plant': (plant_specs('lab'), build_plant_config),
                  'trajectory_generator': (cp.TRAJECTORY_SPECS, cp.build_trajectory_config),
                  'adaptive_dither_pid': (cp.ADAPTIVE_SPECS, cp.build_adaptive_config),
@@ -833,7 +833,7 @@ class Run:
     def execute(self) -> dict:
         from piezo_stage_sim.model import stage_profile
         from .graph import Graph, RECORDER, recorder_available, ros_env
-        from .parameters import graph_values
+        from piezo_controllers.parameters import graph_values
         cfg = self.cfg
         self.out.mkdir(parents=True, exist_ok=True)
         stage = stage_profile('lab', command_period=1.0 / cfg.rate_hz)

@@ -1,14 +1,14 @@
-"""The docs pages' reference tables, generated from the code: ``python -m piezo_controllers.docs``.
+"""The docs pages' reference tables, generated from the code: ``python -m piezo_lab.docs``.
 
 The topic table comes from :mod:`piezo_msgs_py.topics`, the parameter tables from each node's
 parameter specs, so the docs cannot silently drift from what the nodes declare. Each table sits
 between a pair of markers in its page (``docs/node-graph.md``: parameter tables;
 ``docs/topics.md``: topic table); ``tests/test_docs.py`` fails when a table is stale.
 
-    python -m piezo_controllers.docs                  # print both tables
-    python -m piezo_controllers.docs --write-docs     # rewrite them in docs/ (from the checkout)
-    python -m piezo_controllers.docs --check-docs     # exit 1 if a page's table is stale
-    python -m piezo_controllers.docs --write PAGE.md  # rewrite the tables one page has
+    python -m piezo_lab.docs                  # print both tables
+    python -m piezo_lab.docs --write-docs     # rewrite them in docs/ (from the checkout)
+    python -m piezo_lab.docs --check-docs     # exit 1 if a page's table is stale
+    python -m piezo_lab.docs --write PAGE.md  # rewrite the tables one page has
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ def node_specs() -> dict:
     """Parameter specs of every node, by executable name."""
     from piezo_stage_sim.parameters import plant_specs
 
-    from .parameters import ADAPTIVE_SPECS, FEEDFORWARD_SPECS, TRAJECTORY_SPECS
+    from piezo_controllers.parameters import ADAPTIVE_SPECS, FEEDFORWARD_SPECS, TRAJECTORY_SPECS
     return {'dahl_plant': plant_specs('paper'), 'trajectory_generator': TRAJECTORY_SPECS,
             'adaptive_dither_pid': ADAPTIVE_SPECS,
             'inverse_dahl_feedforward': FEEDFORWARD_SPECS}
@@ -126,7 +126,7 @@ def main(argv: list[str]) -> int:
     if argv == ['--check-docs']:
         stale = stale_pages()
         for name in stale:
-            print(f'docs: docs/{name} is stale (python -m piezo_controllers.docs --write-docs)',
+            print(f'docs: docs/{name} is stale (python -m piezo_lab.docs --write-docs)',
                   file=sys.stderr)
         return 1 if stale else 0
     if argv:

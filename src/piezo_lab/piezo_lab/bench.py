@@ -149,13 +149,13 @@ def _proc_status(pid: int) -> dict[str, float]:
 
 def timer_floor(duration: float, domain_id: int) -> dict:
     """A bare rclpy node whose 1 kHz timer publishes one JointState per tick
-    (``piezo_controllers.timer_floor``), in a process of its own."""
+    (``piezo_lab.timer_floor``), in a process of its own."""
     import json
     import subprocess
     import sys
     from .graph import ros_env
     env = ros_env(domain_id)
-    res = subprocess.run([sys.executable, '-m', 'piezo_controllers.timer_floor', '--duration',
+    res = subprocess.run([sys.executable, '-m', 'piezo_lab.timer_floor', '--duration',
                           str(duration)], env=env, capture_output=True, text=True,
                          timeout=duration + 60)
     if res.returncode != 0:
@@ -193,7 +193,7 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
     from piezo_msgs_py import topics as tp
     from .experiments import controller_config, experiment
     from .graph import Graph, RECORDER, recorder_available, ros_env
-    from .parameters import graph_values
+    from piezo_controllers.parameters import graph_values
     from .ros_engine import Collector
     from piezo_stage_sim.model import stage_profile
     stage = stage_profile(profile, command_period=1.0 / rate_hz)
@@ -239,7 +239,7 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
     periods = int(d.get('periods', n))
     rms_nm = float('nan')
     if record and (workdir / 'bag').exists():
-        from .metrics import DEFAULT_SETTLING_S
+        from piezo_controllers.metrics import DEFAULT_SETTLING_S
         rms_nm = bag_tracking_rms_nm(workdir / 'bag', DEFAULT_SETTLING_S)
     cpu0 = cpu0 or {}
     run_periods = max(periods - k0, 1)
@@ -285,10 +285,10 @@ def targets(platform: dict, run: dict) -> dict[str, bool]:
 
 def bench_graph(quick: bool, domain_id: int | None = None) -> tuple[dict, dict]:
     """The ``platform`` and ``graph`` sections (see the module docstring)."""
-    from .closed_loop import run_closed_loop
+    from piezo_controllers.closed_loop import run_closed_loop
     from .experiments import controller_config, experiment, tracking_metrics
     from .graph import recorder_available
-    from .metrics import DEFAULT_SETTLING_S
+    from piezo_controllers.metrics import DEFAULT_SETTLING_S
     from .ros_engine import run_closed_loop_ros
     from piezo_msgs_py.node_base import EXECUTOR_ENV
     from piezo_stage_sim.model import stage_profile

@@ -26,7 +26,7 @@ import argparse
 import sys
 from typing import Any, Callable
 
-from .graph import NODES  # the nodes it can run, in build order (the plant first)
+from . import NODES  # the nodes it can run, in build order (the plant first)
 
 
 def node_factory(name: str) -> Callable[[], Any]:

@@ -23,7 +23,6 @@ periods per wall second, from period 0 to the last applied command).
 """
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 import tempfile
@@ -35,11 +34,10 @@ import numpy as np
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.ros_util import BackgroundNode
 
-from .closed_loop import ControllerConfig, RunResult
-from .graph import Graph, RECORDER, recorder_available, ros_env
-from .parameters import graph_values
+from piezo_controllers.closed_loop import ControllerConfig, RunResult
+from .graph import default_domain_id, Graph, RECORDER, recorder_available, ros_env
+from piezo_controllers.parameters import graph_values
 
-DEFAULT_DOMAIN_ID = 42
 RECORDER_REPORT_S = 0.2
 """bag_recorder's /diagnostics period in engine runs (the run waits for two alike)."""
 
@@ -179,7 +177,8 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
     Parameters
     ----------
     stage_params, trajectory, controller, duration : as ``closed_loop.run_closed_loop``
-    domain_id : ROS_DOMAIN_ID of the graph (default: $PIEZO_ROS_DOMAIN_ID, else 42)
+    domain_id : ROS_DOMAIN_ID of the graph (default: $PIEZO_ROS_DOMAIN_ID, else 200:
+        ``graph.default_domain_id``)
     timeout : wall-time limit [s] (default: 60 s + 20 ms per period)
     record : record with bag_recorder and read the bag (default: if it is installed)
     workdir : where the params YAML, the logs and the bag go (default: a temporary dir)
@@ -199,7 +198,7 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
     if 1.0 / (1.0 / ts) != ts:
         raise ValueError(f'command period {ts!r} does not survive command_rate_hz = 1/Ts')
     if domain_id is None:
-        domain_id = int(os.environ.get('PIEZO_ROS_DOMAIN_ID', DEFAULT_DOMAIN_ID))
+        domain_id = default_domain_id()
     record = recorder_available() if record is None else record
     values = graph_values('lab' if stage_params.sensor else 'paper', 'lockstep', trajectory,
                           controller, stage_params)

@@ -25,12 +25,22 @@ from typing import Any
 
 from piezo_msgs_py.ros_util import BackgroundNode
 
-NODES = ('dahl_plant', 'trajectory_generator', 'adaptive_dither_pid',
-         'inverse_dahl_feedforward')
-"""Executables (= node names) of the graph, in start order."""
+from piezo_controllers.nodes import NODES  # executables (= node names), in start order
+
 RECORDER = 'bag_recorder'
 COMPOSED = 'composed_graph'
 """Executable running several of the nodes in one process (``Graph(composed=True)``)."""
+
+
+DEFAULT_DOMAIN_ID = 200
+"""ROS_DOMAIN_ID of the ros engine's graphs when neither the caller nor $PIEZO_ROS_DOMAIN_ID
+gives one (the main job's concurrent graphs take this and the next ids); outside the test
+suite's 20-59."""
+
+
+def default_domain_id() -> int:
+    """$PIEZO_ROS_DOMAIN_ID, else :data:`DEFAULT_DOMAIN_ID`."""
+    return int(os.environ.get('PIEZO_ROS_DOMAIN_ID', DEFAULT_DOMAIN_ID))
 
 
 def executable(name: str) -> str:
@@ -116,7 +126,7 @@ class Graph:
 
     def start(self) -> 'Graph':
         """Start every process (returns at once; the plant waits for its subscribers)."""
-        from .parameters import graph_yaml
+        from piezo_controllers.parameters import graph_yaml
         if self.workdir is None:
             self.workdir = Path(tempfile.mkdtemp(prefix='piezo-graph-'))
         self.workdir.mkdir(parents=True, exist_ok=True)
@@ -244,7 +254,7 @@ def status_line(name: str, proc_state: str, diag: dict[str, str] | None) -> str:
 
 def cmd_up(args) -> int:
     """``piezo-lab up``: run the graph until Ctrl-C or SIGTERM; exit 0 after a clean stop."""
-    from .parameters import graph_values
+    from piezo_controllers.parameters import graph_values
     stop = threading.Event()
 
     def _on_signal(signum, frame) -> None:

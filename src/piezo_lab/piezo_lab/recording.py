@@ -17,7 +17,7 @@ from piezo_msgs_py import topics as tp
 from piezo_msgs_py.bag_reader import BagError, bag_info, read_joint_states, \
     read_trajectory_points
 
-from .closed_loop import RunResult
+from piezo_controllers.closed_loop import RunResult
 
 RUN_KEY = 'piezo.run'
 COUNTERS_KEY = 'piezo.counters'

@@ -15,10 +15,10 @@ import numpy as np
 
 from piezo_stage_sim.model import stage_profile
 
-from . import metrics as mt
-from .metrics import percent_reduction
-from .closed_loop import ControllerConfig, RunResult, run_closed_loop
-from .trajectories import MultiSine, Sine, circle
+from piezo_controllers import metrics as mt
+from piezo_controllers.metrics import percent_reduction
+from piezo_controllers.closed_loop import ControllerConfig, RunResult, run_closed_loop
+from piezo_controllers.trajectories import MultiSine, Sine, circle
 
 EXPERIMENTS = ('tracking', 'multi', 'contour', 'sr-sweep', 'hysteresis')
 RADIUS = 110e-6

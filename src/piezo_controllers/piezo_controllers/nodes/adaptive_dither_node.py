@@ -27,8 +27,8 @@ from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.validation import (check_reference, check_state, prune_periods,
                                       reference_rows, StampWindow)
 
-from .closed_loop import ControlStack
-from .parameters import ADAPTIVE_SPECS, AdaptiveConfig, build_adaptive_config
+from piezo_controllers.closed_loop import ControlStack
+from piezo_controllers.parameters import ADAPTIVE_SPECS, AdaptiveConfig, build_adaptive_config
 
 
 FLUSH_PERIOD = 0.02
