@@ -98,7 +98,8 @@ def test_parameter_changes_and_gap_markers_are_placed_at_run_time(tmp_path):
     from rclpy.serialization import serialize_message
     from piezo_lab.analysis import _events
     from piezo_msgs_py.bag import BagWriter
-    from piezo_msgs_py.node_base import joint_state, Periods
+    from piezo_msgs_py.packing import joint_state
+    from piezo_msgs_py.periods import Periods
     from piezo_msgs_py.topics import GAPS_TOPIC
     wall0 = 1_700_000_000_000_000_000
     p = Periods(1e-3)

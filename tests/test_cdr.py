@@ -1,11 +1,12 @@
 """piezo_msgs_py.cdr: the hand-written JointState / JointTrajectory bytes deserialize (rclpy) to
-exactly the messages node_base builds, and parse back to the same float64 values."""
+exactly the messages piezo_msgs_py.packing builds, and parse back to the same float64 values."""
 import numpy as np
 from rclpy.serialization import serialize_message, deserialize_message
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from piezo_msgs_py.node_base import joint_state, trajectory_msg, Periods
+from piezo_msgs_py.packing import joint_state, trajectory_msg
+from piezo_msgs_py.periods import Periods
 from piezo_msgs_py import cdr
 
 

@@ -17,7 +17,7 @@ from piezo_controllers.closed_loop import ControllerConfig
 from piezo_lab.graph import Graph
 from piezo_controllers.parameters import graph_values, TRAJECTORY_SPECS
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.node_base import Periods
+from piezo_msgs_py.periods import Periods
 from ros_helpers import env_for, next_domain, RosClient, wait_for
 
 pytestmark = pytest.mark.ros

@@ -180,9 +180,9 @@ TEARDOWNS = {  # how the teardown behaves -> Python code of a teardown
 @pytest.mark.parametrize('kind', list(TEARDOWNS))
 def test_a_hanging_middleware_teardown_cannot_keep_a_stopped_node_alive(kind):
     import sys
-    from piezo_msgs_py.node_base import TEARDOWN_HANG_MARK
+    from piezo_msgs_py.runner import TEARDOWN_HANG_MARK
     code = ('import re, time\n'
-            'from piezo_msgs_py.node_base import bounded_teardown\n'
+            'from piezo_msgs_py.runner import bounded_teardown\n'
             f'bounded_teardown({TEARDOWNS[kind]}, 1.0, "demo")\n'
             'print("teardown returned", flush=True)\n')
     t0 = time.monotonic()
@@ -206,7 +206,7 @@ def test_graph_tells_a_teardown_hang_from_a_crash(tmp_path):
     status 1) is a teardown hang; one that failed otherwise is not."""
     import sys
     from piezo_lab.graph import Graph, Proc
-    progs = {'hung': ('import re\nfrom piezo_msgs_py.node_base import bounded_teardown\n'
+    progs = {'hung': ('import re\nfrom piezo_msgs_py.runner import bounded_teardown\n'
                       "bounded_teardown(lambda: re.match(r'(a+)+$', 'a' * 40 + 'b'), 0.5, 'x')\n"),
              'crashed': 'raise SystemExit(1)\n', 'clean': 'pass\n'}
     procs = []

@@ -290,7 +290,7 @@ def bench_graph(quick: bool, domain_id: int | None = None) -> tuple[dict, dict]:
     from .graph import recorder_available
     from piezo_controllers.metrics import DEFAULT_SETTLING_S
     from .ros_engine import run_closed_loop_ros
-    from piezo_msgs_py.node_base import EXECUTOR_ENV
+    from piezo_msgs_py.runner import EXECUTOR_ENV
     from piezo_stage_sim.model import stage_profile
     if domain_id is None:
         domain_id = int(os.environ.get('PIEZO_BENCH_DOMAIN_ID', GRAPH_DOMAIN_ID))
@@ -335,7 +335,8 @@ RECORDER_TOPIC = 'bench_load'
 def _publish_paced(pub, rate: float, seconds: float, stage: int) -> tuple[int, float]:
     """Publish pre-serialized two-axis JointStates at ``rate`` for ``seconds``; stamps encode
     the stage (``stage`` s + i us). Returns (sent, achieved rate)."""
-    from piezo_msgs_py.node_base import joint_state_bytes, Periods
+    from piezo_msgs_py.packing import joint_state_bytes
+    from piezo_msgs_py.periods import Periods
     us = Periods(1e-6)
     y = np.array([1e-6, -2e-6])
     msgs = [joint_state_bytes(us.stamp(stage * 1_000_000 + i), y, y, y)
@@ -359,7 +360,7 @@ def recorder_throughput(rates: list[float], seconds: float, domain_id: int) -> d
     import rclpy
     from rclpy.signals import SignalHandlerOptions
     from piezo_msgs_py import topics as tp
-    from piezo_msgs_py.node_base import raw_stamp_ns
+    from piezo_msgs_py.periods import raw_stamp_ns
     from .graph import Graph, RECORDER, ros_env
     workdir = Path(tempfile.mkdtemp(prefix='piezo-bench-recorder-'))
     bag = workdir / 'bag'

@@ -134,7 +134,7 @@ def bad_joint_state(rng: random.Random, field: str, k_now: int, periods,
     """A JointState that every consumer must refuse, and what is wrong with it (``ranged``:
     the field has a range to violate; a command's voltage has none: the guard clips it)."""
     from builtin_interfaces.msg import Time
-    from piezo_msgs_py.node_base import joint_state
+    from piezo_msgs_py.packing import joint_state
     msg = joint_state(periods.stamp(k_now + 1), **{field: [1e-7, 1e-7]})
     what = rng.choice(['values', 'names', 'future', 'past', 'other_field']
                       + (['range'] if ranged else []))
@@ -159,7 +159,7 @@ def bad_joint_state(rng: random.Random, field: str, k_now: int, periods,
 
 def bad_reference(rng: random.Random, k_now: int, periods) -> tuple[object, str]:
     """A reference every consumer must refuse."""
-    from piezo_msgs_py.node_base import trajectory_msg
+    from piezo_msgs_py.packing import trajectory_msg
     ts = periods.period
     r = np.full((3, 2), 1e-6)
     z = np.zeros((3, 2))
@@ -252,7 +252,7 @@ class Injector(BackgroundNode):
     """rclpy in this process: listeners, hostile publishers, parameter clients."""
 
     def __init__(self, domain: int, period: float) -> None:
-        from piezo_msgs_py.node_base import Periods
+        from piezo_msgs_py.periods import Periods
         super().__init__('piezo_fault_injector', domain)
         self.periods = Periods(period)
         self.state = _PeriodStore()  # k -> (y, receive time)
@@ -504,7 +504,7 @@ class Run:
 
     def fault_overvoltage(self) -> dict:
         inj = self.inj
-        from piezo_msgs_py.node_base import joint_state
+        from piezo_msgs_py.packing import joint_state
         inj.fresh_diag(['dahl_plant'])
         clips0 = inj.value('dahl_plant', 'guard_voltage_clips')
         t0 = time.monotonic()
@@ -607,7 +607,7 @@ class Run:
         beside the baseline: on a small machine the injector and the recorder (which writes
         every flooded message) compete for the same cores."""
         inj = self.inj
-        from piezo_msgs_py.node_base import joint_state_bytes, trajectory_bytes
+        from piezo_msgs_py.packing import joint_state_bytes, trajectory_bytes
         pids = {p.name: p.popen.pid for p in self.graph.procs}
         base_misses, base_periods = self._plant_misses(self.cfg.flood_s + 1.0)  # baseline
         inj.fresh_diag(['dahl_plant'])

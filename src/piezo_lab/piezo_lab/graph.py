@@ -212,8 +212,8 @@ class Graph:
     def teardown_hangs(self) -> list[str]:
         """Processes that exited non-zero after their own stop work was done, hung in the
         middleware's teardown (their log holds the stack dump of
-        ``node_base.bounded_teardown``): the data they made are complete."""
-        from piezo_msgs_py.node_base import TEARDOWN_HANG_MARK
+        ``runner.bounded_teardown``): the data they made are complete."""
+        from piezo_msgs_py.runner import TEARDOWN_HANG_MARK
         return [p.name for p in self.procs if p.returncode not in (None, 0) and p.log.exists()
                 and TEARDOWN_HANG_MARK in p.log.read_text(errors='replace')]
 

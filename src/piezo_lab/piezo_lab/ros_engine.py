@@ -60,7 +60,7 @@ class Collector(BackgroundNode):
 
     def __init__(self, n: int, period: float, domain_id: int, series: bool = True,
                  amplitude: bool = False) -> None:
-        from piezo_msgs_py.node_base import Periods
+        from piezo_msgs_py.periods import Periods
         super().__init__(f'piezo_ros_engine_{domain_id}', domain_id)
         self.n = n
         self.series = series

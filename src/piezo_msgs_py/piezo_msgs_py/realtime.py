@@ -3,7 +3,7 @@
 No ROS here. The stage node's fast loop (plant or device plus servo, one step per command
 period) keeps time with a :class:`DeadlineClock`: period k is due at ``t0 + k Ts`` on the
 monotonic clock (absolute deadlines: a late period does not shift the ones after it). The
-spin loop (``node_base.spin``) sleeps in the executor until ``spin_tail`` before the
+spin loop (``runner.spin``) sleeps in the executor until ``spin_tail`` before the
 deadline, then busy-waits the tail, so the step starts within a few microseconds of its
 deadline when the process is scheduled. A step that starts more than half a period late is
 a late period; when the loop falls more than ``max_lag`` behind (the process did not run for

@@ -66,7 +66,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import serialize_message
 
 from .bag import BagWriter
-from .node_base import run_node
+from .runner import run_node
 from .ros_util import message_class, qos_to_dict
 from .topics import DIAGNOSTICS, GAPS_TOPIC, qos_profile
 

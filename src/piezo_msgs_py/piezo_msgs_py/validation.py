@@ -21,7 +21,7 @@ What is refused (issue 5):
 
 Apart from these refusals, realtime nodes drop (count, do not refuse) messages published more
 than ``MAX_INPUT_AGE_S`` before they take them: the backlog a (re)started node finds in its
-readers (see ``node_base.GraphNode.expire_inputs``).
+readers (see ``graph_node.GraphNode.expire_inputs``).
 
 Messages are read by attribute (``msg.name``, ``msg.header.stamp.sec`` ...), so the tests pass
 plain objects (``types.SimpleNamespace``) without ROS.

@@ -1,7 +1,7 @@
 """``dahl_plant``: the simulated two-axis stage (``DahlStage``) and its servo, as a ROS node.
 
 The stage's fast loop lives here, as in a digital piezo controller: per command period k
-(stamps t_k = k Ts, see ``piezo_msgs_py.node_base.Periods``)::
+(stamps t_k = k Ts, see ``piezo_msgs_py.periods.Periods``)::
 
     y_k = measure(); publish state(t_k) (and /clock t_k in lockstep)
     u_k = u_ff,k + servo(r_k, y_k)          u_ff,k: command(t_k), r_k: reference(t_k)
@@ -55,7 +55,11 @@ import numpy as np
 from rclpy.clock import Clock, ClockType
 
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.node_base import (GraphNode, Histogram, joint_state_bytes, Periods, run_node)
+from piezo_msgs_py.graph_node import GraphNode
+from piezo_msgs_py.packing import joint_state_bytes
+from piezo_msgs_py.periods import Periods
+from piezo_msgs_py.runner import run_node
+from piezo_msgs_py.stats import Histogram
 from piezo_msgs_py.params import ParameterSet, ParamSpec
 from piezo_msgs_py.realtime import DeadlineClock, RateWindow, realtime_setup
 from piezo_msgs_py.validation import (check_command, check_reference, reference_rows,
@@ -140,7 +144,7 @@ class DahlPlantNode(GraphNode):
         self._rt_window = RateWindow(cfg.stage.command_period)
         self.realtime_factor = float('nan')
         self.realtime_setup = ''
-        self.fast_loop = None if self.lockstep else self  # node_base.spin keeps its pace
+        self.fast_loop = None if self.lockstep else self  # runner.spin keeps its pace
         self.spin_tail = self.clock.spin_tail
         self._timer = self.create_timer(GATE_PERIOD, self._on_timer,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -316,11 +320,11 @@ class DahlPlantNode(GraphNode):
             self._maybe_advance(self.stage.k)  # its inputs may all be here already
 
     def due(self) -> float | None:
-        """Realtime: monotonic time the next period step is due (``node_base.spin``)."""
+        """Realtime: monotonic time the next period step is due (``runner.spin``)."""
         return self.clock.due() if self.clock.running and not self.finished else None
 
     def step(self) -> None:
-        """Realtime: the period step at its deadline (``node_base.spin`` calls it)."""
+        """Realtime: the period step at its deadline (``runner.spin`` calls it)."""
         now = time.monotonic()
         late = now - self.clock.due()
         skipped = self.clock.take(now)
@@ -411,7 +415,7 @@ class DahlPlantNode(GraphNode):
         self.clock.start(time.monotonic())
 
     def prepare(self) -> None:
-        """Realtime, on the fast loop's thread when it starts (``node_base.spin``)."""
+        """Realtime, on the fast loop's thread when it starts (``runner.spin``)."""
         self.realtime_setup = realtime_setup(self.cfg.rt_priority, self.cfg.rt_cpu)
         self.get_logger().info(f'fast loop: {self.realtime_setup}')
 

@@ -22,7 +22,10 @@ import time
 import numpy as np
 
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.node_base import GraphNode, joint_state_bytes, Periods, run_node
+from piezo_msgs_py.graph_node import GraphNode
+from piezo_msgs_py.packing import joint_state_bytes
+from piezo_msgs_py.periods import Periods
+from piezo_msgs_py.runner import run_node
 from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.validation import (check_reference, check_state, prune_periods,
                                       reference_rows, StampWindow)

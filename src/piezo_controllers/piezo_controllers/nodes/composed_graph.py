@@ -3,7 +3,7 @@
 ROS 2's manual composition for rclpy: the same node classes as the separate executables
 (``dahl_plant``, ``trajectory_generator``, ``adaptive_dither_pid``,
 ``inverse_dahl_feedforward``), built in one process and spun by one executor
-(:func:`piezo_msgs_py.node_base.run_nodes`). Names, topics, QoS, parameters and their
+(:func:`piezo_msgs_py.runner.run_nodes`). Names, topics, QoS, parameters and their
 services are the same, so ``ros2 param set /adaptive_dither_pid ...``, remapping, the
 recorder and every tool see the same graph; only the process boundary is gone. Messages
 between the composed nodes stay in the process (Fast DDS's intra-process delivery: no shared
@@ -59,7 +59,7 @@ def parse_nodes(text: str) -> list[str]:
 def main(args: list[str] | None = None) -> int:
     """Run the chosen nodes in this process until Ctrl-C or SIGTERM (exit status 0)."""
     from rclpy.utilities import remove_ros_args
-    from piezo_msgs_py.node_base import run_nodes
+    from piezo_msgs_py.runner import run_nodes
     argv = list(sys.argv if args is None else args)
     parser = argparse.ArgumentParser(
         prog='composed_graph', description='Run several piezo stage nodes in one process '

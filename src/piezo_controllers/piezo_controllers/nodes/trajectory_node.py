@@ -25,7 +25,10 @@ from __future__ import annotations
 import numpy as np
 
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.node_base import (GraphNode, Periods, run_node, trajectory_bytes)
+from piezo_msgs_py.graph_node import GraphNode
+from piezo_msgs_py.packing import trajectory_bytes
+from piezo_msgs_py.periods import Periods
+from piezo_msgs_py.runner import run_node
 from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.validation import check_state, MAX_REFERENCE_PERIODS, StampWindow
 
