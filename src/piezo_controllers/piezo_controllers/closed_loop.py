@@ -23,7 +23,7 @@ crosses a process boundary is for a later period and travels ahead.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -200,8 +200,3 @@ def run_closed_loop(stage_params: StageParams, trajectory, controller: Controlle
     return RunResult(t=t, counters=dict(steps=c.steps, dac_clips=c.dac_clips,
                                         adc_clips=c.adc_clips,
                                         refused_commands=c.refused_commands), **out)
-
-
-def with_amplitude(config: ControllerConfig, amplitude: float) -> ControllerConfig:
-    """Return ``config`` with a constant dither amplitude [m]."""
-    return replace(config, dither_amplitude=amplitude)

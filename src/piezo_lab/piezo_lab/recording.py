@@ -123,13 +123,6 @@ def effective_dither(run: RunResult, meta: dict) -> RunResult:
     return run
 
 
-def run_meta(path: Path) -> dict:
-    """The run description stored in a bag (empty dict if it has none)."""
-    info = bag_info(path)
-    raw = info['custom_data'].get(RUN_KEY)
-    return json.loads(raw) if raw else {}
-
-
 def read_run_bag(path: Path, progress=None) -> tuple[RunResult, dict]:
     """Read a run back from its bag: one row per command period present on every topic.
 

@@ -5,7 +5,7 @@ These dataclasses validate themselves; a rejection raises ``ValueError`` naming 
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields, replace
 import math
 
 import numpy as np
@@ -167,10 +167,6 @@ class StageParams:
     def axis_matrix(self) -> np.ndarray:
         """Return the (2, 9) parameter matrix of both axes."""
         return np.vstack([self.x.as_array(), self.y.as_array()])
-
-    def to_dict(self) -> dict:
-        """Return a JSON-able description."""
-        return asdict(self)
 
 
 PROFILES = ('paper', 'lab')
