@@ -23,7 +23,6 @@ import threading
 import time
 from typing import Any
 
-from piezo_msgs_py.ros_util import BackgroundNode
 
 from piezo_controllers.nodes import NODES  # executables (= node names), in start order
 
@@ -226,21 +225,6 @@ class Graph:
 
 # piezo-lab up ------------------------------------------------------------------------------
 
-class _Watcher(BackgroundNode):
-    """Subscribes to /diagnostics in this process and keeps the last status of each node."""
-
-    def __init__(self, domain_id: int | None = None) -> None:
-        from piezo_msgs_py import topics as tp
-        super().__init__('piezo_lab_up', domain_id)
-        self.status: dict[str, dict[str, str]] = {}
-        self.node.create_subscription(tp.message_type(tp.DIAGNOSTICS), tp.DIAGNOSTICS.name,
-                                      self._on_diag, tp.qos_profile(tp.DIAGNOSTICS))
-
-    def _on_diag(self, msg) -> None:
-        for st in msg.status:
-            self.status[st.name.split('/')[-1]] = {kv.key: kv.value for kv in st.values}
-
-
 def status_line(name: str, proc_state: str, diag: dict[str, str] | None) -> str:
     """One line of ``piezo-lab up``'s status table."""
     if not diag:
@@ -273,7 +257,9 @@ def cmd_up(args) -> int:
         print(f'piezo-lab up: profile {args.profile}, mode {args.mode}, ROS_DOMAIN_ID '
               f'{env.get("ROS_DOMAIN_ID", "0")}, logs in {graph.workdir}; Ctrl-C stops',
               flush=True)
-        watcher = _Watcher(int(env['ROS_DOMAIN_ID']) if env.get('ROS_DOMAIN_ID') else None)
+        from .listener import GraphListener  # keeps the last /diagnostics of each node
+        watcher = GraphListener('piezo_lab_up', int(env['ROS_DOMAIN_ID'])
+                                if env.get('ROS_DOMAIN_ID') else None, diagnostics_depth=None)
         from piezo_msgs_py.ros_util import restart_delay
         delay = restart_delay(env)
         due: dict[str, float] = {}  # dead process -> when to start it again
@@ -286,7 +272,7 @@ def cmd_up(args) -> int:
                     print(time.strftime('%H:%M:%S'), flush=True)
                     for p in graph.procs:
                         for name in p.nodes():
-                            print(status_line(name, p.state(), watcher.status.get(name)),
+                            print(status_line(name, p.state(), watcher.status(name)),
                                   flush=True)
                 if not graph.alive() and getattr(args, 'restart', False):
                     now = time.monotonic()

@@ -32,9 +32,9 @@ import time
 import numpy as np
 
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.ros_util import BackgroundNode
 
 from piezo_controllers.closed_loop import ControllerConfig, RunResult
+from .listener import GraphListener
 from .graph import default_domain_id, Graph, RECORDER, recorder_available, ros_env
 from piezo_controllers.parameters import graph_values
 
@@ -46,7 +46,7 @@ class GraphFailed(RuntimeError):
     """The graph stopped or stalled before the run was complete."""
 
 
-class Collector(BackgroundNode):
+class Collector(GraphListener):
     """Subscriptions of the runner's own process, spun in a background thread.
 
     ``series=False``: /diagnostics only (the bag holds the series).
@@ -60,11 +60,9 @@ class Collector(BackgroundNode):
 
     def __init__(self, n: int, period: float, domain_id: int, series: bool = True,
                  amplitude: bool = False) -> None:
-        from piezo_msgs_py.periods import Periods
-        super().__init__(f'piezo_ros_engine_{domain_id}', domain_id)
+        super().__init__(f'piezo_ros_engine_{domain_id}', domain_id, period)
         self.n = n
         self.series = series
-        self.periods = Periods(period)
         self.data: dict[str, dict] = {name: {} for name in ('r', 'rd', 'y', 'v', 'f_h', 'u',
                                                             'amp')}
         self.amplitude = series and amplitude  # dither_amplitude is expected (adaptive on)
@@ -73,64 +71,54 @@ class Collector(BackgroundNode):
         self.recorder_reports: list[int] = []  # messages_received of each report
         self.recorder_by_topic: dict[str, int] = {}  # its messages received per topic
         self.done = threading.Event()
-        self._create(tp.DIAGNOSTICS, self._on_diag)
         self._series_subs = []
         if series:
-            self._series_subs = [self._create(topic, cb) for topic, cb in (
+            self._series_subs = [self.listen(topic, cb) for topic, cb in (
                 (tp.REFERENCE, self._on_ref), (tp.APPLIED_COMMAND, self._on_applied),
                 *([(tp.DITHER_AMPLITUDE, self._on_amp)] if self.amplitude else []))]
         self._state_sub = None
-
-    def _create(self, topic, callback):
-        return self.node.create_subscription(tp.message_type(topic), topic.name, callback,
-                                             tp.qos_profile(topic, depth=1000))
 
     def subscribe_state_when_matched(self) -> None:
         """Create the ``state`` subscription (the last one the plant's start gate needs) once
         every other series subscription has matched a publisher; call until it has."""
         if (self.series and self._state_sub is None
                 and all(sub.get_publisher_count() >= 1 for sub in self._series_subs)):
-            self._state_sub = self._create(tp.STATE, self._on_state)
-
-    def _k(self, msg) -> int:
-        return self.periods.index(msg.header.stamp)
+            self._state_sub = self.listen(tp.STATE, self._on_state)
 
     def _on_ref(self, msg) -> None:
         from piezo_msgs_py.validation import check_reference, reference_rows
         arrays, reason = check_reference(msg)
         if reason:
             return
-        k = self._k(msg)
+        k = self.k(msg)
         for m, (r, rd, _) in reference_rows(arrays):
             self.data['r'][k + m] = r[0].tolist()
             self.data['rd'][k + m] = rd[0].tolist()
 
     def _on_state(self, msg) -> None:
-        k = self._k(msg)
+        k = self.k(msg)
         self.data['y'][k] = list(msg.position)
         self.data['v'][k] = list(msg.velocity)
         self.data['f_h'][k] = list(msg.effort)
 
     def _on_applied(self, msg) -> None:
-        self.data['u'][self._k(msg)] = list(msg.effort)
+        self.data['u'][self.k(msg)] = list(msg.effort)
 
     def _on_amp(self, msg) -> None:
-        self.data['amp'][self._k(msg)] = (list(msg.effort), list(msg.position),
+        self.data['amp'][self.k(msg)] = (list(msg.effort), list(msg.position),
                                           list(msg.velocity))
 
-    def _on_diag(self, msg) -> None:
-        for st in msg.status:
-            if st.name == 'piezo/dahl_plant':
-                self.plant_diag = {kv.key: kv.value for kv in st.values}
-                if self.plant_diag.get('finished') == 'True':
-                    self.done.set()
-            elif st.name.startswith('bag_recorder'):
-                values = {kv.key: kv.value for kv in st.values}
-                self.recorder_received = int(values.get('messages_received', -1))
-                self.recorder_reports.append(self.recorder_received)
-                self.recorder_by_topic = {k[len('received.'):]: int(v)
-                                          for k, v in values.items()
-                                          if k.startswith('received.')}
+    def on_status(self, node: str, values: dict[str, str]) -> None:
+        if node == 'dahl_plant':
+            self.plant_diag = values
+            if values.get('finished') == 'True':
+                self.done.set()
+        elif node == RECORDER:
+            self.recorder_received = int(values.get('messages_received', -1))
+            self.recorder_reports.append(self.recorder_received)
+            self.recorder_by_topic = {k[len('received.'):]: int(v)
+                                      for k, v in values.items()
+                                      if k.startswith('received.')}
 
     def complete(self) -> bool:
         """True when the plant has finished and (series) every period has arrived."""
