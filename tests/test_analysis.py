@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import get_typestore, Stores
 
 from piezo_lab.cli import main
 
@@ -96,6 +96,7 @@ def test_parameter_changes_and_gap_markers_are_placed_at_run_time(tmp_path):
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
     from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterValue
     from rclpy.serialization import serialize_message
+
     from piezo_lab.analysis import _events
     from piezo_msgs_py.bag import BagWriter
     from piezo_msgs_py.packing import joint_state

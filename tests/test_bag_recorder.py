@@ -10,13 +10,13 @@ import textwrap
 import time
 
 import numpy as np
-from piezo_msgs_py.bag import DROPPED_KEY
-from piezo_msgs_py.bag_reader import (bag_info, open_bag, read_joint_states,
-                                      read_parameter_events)
 import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import get_typestore, Stores
+
+from piezo_msgs_py.bag import DROPPED_KEY
+from piezo_msgs_py.bag_reader import bag_info, open_bag, read_joint_states, read_parameter_events
 
 pytestmark = pytest.mark.ros
 

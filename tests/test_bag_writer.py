@@ -11,10 +11,6 @@ from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mcap.reader import make_reader
 import numpy as np
-from piezo_msgs_py.bag import (BagWriteError, BagWriter, DROPPED_KEY, MessageDefinitions,
-                               qos_profile_dict, SEPARATOR)
-from piezo_msgs_py.bag_reader import (BagError, bag_info, decode, read_joint_states,
-                                      read_parameter_events, read_trajectory_points)
 import pytest
 from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterValue
 from rclpy.serialization import serialize_message
@@ -24,6 +20,23 @@ from rosbags.typesys import get_typestore, Stores
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 import yaml
+
+from piezo_msgs_py.bag import (
+    BagWriteError,
+    BagWriter,
+    DROPPED_KEY,
+    MessageDefinitions,
+    qos_profile_dict,
+    SEPARATOR,
+)
+from piezo_msgs_py.bag_reader import (
+    bag_info,
+    BagError,
+    decode,
+    read_joint_states,
+    read_parameter_events,
+    read_trajectory_points,
+)
 
 T0 = 1_700_000_000_000_000_000
 N = 300

@@ -5,14 +5,14 @@ import numpy as np
 from numpy.testing import assert_allclose
 import pytest
 
+from piezo_controllers import metrics as mt
 from piezo_controllers.adaptive_dither import AdaptiveDither, AdaptiveDitherParams, SlidingRms
 from piezo_controllers.closed_loop import ControllerConfig, run_closed_loop
 from piezo_controllers.dither import DitherGenerator, DitherParams, WAVEFORMS
-from piezo_lab.experiments import run_experiment
-from piezo_stage_sim.servo import PidGains, PositionPid
 from piezo_controllers.trajectories import Sine
-from piezo_controllers import metrics as mt
+from piezo_lab.experiments import run_experiment
 from piezo_stage_sim.model import stage_profile
+from piezo_stage_sim.servo import PidGains, PositionPid
 
 
 def _tracking_rms_nm(profile, config, duration=3.0):
@@ -200,6 +200,7 @@ def test_period_sample_times_share_period_ends_exactly():
 
 def test_lab_pid_gains_follow_a_slower_command_rate():
     from dataclasses import replace
+
     from piezo_controllers.parameters import profile_controller
     from piezo_stage_sim.servo import gains_for_rate
     assert gains_for_rate(1000.0) == PidGains() and gains_for_rate(5000.0) == PidGains()

@@ -3,8 +3,8 @@ README stays a short user guide whose layout table matches the tree.
 
 Regenerate the tables with ``python -m piezo_lab.docs --write-docs`` when a parameter
 or topic changes."""
-import re
 from pathlib import Path
+import re
 
 import pytest
 

@@ -23,7 +23,8 @@ def summary(tmp_path_factory):
 
 def test_every_fault_kind_was_injected(summary):
     by_kind, s = summary
-    assert {'bad_command', 'bad_state', 'bad_reference', 'bad_dither_amplitude', 'overvoltage', 'parameters', 'flood_reference',
+    assert {'bad_command', 'bad_state', 'bad_reference', 'bad_dither_amplitude', 'overvoltage',
+            'parameters', 'flood_reference',
             'flood_command', 'watchdog',
             'restart_dahl_plant', 'restart_bag_recorder'} <= set(by_kind)
     assert s['bad_inputs_tried'] >= 4 * 60 + 24

@@ -4,7 +4,7 @@ from numpy.testing import assert_allclose
 import pytest
 
 from piezo_controllers import metrics as mt
-from piezo_controllers.trajectories import MultiSine, SmoothStep, Triangle, circle
+from piezo_controllers.trajectories import circle, MultiSine, SmoothStep, Triangle
 
 
 def test_circle_offset_by_known_radius_error():

@@ -8,12 +8,12 @@ loop's order.
 """
 import numpy as np
 import pytest
+from ros_helpers import next_domain
 
 from piezo_controllers.closed_loop import run_closed_loop
 from piezo_lab.experiments import controller_config, experiment
 from piezo_lab.ros_engine import run_closed_loop_ros
 from piezo_stage_sim.model import stage_profile
-from ros_helpers import next_domain
 
 pytestmark = pytest.mark.ros
 DURATION = 0.3

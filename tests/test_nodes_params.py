@@ -10,15 +10,15 @@ check runs before the node's callback); consistency refusals carry the core's Va
 import math
 import re
 
-from rcl_interfaces.msg import ParameterType
 import pytest
+from rcl_interfaces.msg import ParameterType
+from ros_helpers import env_for, next_domain, RosClient, wait_for
 
 from piezo_controllers.closed_loop import ControllerConfig
-from piezo_lab.graph import Graph
 from piezo_controllers.parameters import graph_values, TRAJECTORY_SPECS
+from piezo_lab.graph import Graph
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.periods import Periods
-from ros_helpers import env_for, next_domain, RosClient, wait_for
 
 pytestmark = pytest.mark.ros
 PERIODS = Periods(1e-3)

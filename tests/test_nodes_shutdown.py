@@ -6,13 +6,13 @@ import signal
 import subprocess
 import time
 
-from rcl_interfaces.msg import ParameterType
 import pytest
+from rcl_interfaces.msg import ParameterType
+from ros_helpers import env_for, next_domain, NodeProc, RosClient, wait_for
 
 from piezo_lab.graph import executable, NODES
 from piezo_msgs_py import topics as tp
-from piezo_stage_sim.model import LAB_PLANT_FACTORS, AxisParams
-from ros_helpers import env_for, next_domain, NodeProc, RosClient, wait_for
+from piezo_stage_sim.model import AxisParams, LAB_PLANT_FACTORS
 
 pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parents[1]
@@ -180,6 +180,7 @@ TEARDOWNS = {  # how the teardown behaves -> Python code of a teardown
 @pytest.mark.parametrize('kind', list(TEARDOWNS))
 def test_a_hanging_middleware_teardown_cannot_keep_a_stopped_node_alive(kind):
     import sys
+
     from piezo_msgs_py.runner import TEARDOWN_HANG_MARK
     code = ('import re, time\n'
             'from piezo_msgs_py.runner import bounded_teardown\n'
@@ -205,6 +206,7 @@ def test_graph_tells_a_teardown_hang_from_a_crash(tmp_path):
     """A process that hung in its teardown (the stack dump of bounded_teardown in its log,
     status 1) is a teardown hang; one that failed otherwise is not."""
     import sys
+
     from piezo_lab.graph import Graph, Proc
     progs = {'hung': ('import re\nfrom piezo_msgs_py.runner import bounded_teardown\n'
                       "bounded_teardown(lambda: re.match(r'(a+)+$', 'a' * 40 + 'b'), 0.5, 'x')\n"),

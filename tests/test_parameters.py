@@ -8,15 +8,25 @@ import pytest
 import yaml
 
 from piezo_controllers.closed_loop import ControllerConfig
-from piezo_controllers.parameters import (ADAPTIVE_SPECS, build_adaptive_config,
-                                          build_feedforward_config, controller_values,
-                                          FEEDFORWARD_SPECS, profile_yaml, servo_values,
-                                          trajectory_values)
+from piezo_controllers.parameters import (
+    ADAPTIVE_SPECS,
+    build_adaptive_config,
+    build_feedforward_config,
+    controller_values,
+    FEEDFORWARD_SPECS,
+    profile_yaml,
+    servo_values,
+    trajectory_values,
+)
 from piezo_controllers.trajectories import circle, MultiSine, Sine
 from piezo_msgs_py.params import defaults, ParamSpec
 from piezo_stage_sim.model import stage_profile
-from piezo_stage_sim.parameters import (build_plant_config, plant_specs, plant_values,
-                                        stage_params_from)
+from piezo_stage_sim.parameters import (
+    build_plant_config,
+    plant_specs,
+    plant_values,
+    stage_params_from,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 

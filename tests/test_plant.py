@@ -5,7 +5,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from piezo_stage_sim.dahl import dahl_advance, hysteresis_force, stage_rhs
-from piezo_stage_sim.model import AxisParams, DacParams, StageParams, stage_profile
+from piezo_stage_sim.model import AxisParams, DacParams, stage_profile, StageParams
 from piezo_stage_sim.stage import DahlStage
 
 

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 from rosbags.highlevel import AnyReader
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import get_typestore, Stores
 
 from piezo_lab.cli import main
 

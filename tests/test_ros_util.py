@@ -30,6 +30,7 @@ def test_a_labs_own_profile_wins_and_its_lease_is_read(tmp_path):
 
 def test_shm_clean_removes_only_files_no_process_holds(tmp_path):
     import fcntl
+
     from piezo_msgs_py.shm import clean_left_behind
     dead, live = 'fastrtps_0123456789abcdef', 'fastrtps_fedcba9876543210'
     for name in (dead, live, 'fastrtps_port7413', 'other_file'):

@@ -1,15 +1,15 @@
 """The plant's always-on CommandGuard (piezo_stage_sim.safety): limits, slew, counters."""
 import math
 
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 import numpy as np
 import pytest
 
 from piezo_controllers.closed_loop import run_closed_loop
 from piezo_lab.experiments import controller_config, experiment
 from piezo_stage_sim.model import stage_profile
-from piezo_stage_sim.safety import (CommandGuard, GuardLimits, HARDWARE_MAX_SLEW,
-                                    hardware_limits)
+from piezo_stage_sim.safety import CommandGuard, GuardLimits, hardware_limits, HARDWARE_MAX_SLEW
 from piezo_stage_sim.stage import DahlStage
 
 

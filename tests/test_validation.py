@@ -8,13 +8,14 @@ with a ValueError, never anything else, and an accepted value is finite and with
 import math
 from types import SimpleNamespace as NS
 
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 import numpy as np
 import pytest
 
+from piezo_controllers import parameters as cp
 from piezo_msgs_py import validation as v
 from piezo_msgs_py.params import defaults
-from piezo_controllers import parameters as cp
 from piezo_stage_sim.parameters import build_plant_config, plant_specs
 
 FLOATS = st.one_of(st.floats(allow_nan=True, allow_infinity=True),

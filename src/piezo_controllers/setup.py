@@ -19,7 +19,8 @@ setup(
     zip_safe=True,
     maintainer='Piezo stage suite maintainers',
     maintainer_email='lab@example.org',
-    description='Trajectory, inverse-Dahl feedforward, adaptive dither and position PID for a piezo stage',
+    description=('Trajectory, inverse-Dahl feedforward, adaptive dither and position PID for a '
+                 'piezo stage'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -15,7 +15,8 @@ setup(
     zip_safe=True,
     maintainer='Piezo stage suite maintainers',
     maintainer_email='lab@example.org',
-    description='The piezo-lab tooling: experiments, ros engine, report, analysis, bench, faults, up',
+    description=('The piezo-lab tooling: experiments, ros engine, report, analysis, bench, '
+                 'faults, up'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -1,6 +1,4 @@
 """ament_python package piezo_msgs_py; also installable with pip."""
-from glob import glob
-
 from setuptools import find_packages, setup
 
 package_name = 'piezo_msgs_py'
@@ -18,7 +16,8 @@ setup(
     zip_safe=True,
     maintainer='Piezo stage suite maintainers',
     maintainer_email='lab@example.org',
-    description='Topic contract, parameter helpers and MCAP bag recorder for the piezo stage suite',
+    description=('Topic contract, parameter helpers and MCAP bag recorder for the piezo stage '
+                 'suite'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

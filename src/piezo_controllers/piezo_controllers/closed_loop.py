@@ -29,12 +29,12 @@ from pathlib import Path
 import numpy as np
 
 from piezo_stage_sim.model import AxisParams, StageParams
+from piezo_stage_sim.servo import PidGains, PositionPid
 from piezo_stage_sim.stage import DahlStage
 
 from .adaptive_dither import AdaptiveDither, AdaptiveDitherParams
 from .dither import DitherGenerator, DitherParams
 from .feedforward import InverseDahlFeedforward
-from piezo_stage_sim.servo import PidGains, PositionPid
 from .trajectories import period_sample_times
 
 CONTROLLERS = ('pfc', 'dither', 'adaptive', 'feedback')

@@ -14,14 +14,26 @@ import sys
 
 import numpy as np
 
-from piezo_msgs_py.bag_reader import (BagError, bag_info, read_gap_markers, read_joint_states,
-                                      read_parameter_events)
+from piezo_controllers.metrics import percent_reduction
+from piezo_msgs_py.bag_reader import (
+    bag_info,
+    BagError,
+    read_gap_markers,
+    read_joint_states,
+    read_parameter_events,
+)
 
 from . import plotting as pl
-from .experiments import (EXPERIMENTS, SEED_TABLE2, error_definition, hysteresis_metrics,
-                          run_metrics,
-                          sweep_summary, table2_markdown, tracking_metrics)
-from piezo_controllers.metrics import percent_reduction
+from .experiments import (
+    error_definition,
+    EXPERIMENTS,
+    hysteresis_metrics,
+    run_metrics,
+    SEED_TABLE2,
+    sweep_summary,
+    table2_markdown,
+    tracking_metrics,
+)
 from .recording import read_run_bag
 
 IDENTITY = ('experiment', 'profile', 'controller', 'engine', 'settling_s')

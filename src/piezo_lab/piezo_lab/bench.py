@@ -39,7 +39,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from piezo_stage_sim.dahl import rk4_stage, stage_rhs
-from piezo_stage_sim.model import StageParams, stage_profile
+from piezo_stage_sim.model import stage_profile, StageParams
 from piezo_stage_sim.stage import DahlStage
 
 
@@ -153,6 +153,7 @@ def timer_floor(duration: float, domain_id: int) -> dict:
     import json
     import subprocess
     import sys
+
     from .graph import ros_env
     env = ros_env(domain_id)
     res = subprocess.run([sys.executable, '-m', 'piezo_lab.timer_floor', '--duration',
@@ -190,12 +191,13 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
     """The graph in realtime mode at ``rate_hz`` for ``duration`` s: the plant's final timing
     figures, each process's peak RSS and CPU time per period (``composed``: the four nodes
     in one ``composed_graph`` process; ``plant``: parameters of the stage that differ)."""
+    from piezo_controllers.parameters import graph_values
     from piezo_msgs_py import topics as tp
+    from piezo_stage_sim.model import stage_profile
+
     from .experiments import controller_config, experiment
     from .graph import Graph, RECORDER, recorder_available, ros_env
-    from piezo_controllers.parameters import graph_values
     from .ros_engine import Collector
-    from piezo_stage_sim.model import stage_profile
     stage = stage_profile(profile, command_period=1.0 / rate_hz)
     n = int(round(duration / stage.command_period))
     values = graph_values(profile, 'realtime', experiment('tracking').trajectory,
@@ -207,8 +209,8 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
     values['dahl_plant'].update({'max_steps': n, 'start_subscribers': 2 + int(record),
                                  'start.reference': 3 + int(record),
                                  'start.applied_command': int(record)})
-    import tempfile
     from pathlib import Path
+    import tempfile
     workdir = Path(tempfile.mkdtemp(prefix='piezo-bench-graph-'))
     if record:
         values[RECORDER] = {'output': str(workdir / 'bag'), 'topics': [
@@ -286,12 +288,13 @@ def targets(platform: dict, run: dict) -> dict[str, bool]:
 def bench_graph(quick: bool, domain_id: int | None = None) -> tuple[dict, dict]:
     """The ``platform`` and ``graph`` sections (see the module docstring)."""
     from piezo_controllers.closed_loop import run_closed_loop
-    from .experiments import controller_config, experiment, tracking_metrics
-    from .graph import recorder_available
     from piezo_controllers.metrics import DEFAULT_SETTLING_S
-    from .ros_engine import run_closed_loop_ros
     from piezo_msgs_py.runner import EXECUTOR_ENV
     from piezo_stage_sim.model import stage_profile
+
+    from .experiments import controller_config, experiment, tracking_metrics
+    from .graph import recorder_available
+    from .ros_engine import run_closed_loop_ros
     if domain_id is None:
         domain_id = int(os.environ.get('PIEZO_BENCH_DOMAIN_ID', GRAPH_DOMAIN_ID))
     duration = 10.0 if quick else 60.0
@@ -355,12 +358,15 @@ def recorder_throughput(rates: list[float], seconds: float, domain_id: int) -> d
     """``bag_recorder`` as its own process, recording one topic that this process publishes
     (two-axis JointState, the control QoS) at each rate in turn; the bag is read back
     afterwards and every stage's messages counted by stamp. dropped = sent - written."""
-    import tempfile
     from pathlib import Path
+    import tempfile
+
     import rclpy
     from rclpy.signals import SignalHandlerOptions
+
     from piezo_msgs_py import topics as tp
     from piezo_msgs_py.periods import raw_stamp_ns
+
     from .graph import Graph, RECORDER, ros_env
     workdir = Path(tempfile.mkdtemp(prefix='piezo-bench-recorder-'))
     bag = workdir / 'bag'
@@ -394,6 +400,7 @@ def recorder_throughput(rates: list[float], seconds: float, domain_id: int) -> d
         node.destroy_node()
         context.try_shutdown()
     from mcap.reader import make_reader
+
     from piezo_msgs_py.bag_reader import bag_info, dropped_by_topic
     counts = [0] * (len(rates) + 1)
     for mcap in sorted(bag.glob('*.mcap')):
@@ -424,9 +431,11 @@ def analyze_time(seconds: float) -> dict:
     """Wall time of ``analyze`` of one bag of a ``seconds`` long two-axis 1 kHz run (batch
     engine, paper/tracking/adaptive, written by ``recording.write_run_bag``), against reading
     the same bag's messages raw with the mcap library (no deserialization), same run."""
-    import tempfile
     from pathlib import Path
+    import tempfile
+
     from mcap.reader import make_reader
+
     from .analysis import analyze
     from .experiments import run_experiment
     from .recording import write_run_bag
@@ -494,8 +503,9 @@ def markdown(result: dict) -> str:
         pf = result['platform']
         rows += ['', 'Floors of this run: a bare Python loop to absolute 1 kHz deadlines was late '
                  f'by p50 {pf["lateness_p50_us"]:.0f} / p99 {pf["lateness_p99_us"]:.0f} / '
-                 f'p99.9 {pf["lateness_p999_us"]:.0f} us, {100 * pf["late_half_period_fraction"]:.2f}'
-                 ' % of its wake-ups more than Ts/2; a bare rclpy 1 kHz timer publishing one '
+                 f'p99.9 {pf["lateness_p999_us"]:.0f} us, '
+                 f'{100 * pf["late_half_period_fraction"]:.2f} % of its wake-ups more than Ts/2; '
+                 'a bare rclpy 1 kHz timer publishing one '
                  f'JointState per tick used {pf["rclpy_timer_cpu_us_per_tick"]:.0f} us of CPU per '
                  'tick.', '',
                  f'Realtime node graph, lab profile, feedback, tracking, 1 kHz, '
@@ -505,11 +515,13 @@ def markdown(result: dict) -> str:
         sep, com = g['realtime_separate'], g['realtime_composed']
 
         def row(label, key, fmt, target):
-            ok = lambda r: '' if key not in r['targets_met'] else (
-                ' (met)' if r['targets_met'][key] else ' (NOT met)')
+            def ok(r):
+                return '' if key not in r['targets_met'] else (
+                    ' (met)' if r['targets_met'][key] else ' (NOT met)')
             rows.append(f'| {label} | {fmt(sep[key])}{ok(sep)} | {fmt(com[key])}{ok(com)} | '
                         f'{target} |')
-        pct = lambda v: f'{100 * v:.2f} %'
+        def pct(v):
+            return f'{100 * v:.2f} %'
         row('deadline misses', 'deadline_miss_fraction', pct,
             f'<= max(2 x {pct(pf["late_half_period_fraction"])}, 0.5 %)')
         row('watchdog trips', 'watchdog_trips', str, '0')

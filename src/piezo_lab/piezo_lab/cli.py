@@ -196,8 +196,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_main(args) -> int:
-    from .report import main_job
-    from .report import FULL, QUICK
+    from .report import FULL, main_job, QUICK
     return main_job(Path(args.out), args.profiles, _runner(args.engine), args.engine, _say,
                     args.workers, QUICK if args.quick else FULL)
 
@@ -205,8 +204,9 @@ def cmd_main(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
     from piezo_controllers.closed_loop import CONTROLLERS
-    from .experiments import EXPERIMENTS
     from piezo_stage_sim.model import PROFILES
+
+    from .experiments import EXPERIMENTS
 
     p = _Parser(prog='piezo-lab', description=__doc__,
                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)

@@ -13,12 +13,11 @@ from typing import Callable
 
 import numpy as np
 
-from piezo_stage_sim.model import stage_profile
-
 from piezo_controllers import metrics as mt
+from piezo_controllers.closed_loop import ControllerConfig, run_closed_loop, RunResult
 from piezo_controllers.metrics import percent_reduction
-from piezo_controllers.closed_loop import ControllerConfig, RunResult, run_closed_loop
-from piezo_controllers.trajectories import MultiSine, Sine, circle
+from piezo_controllers.trajectories import circle, MultiSine, Sine
+from piezo_stage_sim.model import stage_profile
 
 EXPERIMENTS = ('tracking', 'multi', 'contour', 'sr-sweep', 'hysteresis')
 RADIUS = 110e-6

@@ -23,7 +23,6 @@ import threading
 import time
 from typing import Any
 
-
 from piezo_controllers.nodes import NODES  # executables (= node names), in start order
 
 RECORDER = 'bag_recorder'

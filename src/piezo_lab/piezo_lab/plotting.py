@@ -10,6 +10,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from piezo_controllers.closed_loop import RunResult  # noqa: E402
+
 from .experiments import last_cycle  # noqa: E402
 
 

@@ -13,11 +13,9 @@ import time
 
 import numpy as np
 
-from piezo_msgs_py import topics as tp
-from piezo_msgs_py.bag_reader import BagError, bag_info, read_joint_states, \
-    read_trajectory_points
-
 from piezo_controllers.closed_loop import RunResult
+from piezo_msgs_py import topics as tp
+from piezo_msgs_py.bag_reader import bag_info, BagError, read_joint_states, read_trajectory_points
 
 RUN_KEY = 'piezo.run'
 COUNTERS_KEY = 'piezo.counters'
@@ -36,7 +34,7 @@ def write_run_bag(run: RunResult, path: Path, meta: dict) -> Path:
     ``serialize_message`` pads some messages to its size estimate, which strict readers
     refuse.)
     """
-    from rosbags.typesys import Stores, get_typestore
+    from rosbags.typesys import get_typestore, Stores
 
     from piezo_msgs_py.bag import BagWriter
 

@@ -10,10 +10,18 @@ import time
 from piezo_controllers.closed_loop import CONTROLLERS
 
 from . import plotting as pl
-from .experiments import (SEED_TABLE2, SWEEP_AMPLITUDES, controller_config, run_experiment,
-                          sweep, table2, table2_markdown)
+from .experiments import (
+    controller_config,
+    run_experiment,
+    SEED_TABLE2,
+    sweep,
+    SWEEP_AMPLITUDES,
+    table2,
+    table2_markdown,
+)
 from .outputs import bag_recorder, write_json
-from .parallel import PrefetchRunner, dry_jobs
+from .parallel import dry_jobs, PrefetchRunner
+
 
 @dataclass(frozen=True)
 class Plan:

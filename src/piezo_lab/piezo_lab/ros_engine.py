@@ -23,20 +23,20 @@ periods per wall second, from period 0 to the last applied command).
 """
 from __future__ import annotations
 
-import sys
 from pathlib import Path
+import sys
 import tempfile
 import threading
 import time
 
 import numpy as np
 
+from piezo_controllers.closed_loop import ControllerConfig, RunResult
+from piezo_controllers.parameters import graph_values
 from piezo_msgs_py import topics as tp
 
-from piezo_controllers.closed_loop import ControllerConfig, RunResult
-from .listener import GraphListener
 from .graph import default_domain_id, Graph, RECORDER, recorder_available, ros_env
-from piezo_controllers.parameters import graph_values
+from .listener import GraphListener
 
 RECORDER_REPORT_S = 0.2
 """bag_recorder's /diagnostics period in engine runs (the run waits for two alike)."""

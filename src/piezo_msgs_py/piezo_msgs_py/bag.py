@@ -40,7 +40,8 @@ import time
 from types import TracebackType
 from typing import Any
 
-from mcap.writer import CompressionType, IndexType, Writer as McapWriter
+from mcap.writer import CompressionType, IndexType
+from mcap.writer import Writer as McapWriter
 import yaml
 
 ROS_DISTRO = 'jazzy'

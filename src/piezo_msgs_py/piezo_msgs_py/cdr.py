@@ -173,6 +173,7 @@ class _Reader:
 
 def _fallback(buf: bytes, type_name: str) -> Any:
     from rclpy.serialization import deserialize_message
+
     from .ros_util import message_class
     return deserialize_message(bytes(buf), message_class(type_name))
 

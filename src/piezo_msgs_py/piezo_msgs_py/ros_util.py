@@ -95,6 +95,7 @@ class BackgroundNode:
 
     def __init__(self, name: str, domain_id: int | None = None) -> None:
         import threading
+
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions

@@ -127,8 +127,7 @@ def message_type(topic: Topic):
 
 def qos_profile(topic: Topic, depth: int | None = None):
     """Return the rclpy QoSProfile of ``topic`` (imports rclpy)."""
-    from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile,
-                           ReliabilityPolicy)
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     if topic.qos == 'sensor':
         return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth or 10,
                           reliability=ReliabilityPolicy.BEST_EFFORT,

@@ -57,13 +57,12 @@ from rclpy.clock import Clock, ClockType
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.graph_node import GraphNode
 from piezo_msgs_py.packing import joint_state_bytes
+from piezo_msgs_py.params import ParameterSet, ParamSpec
 from piezo_msgs_py.periods import Periods
+from piezo_msgs_py.realtime import DeadlineClock, RateWindow, realtime_setup
 from piezo_msgs_py.runner import run_node
 from piezo_msgs_py.stats import Histogram
-from piezo_msgs_py.params import ParameterSet, ParamSpec
-from piezo_msgs_py.realtime import DeadlineClock, RateWindow, realtime_setup
-from piezo_msgs_py.validation import (check_command, check_reference, reference_rows,
-                                      STAMP_AHEAD_S)
+from piezo_msgs_py.validation import check_command, check_reference, reference_rows, STAMP_AHEAD_S
 
 from .model import PROFILES
 from .parameters import build_plant_config, plant_specs, PlantConfig

@@ -21,18 +21,21 @@ import time
 
 import numpy as np
 
+from piezo_controllers.closed_loop import ControlStack
+from piezo_controllers.parameters import ADAPTIVE_SPECS, AdaptiveConfig, build_adaptive_config
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.graph_node import GraphNode
 from piezo_msgs_py.packing import joint_state_bytes
+from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.periods import Periods
 from piezo_msgs_py.runner import run_node
-from piezo_msgs_py.params import ParameterSet
-from piezo_msgs_py.validation import (check_reference, check_state, prune_periods,
-                                      reference_rows, StampWindow)
-
-from piezo_controllers.closed_loop import ControlStack
-from piezo_controllers.parameters import ADAPTIVE_SPECS, AdaptiveConfig, build_adaptive_config
-
+from piezo_msgs_py.validation import (
+    check_reference,
+    check_state,
+    prune_periods,
+    reference_rows,
+    StampWindow,
+)
 
 FLUSH_PERIOD = 0.02
 """An incomplete burst of dither_amplitude is published after this wall time [s]."""

@@ -59,6 +59,7 @@ def parse_nodes(text: str) -> list[str]:
 def main(args: list[str] | None = None) -> int:
     """Run the chosen nodes in this process until Ctrl-C or SIGTERM (exit status 0)."""
     from rclpy.utilities import remove_ros_args
+
     from piezo_msgs_py.runner import run_nodes
     argv = list(sys.argv if args is None else args)
     parser = argparse.ArgumentParser(

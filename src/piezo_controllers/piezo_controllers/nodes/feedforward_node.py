@@ -25,19 +25,26 @@ from __future__ import annotations
 
 import numpy as np
 
+from piezo_controllers.closed_loop import ControlStack
+from piezo_controllers.dither import DitherGenerator
+from piezo_controllers.parameters import (
+    build_feedforward_config,
+    FEEDFORWARD_SPECS,
+    FeedforwardConfig,
+)
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.graph_node import GraphNode
 from piezo_msgs_py.packing import joint_state_bytes
+from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.periods import Periods
 from piezo_msgs_py.runner import run_node
-from piezo_msgs_py.params import ParameterSet
-from piezo_msgs_py.validation import (check_dither_amplitude, check_reference, prune_periods,
-                                      reference_rows, StampWindow)
-
-from piezo_controllers.closed_loop import ControlStack
-from piezo_controllers.dither import DitherGenerator
-from piezo_controllers.parameters import build_feedforward_config, FEEDFORWARD_SPECS, FeedforwardConfig
-
+from piezo_msgs_py.validation import (
+    check_dither_amplitude,
+    check_reference,
+    prune_periods,
+    reference_rows,
+    StampWindow,
+)
 
 POLL_PERIODS = 5
 """Realtime: the inputs are taken every this many command periods (they come ahead: the

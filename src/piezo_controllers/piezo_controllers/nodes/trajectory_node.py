@@ -24,17 +24,19 @@ from __future__ import annotations
 
 import numpy as np
 
+from piezo_controllers.parameters import (
+    build_trajectory_config,
+    TRAJECTORY_SPECS,
+    TrajectoryConfig,
+)
+from piezo_controllers.trajectories import period_sample_times
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.graph_node import GraphNode
 from piezo_msgs_py.packing import trajectory_bytes
+from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.periods import Periods
 from piezo_msgs_py.runner import run_node
-from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.validation import check_state, MAX_REFERENCE_PERIODS, StampWindow
-
-from piezo_controllers.parameters import build_trajectory_config, TRAJECTORY_SPECS, TrajectoryConfig
-from piezo_controllers.trajectories import period_sample_times
-
 
 BURST_PERIODS = 10
 """Most periods per ``reference`` message in steady state (its consumers check a message

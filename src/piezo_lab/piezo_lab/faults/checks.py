@@ -8,10 +8,9 @@ import time
 
 import numpy as np
 
+from piezo_controllers.nodes import NODES
 from piezo_stage_sim.model import stage_profile
 from piezo_stage_sim.safety import hardware_limits
-
-from piezo_controllers.nodes import NODES
 
 from .context import FaultContext
 from .injector import Injector

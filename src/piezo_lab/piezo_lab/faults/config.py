@@ -3,7 +3,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-
 FAULT_DOMAIN = 151
 """ROS_DOMAIN_ID of the fault run (``--domain-id``)."""
 

@@ -34,6 +34,7 @@ def bad_joint_state(rng: random.Random, field: str, k_now: int, periods,
     """A JointState that every consumer must refuse, and what is wrong with it (``ranged``:
     the field has a range to violate; a command's voltage has none: the guard clips it)."""
     from builtin_interfaces.msg import Time
+
     from piezo_msgs_py.packing import joint_state
     msg = joint_state(periods.stamp(k_now + 1), **{field: [1e-7, 1e-7]})
     what = rng.choice(['values', 'names', 'future', 'past', 'other_field']

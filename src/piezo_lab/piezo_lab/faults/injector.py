@@ -6,8 +6,7 @@ import time
 import numpy as np
 
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.validation import (check_command, check_reference, check_state,
-                                      reference_rows)
+from piezo_msgs_py.validation import check_command, check_reference, check_state, reference_rows
 
 from ..listener import GraphListener, PeriodStore
 

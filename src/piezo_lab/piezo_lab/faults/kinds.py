@@ -12,8 +12,17 @@ import time
 
 import numpy as np
 
-from .checks import (applied_ok, DIAG_AFTER_RESTART, new_tracebacks, plant_misses, refused,
-                     restart_after, resume_periods, rss_mb, subscribers_of)
+from .checks import (
+    applied_ok,
+    DIAG_AFTER_RESTART,
+    new_tracebacks,
+    plant_misses,
+    refused,
+    restart_after,
+    resume_periods,
+    rss_mb,
+    subscribers_of,
+)
 from .config import LOOKAHEAD
 from .context import FaultContext
 from .hostile import bad_joint_state, bad_reference, hostile_parameter, INPUTS
@@ -75,9 +84,9 @@ def fault_overvoltage(ctx: FaultContext) -> dict:
 
 
 def fault_parameters(ctx: FaultContext) -> dict:
+    from piezo_controllers import parameters as cp
     from piezo_msgs_py.params import defaults
     from piezo_stage_sim.parameters import build_plant_config, plant_specs
-    from piezo_controllers import parameters as cp
     nodes = {'dahl_plant': (plant_specs('lab'), build_plant_config),
              'trajectory_generator': (cp.TRAJECTORY_SPECS, cp.build_trajectory_config),
              'adaptive_dither_pid': (cp.ADAPTIVE_SPECS, cp.build_adaptive_config),
@@ -231,7 +240,7 @@ def fault_watchdog(ctx: FaultContext) -> dict:
         after = [(k, u) for k, t, u in inj.applied if t >= t_stop and k > k_last]
     # first period whose applied voltage moved toward 0 V (ramp) after the last command
     ramp_k = None
-    for (k0, u0), (k1, u1) in zip(after, after[1:]):
+    for (_k0, u0), (k1, u1) in zip(after, after[1:]):
         if np.all(np.abs(u1) <= np.abs(u0)) and np.any(np.abs(u1) < np.abs(u0)):
             ramp_k = k1
             break
@@ -304,6 +313,7 @@ def fault_restart_recorder(ctx: FaultContext) -> dict:
     on is reported beside the worst of the 2 s before it (a new process starting and
     being discovered costs the loop CPU on a small machine)."""
     from piezo_msgs_py.bag_reader import bag_info
+
     from ..graph import RECORDER
     inj = ctx.inj
     proc = next((p for p in ctx.graph.procs if p.name == RECORDER), None)

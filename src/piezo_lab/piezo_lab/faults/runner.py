@@ -19,8 +19,15 @@ from .config import FaultConfig
 from .context import FaultContext
 from .hostile import INPUTS
 from .injector import Injector
-from .kinds import (fault_bad, fault_flood, fault_overvoltage, fault_parameters,
-                    fault_restart, fault_restart_recorder, fault_watchdog)
+from .kinds import (
+    fault_bad,
+    fault_flood,
+    fault_overvoltage,
+    fault_parameters,
+    fault_restart,
+    fault_restart_recorder,
+    fault_watchdog,
+)
 
 
 def _bound(kind, ctx: FaultContext):
