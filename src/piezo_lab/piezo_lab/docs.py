@@ -3,7 +3,7 @@
 The topic table comes from :mod:`piezo_msgs_py.topics`, the parameter tables from each node's
 parameter specs, so the docs cannot silently drift from what the nodes declare. Each table sits
 between a pair of markers in its page (``docs/node-graph.md``: parameter tables;
-``docs/topics.md``: topic table); ``tests/test_docs.py`` fails when a table is stale.
+``docs/topics.md``: topic table); ``tests/tooling/test_docs.py`` fails when a table is stale.
 
     python -m piezo_lab.docs                  # print both tables
     python -m piezo_lab.docs --write-docs     # rewrite them in docs/ (from the checkout)

@@ -13,7 +13,7 @@ recorder is not installed or ``record=False``, by subscribing from this process 
 
 Every float64 passes through the messages unchanged and every node calls the core objects in
 the batch loop's order with the same inputs, so the positions equal run_closed_loop's
-bit for bit (tests/test_nodes_lockstep.py checks it).
+bit for bit (tests/nodes/test_nodes_lockstep.py checks it).
 
 What differs from the batch RunResult: ``x`` (true position) is not on any topic; it is NaN.
 ``a``, ``a_eff``, ``e_t`` come from ``dither_amplitude`` when the controller is adaptive; else

@@ -12,7 +12,7 @@ from piezo_lab import docs
 from piezo_lab.docs import node_specs, with_tables
 from piezo_msgs_py.topics import ALL_TOPICS, markdown_table
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / 'README.md'
 DOCS = ROOT / 'docs'
 README_MAX_BYTES = 12_000

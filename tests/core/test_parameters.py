@@ -28,7 +28,7 @@ from piezo_stage_sim.parameters import (
     stage_params_from,
 )
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.parametrize('profile', ['paper', 'lab'])

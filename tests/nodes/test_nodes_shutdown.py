@@ -15,7 +15,7 @@ from piezo_msgs_py import topics as tp
 from piezo_stage_sim.model import AxisParams, LAB_PLANT_FACTORS
 
 pytestmark = pytest.mark.ros
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _reporting(client) -> set[str]:
@@ -72,8 +72,8 @@ def test_composed_graph_serves_each_node_and_exits_cleanly(sig):
     assert 'Traceback' not in proc.stderr(), proc.stderr()
 
 
-def test_composed_graph_refuses_an_unknown_node():
-    proc = NodeProc('composed_graph', ['--nodes', 'dahl_plant,nonsense'], env_for(next_domain()))
+def test_composed_graph_refuses_an_unknown_node(ros_env):
+    proc = NodeProc('composed_graph', ['--nodes', 'dahl_plant,nonsense'], ros_env)
     assert proc.popen.wait(30) == 2
     assert 'nonsense' in proc.stderr()
 
@@ -98,8 +98,8 @@ def test_plant_reads_the_shipped_lab_params_file():
 @pytest.mark.parametrize('sig, composed', [(signal.SIGINT, False), (signal.SIGTERM, False),
                                            (signal.SIGINT, True)],
                          ids=['SIGINT', 'SIGTERM', 'composed-SIGINT'])
-def test_piezo_lab_up_runs_and_stops_cleanly(sig, composed, tmp_path):
-    env = env_for(next_domain())
+def test_piezo_lab_up_runs_and_stops_cleanly(sig, composed, tmp_path, ros_env):
+    env = ros_env
     out, err = tmp_path / 'out', tmp_path / 'err'
     with open(out, 'wb') as fo, open(err, 'wb') as fe:
         p = subprocess.Popen([executable('piezo-lab'), 'up', '--mode', 'lockstep',
@@ -133,8 +133,8 @@ def _child_pid(parent: int, exe_name: str) -> int | None:
     return None
 
 
-def test_piezo_lab_up_restart_brings_a_killed_node_back_and_says_so(tmp_path):
-    env = env_for(next_domain())
+def test_piezo_lab_up_restart_brings_a_killed_node_back_and_says_so(tmp_path, ros_env):
+    env = ros_env
     out, err = tmp_path / 'out', tmp_path / 'err'
     with open(out, 'wb') as fo, open(err, 'wb') as fe:
         p = subprocess.Popen([executable('piezo-lab'), 'up', '--restart', '--profile', 'lab',
