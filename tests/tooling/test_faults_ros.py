@@ -51,7 +51,7 @@ def test_the_recorder_marks_every_restart(summary):
         s['recorder_marked_restarts'], s['recorder_markers'])
 
 
-# every kind, with its pass condition (faults.py): bad input on each topic, over-voltage,
+# every kind, with its pass condition (piezo_lab.faults): bad input on each topic, over-voltage,
 # hostile parameters, floods (memory flat, period kept, recovered), the watchdog, and SIGKILL +
 # restart of each node and of the recorder (tracking back within 1 s of the new process's
 # first message, no traceback elsewhere)
