@@ -1,0 +1,183 @@
+"""``adaptive_dither_pid``: the seed's adaptive dither law (eqs (8)-(10)), a slow loop.
+
+For each period k whose ``state`` (y_k) and ``reference`` (r(t_k)) have both arrived,
+matched by stamp, it calls the core ``ControlStack`` exactly as the batch loop does::
+
+    a, a_eff = stack.dither_amplitude(r_k - y_k)      # eqs (8)-(10), both axes
+
+and publishes ``dither_amplitude`` (position A_eff [m], velocity e_t [m], effort A) stamped
+t_k. The law works on a sliding 1 s RMS; the feedforward uses the amplitude of period k for
+period k + d (``amplitude_delay``), so nothing here is needed within the period it is for:
+``state`` is taken in blocks of ``publish_burst`` periods (a poll, one wake-up per block,
+not per sample) and the amplitudes go out in one burst per block. The position servo (spec
+section 5) is not here: it runs in the stage's own period step (``dahl_plant``, ``servo.*``).
+
+Late inputs: if period k+1's state arrives while period k still lacks its reference, k is
+dropped (counted as a deadline miss); the law then steps once for k+1.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from piezo_controllers.closed_loop import ControlStack
+from piezo_controllers.parameters import ADAPTIVE_SPECS, AdaptiveConfig, build_adaptive_config
+from piezo_msgs_py import topics as tp
+from piezo_msgs_py.graph_node import GraphNode
+from piezo_msgs_py.packing import joint_state_bytes
+from piezo_msgs_py.params import ParameterSet
+from piezo_msgs_py.periods import Periods
+from piezo_msgs_py.runner import run_node
+from piezo_msgs_py.validation import (
+    check_reference,
+    check_state,
+    prune_periods,
+    reference_rows,
+    StampWindow,
+)
+
+FLUSH_PERIOD = 0.02
+"""An incomplete burst of dither_amplitude is published after this wall time [s]."""
+
+
+class AdaptiveDitherNode(GraphNode):
+    """``state`` (in blocks) + ``reference`` in, ``dither_amplitude`` out."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('adaptive_dither_pid', **kwargs)
+        self.params = ParameterSet(self, ADAPTIVE_SPECS, build_adaptive_config, self._apply)
+        self.cfg: AdaptiveConfig = self.params.config
+        self.periods = Periods(self.cfg.period)
+        self.expire_inputs(self.cfg.mode == 'realtime')  # a restart's backlog is dropped
+        self.stack = ControlStack(self.cfg.controller, self.cfg.period)
+        self.counters.update(dropped_periods=0)
+        self.last_k = -1
+        self._y: dict[int, np.ndarray] = {}
+        self._r: dict[int, np.ndarray] = {}
+        self.window = StampWindow.for_period(self.cfg.period)
+        self._amp_pub = self.topic_pub(tp.DITHER_AMPLITUDE)
+        # lockstep: every state wakes it (the plant's clock says what is current); realtime:
+        # taken in blocks by a poll every publish_burst periods
+        if self.cfg.mode == 'lockstep':
+            self._state_sub = self.topic_sub(tp.STATE, self._on_state)
+            self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference,
+                                           skip=self._already_used)
+        else:
+            self._ref_sub = self.polled_sub(tp.REFERENCE, self._on_reference,
+                                            skip=self._already_used)
+            self._state_sub = self.polled_sub(tp.STATE, self._on_state)
+            from rclpy.clock import Clock, ClockType
+            self.create_timer(self.cfg.period * self.cfg.publish_burst, self._poll,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._amp_out: list[bytes] = []  # dither_amplitude messages not yet published
+        self._amp_since = 0.0
+        from rclpy.clock import Clock, ClockType
+        self._flush_timer = self.create_timer(
+            FLUSH_PERIOD, self._flush_stale, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _poll(self) -> None:
+        """Realtime: take the references, then the states, that came (one block)."""
+        self._ref_sub.poll()
+        self._state_sub.poll()
+
+    def _apply(self, cfg: AdaptiveConfig, changed: set[str]) -> None:
+        old = self.cfg
+        self.cfg = cfg
+        self.stack.config = cfg.controller
+        if cfg.controller.adaptive != old.controller.adaptive:
+            for law in self.stack.adaptive:
+                law.set_params(cfg.controller.adaptive)
+
+    def _on_state(self, msg) -> None:
+        y, reason = check_state(msg)
+        if reason:
+            self.refuse('state', reason)
+            return
+        k = self.periods.index(msg.header.stamp)
+        if self._admit(k, 'state'):
+            self._store(self._y, k, y)
+
+    def _already_used(self, stamp_ns: int, periods: int) -> bool:
+        """A reference of periods already computed: dropped unparsed (``StampWindow``)."""
+        return self.window.already_used(self.periods.index_ns(stamp_ns), self.last_k, periods)
+
+    def _on_reference(self, msg) -> None:
+        arrays, reason = check_reference(msg, period=self.periods.period)
+        if reason:
+            self.refuse('reference', reason)
+            return
+        k = self.periods.index(msg.header.stamp)
+        if self._admit(k, 'reference'):  # the message's stamp (its first period) is judged
+            for m, (r, _, _) in reference_rows(arrays):
+                self._store(self._r, k + m, r[0])
+
+    def _admit(self, k: int, topic: str) -> bool:
+        """Judge a message's stamp period k (:class:`StampWindow`); follow a new time line."""
+        ok, reason, resync = self.window.check(k, clock=topic == 'state')
+        if not ok:
+            self.refuse(topic, reason)
+            return False
+        if resync:  # a restarted plant: a clean start on its new time line
+            self.log_time_line(k)
+            self._y.clear()
+            self._r.clear()
+            self.last_k = -1
+        return True
+
+    def _store(self, store: dict, k: int, value: np.ndarray) -> None:
+        """Keep y_k or r_k; run period k once both are in."""
+        if k <= self.last_k:
+            return
+        store[k] = value
+        if k in self._y and k in self._r:
+            self._run(k)
+        elif len(store) > self.window.span:  # a partner is down: keep memory bounded
+            n = prune_periods((self._y, self._r), k - self.window.behind)
+            self.counters['dropped_periods'] += n
+            self.counters['deadline_misses'] += n
+
+    def _run(self, k: int) -> None:
+        dropped = [j for j in set(self._y) | set(self._r) if j < k]
+        self.counters['dropped_periods'] += len(set(dropped))
+        self.counters['deadline_misses'] += len(set(dropped))
+        y, r0 = self._y.pop(k), self._r.pop(k)
+        for j in dropped:
+            self._y.pop(j, None)
+            self._r.pop(j, None)
+        self.last_k = k
+        a, a_eff = self.stack.dither_amplitude(r0 - y)
+        stamp = self.periods.stamp(k)
+        e_t = [law.e_t for law in self.stack.adaptive]
+        if not self._amp_out:
+            self._amp_since = time.monotonic()
+        self._amp_out.append(joint_state_bytes(stamp, a_eff, e_t, a))
+        if (k + 1) % self.cfg.publish_burst == 0:
+            self._flush()
+        self.periods_done.tick()
+
+    def _flush(self) -> None:
+        """Publish the buffered dither_amplitude messages in one burst."""
+        out, self._amp_out = self._amp_out, []
+        for raw in out:
+            self._amp_pub.publish(raw)
+
+    def _flush_stale(self) -> None:
+        """Timer: a burst left incomplete (the plant stopped) goes out after FLUSH_PERIOD."""
+        if self._amp_out and time.monotonic() - self._amp_since >= FLUSH_PERIOD:
+            self._flush()
+
+    def health(self):
+        """Current A and e_t of x."""
+        law = self.stack.adaptive[0]
+        return 0, 'ok', dict(dither_level_x=f'{law.a:.4g}', e_t_x_m=f'{law.e_t:.4g}',
+                             last_period=self.last_k)
+
+
+def main(args=None) -> int:
+    """Run the ``adaptive_dither_pid`` node until Ctrl-C or SIGTERM (exit status 0)."""
+    return run_node('adaptive_dither_pid', AdaptiveDitherNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

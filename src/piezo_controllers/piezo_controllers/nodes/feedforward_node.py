@@ -1,0 +1,211 @@
+"""``inverse_dahl_feedforward``: the feedforward u_ff,k = u_ff(r + A_eff w) of each period.
+
+For each period k, in order, it waits, matched by stamp, for ``reference`` (t_k), plus
+``dither_amplitude`` of period k - d (d = ``amplitude_delay``) when ``adaptive_amplitude`` is
+on, then calls the core ``ControlStack`` as the batch loop does::
+
+    u_ff,k = stack.command(t_k, r, r', r'', A_eff,k-d)
+
+and publishes ``command`` stamped t_k. Without ``adaptive_amplitude`` A_eff is the constant
+``dither_amplitude`` parameter; periods k < d use it too. Its inputs come in bursts
+(references, amplitudes), so its commands go out in bursts, ahead of the plant. The PID's
+u_fb,k (``feedback_command``) is added at the plant, so nothing here waits for y_k: with the
+reference published ahead, command(t_k) is out before the plant publishes state(t_k), and the
+per-period critical path is plant -> adaptive_dither_pid -> plant.
+
+Realtime: the inputs are polled every ``POLL_PERIODS`` periods (one wake-up for all that
+came, a stale duplicate dropped unparsed); lockstep: every message wakes the node.
+
+Late inputs (realtime): when the amplitude of a later period arrives while period k still
+waits for A_eff,k-d, k is computed with the latest amplitude received (counted in
+``late_inputs``); a reference that never came is skipped (counted too), so the inverse model's
+Dahl state keeps following the reference path.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from piezo_controllers.closed_loop import ControlStack
+from piezo_controllers.dither import DitherGenerator
+from piezo_controllers.parameters import (
+    build_feedforward_config,
+    FEEDFORWARD_SPECS,
+    FeedforwardConfig,
+)
+from piezo_msgs_py import topics as tp
+from piezo_msgs_py.graph_node import GraphNode
+from piezo_msgs_py.packing import joint_state_bytes
+from piezo_msgs_py.params import ParameterSet
+from piezo_msgs_py.periods import Periods
+from piezo_msgs_py.runner import run_node
+from piezo_msgs_py.validation import (
+    check_dither_amplitude,
+    check_reference,
+    prune_periods,
+    reference_rows,
+    StampWindow,
+)
+
+POLL_PERIODS = 5
+"""Realtime: the inputs are taken every this many command periods (they come ahead: the
+reference ``lookahead`` periods before the plant needs the command)."""
+
+
+class FeedforwardNode(GraphNode):
+    """``reference`` (+ ``dither_amplitude`` of the previous period) in, ``command`` out."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('inverse_dahl_feedforward', **kwargs)
+        self.params = ParameterSet(self, FEEDFORWARD_SPECS, build_feedforward_config,
+                                   self._apply)
+        self.cfg: FeedforwardConfig = self.params.config
+        self.periods = Periods(self.cfg.period)
+        self.expire_inputs(self.cfg.mode == 'realtime')  # a restart's backlog is dropped
+        self.stack = ControlStack(self.cfg.controller, self.cfg.period)
+        self.counters.update(late_inputs=0)
+        self.last_k = -1
+        self._ref: dict[int, tuple] = {}
+        self._amp: dict[int, np.ndarray] = {}
+        self._latest_amp = np.zeros(2)
+        self._latest_amp_k = -1
+        self.window = StampWindow.for_period(self.cfg.period)
+        self._pub = self.topic_pub(tp.COMMAND)
+        # numba loads the inverse model's kernels now (~0.4 s), not on the first reference
+        z = np.zeros((3, 2))
+        ControlStack(self.cfg.controller, self.cfg.period).command(0.0, z, z, z, np.zeros(2))
+        if self.cfg.mode == 'lockstep':  # every input wakes it: the plant waits for it
+            self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference,
+                                           skip=self._already_used)
+            self._amp_sub = self.topic_sub(tp.DITHER_AMPLITUDE, self._on_amplitude)
+        else:  # realtime: its inputs come ahead; taken every POLL_PERIODS in one wake-up
+            self._amp_sub = self.polled_sub(tp.DITHER_AMPLITUDE, self._on_amplitude)
+            self._ref_sub = self.polled_sub(tp.REFERENCE, self._on_reference,
+                                            skip=self._already_used)
+            from rclpy.clock import Clock, ClockType
+            self.create_timer(self.cfg.period * POLL_PERIODS, self._poll,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _poll(self) -> None:
+        """Realtime: take every amplitude, then every reference, that came."""
+        self._amp_sub.poll()
+        self._ref_sub.poll()
+
+    def _apply(self, cfg: FeedforwardConfig, changed: set[str]) -> None:
+        old = self.cfg.controller
+        new = cfg.controller
+        self.cfg = cfg
+        self.stack.config = new
+        if (new.model_x, new.model_y) != (old.model_x, old.model_y):
+            self.stack.feedforward.set_models(new.model_x, new.model_y)
+        if new.dither != old.dither:
+            self.stack.dither = DitherGenerator(new.dither)
+
+    # inputs --------------------------------------------------------------------------
+
+    def _stamp_ok(self, topic: str, k: int) -> bool:
+        ok, reason, resync = self.window.check(k, clock=topic == 'reference')
+        if not ok:
+            self.refuse(topic, reason)
+            return False
+        if resync:  # a restarted plant: follow its new time line
+            self.log_time_line(k)
+            for store in (self._ref, self._amp):
+                store.clear()
+            self.last_k = self._latest_amp_k = -1
+            # a new stage starts at rest: so do the inverse model and the dither (as at start)
+            self.stack = ControlStack(self.cfg.controller, self.cfg.period)
+        return True
+
+    def _already_used(self, stamp_ns: int, periods: int) -> bool:
+        """A reference of periods already computed: dropped unparsed (``StampWindow``)."""
+        return self.window.already_used(self.periods.index_ns(stamp_ns), self.last_k, periods)
+
+    def _on_reference(self, msg) -> None:
+        arrays, reason = check_reference(msg, period=self.periods.period)
+        if reason:
+            self.refuse('reference', reason)
+            return
+        k = self.periods.index(msg.header.stamp)
+        if not self._stamp_ok('reference', k):  # the message's stamp (its first period)
+            return
+        for m, rows in reference_rows(arrays):
+            if k + m > self.last_k:
+                self._ref[k + m] = rows
+        self._next()
+        if len(self._ref) > self.window.span:  # waiting for amplitudes that do not come
+            self.counters['late_inputs'] += prune_periods((self._ref,),
+                                                          k - self.window.behind)
+
+    def _on_amplitude(self, msg) -> None:
+        v, reason = check_dither_amplitude(msg)
+        if reason:
+            self.refuse('dither_amplitude', reason)
+            return
+        k = self.periods.index(msg.header.stamp)
+        if not self._stamp_ok('dither_amplitude', k):
+            return
+        if k > self._latest_amp_k:
+            self._latest_amp_k, self._latest_amp = k, v
+        if k + self.stack.config.amplitude_delay <= self.last_k:
+            return
+        self._amp[k] = v
+        self._next()
+
+    # one period ----------------------------------------------------------------------
+
+    def _next(self) -> None:
+        """Compute every period, in order, whose inputs are there."""
+        d = self.stack.config.amplitude_delay
+        while self._ref:
+            k = self.last_k + 1
+            if k not in self._ref:
+                later = min(self._ref)
+                if later < k:
+                    del self._ref[later]  # stale
+                    continue
+                if self.last_k < 0:
+                    k = later  # the first period this node hears
+                elif not self.cfg.adaptive_amplitude or self._latest_amp_k >= later - d:
+                    self.counters['late_inputs'] += later - k  # references that never came
+                    k = later
+                else:
+                    return
+            late = False
+            if not self.cfg.adaptive_amplitude:
+                a_eff = self.stack.initial_amplitude()  # the constant A_eff
+            elif k < d or (self.last_k < 0 and k - d not in self._amp):
+                a_eff = self.stack.initial_amplitude()  # before period 0 (or before us)
+            elif k - d in self._amp:
+                a_eff = self._amp[k - d]
+            elif self._latest_amp_k >= k - d:
+                a_eff, late = self._latest_amp, True  # A_eff,k-d never came
+            else:
+                return  # wait for A_eff,k-d
+            self._run(k, a_eff, late)
+
+    def _run(self, k: int, a_eff: np.ndarray, late: bool) -> None:
+        r, rd, rdd = self._ref.pop(k)
+        for j in [j for j in self._amp if j <= k - self.stack.config.amplitude_delay]:
+            del self._amp[j]
+        self.last_k = k
+        u = self.stack.command(self.periods.t(k), r, rd, rdd, a_eff)
+        self._pub.publish(joint_state_bytes(self.periods.stamp(k), effort=u))
+        self.periods_done.tick()
+        if late:
+            self.counters['late_inputs'] += 1
+            self.counters['deadline_misses'] += 1
+
+    def health(self):
+        """Which inputs the node waits for."""
+        return 0, 'ok', dict(adaptive_amplitude=self.cfg.adaptive_amplitude,
+                             dither_waveform=self.cfg.controller.dither.waveform,
+                             last_period=self.last_k)
+
+
+def main(args=None) -> int:
+    """Run the ``inverse_dahl_feedforward`` node until Ctrl-C or SIGTERM (exit status 0)."""
+    return run_node('inverse_dahl_feedforward', FeedforwardNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,171 @@
+"""Runs as rosbag2 bags and back: the one path from a run to its analysis.
+
+:func:`write_run_bag` records a batch run on the graph's topics (same names, types and
+units as :mod:`piezo_msgs_py.topics`) with messages serialised by rclpy, so a batch bag and
+a graph bag are read by the same :func:`read_run_bag`. The run's description (experiment,
+profile, controller, ...) is stored as JSON in metadata.yaml ``custom_data['piezo.run']``.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+import time
+
+import numpy as np
+
+from piezo_controllers.closed_loop import RunResult
+from piezo_msgs_py import topics as tp
+from piezo_msgs_py.bag_reader import bag_info, BagError, read_joint_states, read_trajectory_points
+
+RUN_KEY = 'piezo.run'
+COUNTERS_KEY = 'piezo.counters'
+
+
+def _abs(topic: tp.Topic) -> str:
+    """Absolute name of a contract topic in the root namespace (as a recorder stores it)."""
+    return topic.name if topic.name.startswith('/') else '/' + topic.name
+
+
+def write_run_bag(run: RunResult, path: Path, meta: dict) -> Path:
+    """Write ``run`` as a bag directory at ``path``; returns the path.
+
+    Messages are serialised with rosbags' Jazzy typestore: exact CDR (little endian), which
+    rclpy's ``deserialize_message`` and every rosbag2 reader decode. (rclpy's own
+    ``serialize_message`` pads some messages to its size estimate, which strict readers
+    refuse.)
+    """
+    from rosbags.typesys import get_typestore, Stores
+
+    from piezo_msgs_py.bag import BagWriter
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types = store.types
+    time_cls = types['builtin_interfaces/msg/Time']
+    header_cls = types['std_msgs/msg/Header']
+    joint_cls = types['sensor_msgs/msg/JointState']
+    traj_cls = types['trajectory_msgs/msg/JointTrajectory']
+    point_cls = types['trajectory_msgs/msg/JointTrajectoryPoint']
+    duration_cls = types['builtin_interfaces/msg/Duration']
+    names = list(tp.AXES)
+    empty = np.zeros(0)
+    t0_ns = time.time_ns()
+
+    def header(t: float):
+        ns = int(round(t * 1e9))
+        return header_cls(stamp=time_cls(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000),
+                          frame_id='')
+
+    def joint(h, position=empty, velocity=empty, effort=empty) -> bytes:
+        msg = joint_cls(header=h, name=names, position=np.asarray(position, dtype=np.float64),
+                        velocity=np.asarray(velocity, dtype=np.float64),
+                        effort=np.asarray(effort, dtype=np.float64))
+        return bytes(store.serialize_cdr(msg, joint_cls.__msgtype__))
+
+    with BagWriter(path, fsync=False) as bag:
+        for topic in (tp.STATE, tp.REFERENCE, tp.DITHER_AMPLITUDE, tp.APPLIED_COMMAND):
+            bag.add_topic(_abs(topic), topic.type)
+        bag.set_custom_data(RUN_KEY, json.dumps(meta))
+        bag.set_custom_data(COUNTERS_KEY, json.dumps(run.counters))
+        for k, t in enumerate(run.t):
+            log = t0_ns + int(round(t * 1e9))
+            h = header(t)
+            bag.write(_abs(tp.STATE), joint(h, run.y[k], run.v[k], run.f_h[k]), log)
+            ref = traj_cls(header=h, joint_names=names, points=[point_cls(
+                positions=run.r[k].astype(np.float64), velocities=run.rd[k].astype(np.float64),
+                accelerations=empty, effort=empty,
+                time_from_start=duration_cls(sec=0, nanosec=0))])
+            bag.write(_abs(tp.REFERENCE), bytes(store.serialize_cdr(ref, traj_cls.__msgtype__)),
+                      log)
+            bag.write(_abs(tp.DITHER_AMPLITUDE), joint(h, run.a_eff[k], run.e_t[k], run.a[k]),
+                      log)
+            bag.write(_abs(tp.APPLIED_COMMAND), joint(h, effort=run.u[k]), log)
+    return path
+
+
+def adopt_graph_bag(src: Path, dest: Path, meta: dict, counters: dict) -> Path:
+    """Move a bag the graph's recorder wrote to ``dest`` and add the run's description to its
+    metadata.yaml ``custom_data`` (rosbag2 keeps custom_data as string -> string)."""
+    import shutil
+
+    import yaml
+    shutil.move(str(src), str(dest))
+    old = dest / f'{Path(src).name}_0.mcap'
+    new = dest / f'{dest.name}_0.mcap'
+    if old.exists() and old != new:
+        old.rename(new)
+    md_path = dest / 'metadata.yaml'
+    md = yaml.safe_load(md_path.read_text())
+    info = md['rosbag2_bagfile_information']
+    info['relative_file_paths'] = [new.name]
+    for f in info.get('files', []):
+        f['path'] = new.name
+    custom = info.get('custom_data') or {}
+    custom[RUN_KEY] = json.dumps(meta)
+    custom[COUNTERS_KEY] = json.dumps(counters)
+    info['custom_data'] = custom
+    tmp = md_path.with_suffix('.yaml.tmp')
+    tmp.write_text(yaml.safe_dump(md, sort_keys=False))
+    tmp.replace(md_path)
+    return dest
+
+
+def effective_dither(run: RunResult, meta: dict) -> RunResult:
+    """Apply the rule every engine uses: without adaptation, A = 0, e_t = 0 and A_eff is
+    the constant amplitude (the graph's adaptive node publishes its law regardless)."""
+    if meta.get('controller', 'adaptive') == 'adaptive':
+        return run
+    n = len(run.t)
+    run.a = np.zeros((n, 2))
+    run.e_t = np.zeros((n, 2))
+    run.a_eff = np.full((n, 2), float(meta.get('dither_amplitude_m', 0.0)))
+    return run
+
+
+def read_run_bag(path: Path, progress=None) -> tuple[RunResult, dict]:
+    """Read a run back from its bag: one row per command period present on every topic.
+
+    Raises BagError naming the problem when the bag lacks a needed topic or is unreadable.
+    A truncated bag yields what can be read, with ``meta['truncated'] = True``.
+    """
+    info = bag_info(path)
+    meta = json.loads(info['custom_data'].get(RUN_KEY, '{}') or '{}')
+    counters = json.loads(info['custom_data'].get(COUNTERS_KEY, '{}') or '{}')
+    state = read_joint_states(path, tp.STATE.name, progress=progress)
+    ref = read_trajectory_points(path, tp.REFERENCE.name, progress=progress)
+    cmd = read_joint_states(path, tp.APPLIED_COMMAND.name, progress=progress)
+    topics = info['topics']
+    dith = (read_joint_states(path, tp.DITHER_AMPLITUDE.name, progress=progress)
+            if _abs(tp.DITHER_AMPLITUDE) in topics else None)
+    if len(state['stamp']) < 2:
+        raise BagError(f'bag {path}: topic {tp.STATE.name} has fewer than two samples')
+    ts = meta.get('command_period_s') or float(np.median(np.diff(state['stamp'])))
+    series = [state, ref, cmd] + ([dith] if dith is not None else [])
+    keys = [np.round(s['stamp'] / ts).astype(np.int64) for s in series]
+    common = keys[0]
+    for k in keys[1:]:
+        common = np.intersect1d(common, k)
+    if common.size == 0:
+        raise BagError(f'bag {path}: no command period is present on every topic')
+
+    def pick(s, k, field):
+        _, first = np.unique(k, return_index=True)  # one message per period (first wins)
+        lookup = dict(zip(k[first], first))
+        return s[field][[lookup[c] for c in common]]
+
+    n = common.size
+    nan = np.full((n, 2), np.nan)
+    zero = np.zeros((n, 2))
+    run = RunResult(
+        t=common * ts, r=pick(ref, keys[1], 'positions'), rd=pick(ref, keys[1], 'velocities'),
+        y=pick(state, keys[0], 'position'), x=nan, v=pick(state, keys[0], 'velocity'),
+        f_h=pick(state, keys[0], 'effort'), u=pick(cmd, keys[2], 'effort'),
+        a=pick(dith, keys[3], 'effort') if dith is not None else zero,
+        a_eff=pick(dith, keys[3], 'position') if dith is not None else zero,
+        e_t=pick(dith, keys[3], 'velocity') if dith is not None else zero,
+        counters=counters)
+    effective_dither(run, meta)
+    meta = dict(meta)
+    meta['truncated'] = bool(state['truncated'] or ref['truncated'] or cmd['truncated'])
+    meta['periods'] = int(n)
+    meta['bag'] = str(path)
+    return run, meta

@@ -1,0 +1,180 @@
+"""The main job: every experiment for the seed's three controllers plus ``feedback``, on each
+profile, Table II, the figures, and a Markdown report that embeds them."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+import platform
+import time
+
+from piezo_controllers.closed_loop import CONTROLLERS
+
+from . import plotting as pl
+from .experiments import (
+    controller_config,
+    run_experiment,
+    SEED_TABLE2,
+    sweep,
+    SWEEP_AMPLITUDES,
+    table2,
+    table2_markdown,
+)
+from .outputs import bag_recorder, write_json
+from .parallel import dry_jobs, PrefetchRunner
+
+
+@dataclass(frozen=True)
+class Plan:
+    """How long the main job's runs are: ``full`` (the spec's experiments) or ``quick``."""
+
+    amplitudes: tuple = SWEEP_AMPLITUDES
+    duration: float | None = None  # tracking and contour; None: the experiment's own 4 s
+    multi_duration: float | None = None  # None: the whole 12 s schedule
+    cycles: int = 30  # hysteresis
+
+    def experiment_kwargs(self, name: str) -> dict:
+        """Keyword arguments of run_experiment for experiment ``name``."""
+        if name == 'multi':
+            return dict(duration=self.multi_duration)
+        if name == 'hysteresis':
+            return dict(hysteresis_cycles=self.cycles)
+        return dict(duration=self.duration)
+
+
+FULL = Plan()
+QUICK = Plan(amplitudes=SWEEP_AMPLITUDES[::4], duration=2.5, multi_duration=4.5, cycles=3)
+
+
+def _experiments(profile, runner, engine, best, plan: Plan, on_run=None, say=None):
+    """multi and hysteresis for every controller: {(name, ctrl): (metrics, runs)}."""
+    out = {}
+    for name in ('multi', 'hysteresis'):
+        for ctrl in CONTROLLERS:
+            if say:
+                say(f'== profile {profile}: {name} / {ctrl}')
+            out[(name, ctrl)] = run_experiment(name, profile, ctrl, runner, engine,
+                                               best if ctrl == 'dither' else None,
+                                               on_run=on_run, **plan.experiment_kwargs(name))
+    return out
+
+
+def prefetch_profile(runner: PrefetchRunner, profile: str, engine: str, plan: Plan,
+                     say) -> None:
+    """Run every run the main job needs for ``profile``, ``runner.workers`` at a time: first
+    the sr-sweep (the best dither amplitude depends on it), then the rest."""
+    base = controller_config('pfc')
+    runner.prefetch(dry_jobs(lambda r: sweep(profile, base, r, plan.amplitudes)), say)
+    best = sweep(profile, base, runner, plan.amplitudes)['best_amplitude_m']
+    runner.prefetch(dry_jobs(lambda r: (
+        table2(profile, r, engine, amplitudes=plan.amplitudes, duration=plan.duration),
+        _experiments(profile, r, engine, best, plan)), runner.cache), say)
+
+
+def main_job(out: Path, profiles, runner, engine: str, say, workers: int = 1,
+             plan: Plan = FULL) -> int:
+    """Run everything into ``out``; return the exit status.
+
+    With ``workers > 1`` the runs of each profile are computed that many at a time first
+    (for the node graph: concurrent graphs on their own ROS_DOMAIN_IDs) and then served to
+    the same sequential code, so the results do not depend on ``workers``.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    if workers > 1 or engine == 'ros':  # (the cache also runs each distinct run once)
+        from .graph import default_domain_id
+        base_id = default_domain_id()
+        runner = PrefetchRunner(runner, workers,
+                                (lambda i: {'domain_id': base_id + i}) if engine == 'ros'
+                                else None)
+    lines = ['# Piezo stage suite: the seed\'s experiments, reproduced', '',
+             f'Engine `{engine}`' + (' (the real node graph: separate processes over DDS, '
+                                     'lockstep)' if engine == 'ros' else '')
+             + f'; Python {platform.python_version()}. Every figure below is '
+             'computed by this run; the seed paper\'s figures appear only in columns labelled '
+             '"seed". Metrics leave out the first 0.5 s (settling window).', '',
+             f'Every run is recorded as a rosbag2 MCAP bag under `{out / "bags"}`; '
+             '`piezo-lab analyze BAG ... --out DIR` recomputes any of these figures from '
+             'them (ros2 bag info, Foxglove and rosbags open them too).', '']
+    summary = {}
+    for profile in profiles:
+        pdir = out / profile
+        pdir.mkdir(exist_ok=True)
+        if isinstance(runner, PrefetchRunner):
+            say(f'== profile {profile}: running the graph, {runner.workers} runs at a time')
+            prefetch_profile(runner, profile, engine, plan, say)
+        record = bag_recorder(out / 'bags' / profile)
+        say(f'== profile {profile}: Table II (sr-sweep, tracking, contour)')
+        table, runs = table2(profile, runner, engine, progress=say, on_run=record,
+                             amplitudes=plan.amplitudes, duration=plan.duration)
+        write_json(pdir / 'table2.json', table)
+        (pdir / 'table2.md').write_text(table2_markdown(table))
+        best = table['best_amplitude_m']
+        results = {'table2': table}
+        figs = [pl.sr_curve({profile: table['sweep']}, pdir / 'sr_curve.png'),
+                pl.tracking_error({c: runs[f'tracking/{c}'] for c in CONTROLLERS},
+                                  pdir / 'tracking_error.png', 0.5),
+                pl.contour({c: runs[f'contour/{c}'] for c in CONTROLLERS},
+                           pdir / 'contour.png', 0.5),
+                pl.dither_level({'adaptive': runs['tracking/adaptive']},
+                                pdir / 'dither_level.png')]
+        done = _experiments(profile, runner, engine, best, plan, record, say)
+        for name in ('multi', 'hysteresis'):
+            exp_runs = {}
+            for ctrl in CONTROLLERS:
+                m, r = done[(name, ctrl)]
+                results[f'{name}/{ctrl}'] = m
+                exp_runs[ctrl] = r[ctrl]
+            if name == 'multi':
+                figs.append(pl.input_output(exp_runs, pdir / 'input_output.png'))
+                figs.append(pl.tracking_error(exp_runs, pdir / 'multi_error.png', 0.5))
+            else:
+                figs.append(pl.hysteresis_loops(exp_runs, pdir / 'hysteresis.png'))
+        write_json(pdir / 'results.json', results)
+        say(f'== profile {profile}: {len(record.written)} runs recorded under '
+            f'{out / "bags" / profile}')
+        summary[profile] = results
+        lines += _profile_section(profile, table, results, figs, out)
+    write_json(out / 'summary.json', summary)
+    if isinstance(runner, PrefetchRunner):
+        lines += ['', f'Graph runs that failed and were repeated: {len(runner.failures)}'
+                  + ''.join(f'\n- {f}' for f in runner.failures)]
+    lines += ['', f'Wall time: {time.perf_counter() - t0:.1f} s.', '']
+    (out / 'report.md').write_text('\n'.join(lines))
+    say(f'report: {out / "report.md"}')
+    print(out / 'report.md')
+    return 0
+
+
+def _profile_section(profile, table, results, figs, out: Path) -> list[str]:
+    s = table['sweep']
+    lines = [f'## Profile `{profile}`', '', table2_markdown(table), '',
+             f'sr-sweep: best constant dither {s["best_amplitude_m"]:.3g} m '
+             f'({s["best_rms_error_nm"]:.3f} nm RMS) against {s["undithered_rms_error_nm"]:.3f}'
+             f' nm undithered ({s["best_reduction_pct"]:.2f} % lower); stochastic-resonance dip '
+             f'(interior minimum more than 1 % below undithered): {s["resonance_dip"]}. '
+             f'(The seed reports a stochastic-resonance minimum at 1e-10 m; this is what our '
+             f'model shows.)', '',
+             '| experiment | controller | RMS error (nm) | max error (nm) | extra |',
+             '|---|---|---|---|---|']
+    for key, m in results.items():
+        if key == 'table2':
+            continue
+        name, ctrl = key.split('/')
+        extra = ''
+        if name == 'hysteresis':
+            extra = (f'loop area x_m vs r {m["loop_area"]:.3g} m^2 '
+                     f'({m["loop_area_change_pct"]:+.1f} % vs pfc); x_m vs u '
+                     f'{m["loop_area_u"]:.3g} m V ({m["loop_area_u_change_pct"]:+.1f} %)')
+        if name == 'multi':
+            extra = '; '.join(f'switch {w["t_switch_s"]:g} s: RMS {w["rms_error_nm"]:.2f} nm'
+                              for w in m['switches'])
+        lines.append(f'| {name} | {ctrl} | {m["rms_error_nm"]:.3f} | {m["max_error_nm"]:.3f} '
+                     f'| {extra} |')
+    lines.append('')
+    seed_ref = ', '.join(f'{v["label"]}: {v["rms_error_nm"]} nm' for v in SEED_TABLE2.values())
+    lines.append(f'Seed figures for reference (seed, not ours): {seed_ref}.')
+    lines.append('')
+    for f in figs:
+        lines.append(f'![{f.stem}]({f.relative_to(out)})')
+    lines.append('')
+    return lines
