@@ -14,11 +14,13 @@ def _lookahead() -> int:
 
 LOOKAHEAD = _lookahead()
 """Periods the graph's inputs run ahead of the stage (the trajectory's ``lookahead``)."""
-BAD_AHEAD = LOOKAHEAD + 30
-"""Bad references are stamped this many periods after the plant's current one: later than any
-period a consumer has computed (the reference is published ``lookahead`` periods ahead), so
-they are validated and refused, not dropped unparsed as already used (and inside every
-node's stamp window)."""
+BAD_AHEAD = LOOKAHEAD + 60
+"""Bad references are stamped this many periods after the newest state the injector has
+seen: later than any period a consumer has computed (the reference is published
+``lookahead`` periods ahead of the plant, and the injector may lag the plant by up to 60
+periods under load: with + 30, 19 of 60 were dropped unparsed as already used by the
+feedforward in one loaded run), so they are validated and refused; and inside every node's
+stamp window (the plant's is 1 s = 200 periods ahead at 200 Hz)."""
 
 
 @dataclass
