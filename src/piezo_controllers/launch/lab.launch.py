@@ -24,8 +24,10 @@ def generate_launch_description():
     sim_time = PythonExpression(["'", mode, "' == 'lockstep'"])
 
     def params(package):
-        return PathJoinSubstitution([FindPackageShare(package), 'config',
-                                     [profile, '.yaml']])
+        # <share>/config/<profile>.yaml. Jazzy's PathJoinSubstitution takes a flat list (a
+        # nested [profile, '.yaml'] raises TypeError there): join the directory and the
+        # profile, then append the suffix (a list of substitutions is concatenated).
+        return [PathJoinSubstitution([FindPackageShare(package), 'config', profile]), '.yaml']
 
     controllers = params('piezo_controllers')
     separate = UnlessCondition(composed)
