@@ -50,11 +50,33 @@ def test_experiment_trajectories_are_expressible(traj):
     assert trajectory_values(traj)
 
 
-@pytest.mark.parametrize('value, ok', [(100, True), (1.5, True), (float('nan'), False),
-                                       (True, False), ('1', False), (2e3, False)])
+@pytest.mark.parametrize('value, ok', [
+    (100, True), (1.5, True), (float('nan'), False), (True, False), (2e3, False),
+    # strings that read as a finite number: `ros2 param set` sends 5e-05 as a STRING (YAML
+    # needs a dot for a float)
+    ('1', True), ('5e-05', True), ('-1.5E2', True), ('.5', True), (' 7e1 ', True),
+    ('abc', False), ('1e999', False), ('nan', False), ('inf', False), ('1_0', False),
+    ('0x10', False), ('', False), ('\u0661', False), ('2e3', False)])
 def test_double_spec_check(value, ok):
     spec = ParamSpec('k', 1.0, 'gain [1]', -1e3, 1e3)
     assert (spec.check(value) is None) == ok
+    if ok:
+        assert spec.coerce(value) == float(value)
+
+
+def test_unparsable_string_for_a_double_is_refused_saying_so():
+    reason = ParamSpec('amplitude', 1e-4, 'peak [m]', -1e-3, 1e-3).check('5e-5m')
+    assert 'not a number' in reason and '5e-05' in reason
+
+
+def test_open_bound_is_refused_at_the_bound_and_the_descriptor_shows_the_largest_accepted():
+    spec = ParamSpec('f', 100.0, 'frequency [Hz]', 1e-6, 500.0, high_open=True,
+                     constraint='below half the command rate')
+    assert spec.check(500.0) and 'half the command rate' in spec.check(500.0)
+    low, high = spec.bounds()
+    assert spec.check(high) is None and high < 500.0 and low == 1e-6
+    assert spec.descriptor().floating_point_range[0].to_value == high
+    assert 'half the command rate' in spec.descriptor().additional_constraints
 
 
 def test_consistency_refusal_has_the_core_reason():
