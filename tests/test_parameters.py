@@ -9,10 +9,11 @@ import yaml
 
 from piezo_controllers.closed_loop import ControllerConfig
 from piezo_controllers.parameters import (ADAPTIVE_SPECS, build_adaptive_config,
-                                          build_feedforward_config, controller_values,
-                                          FEEDFORWARD_SPECS, profile_yaml, trajectory_values)
+                                          build_feedforward_config, build_trajectory_config,
+                                          controller_values, FEEDFORWARD_SPECS, profile_yaml,
+                                          TRAJECTORY_SPECS, trajectory_values)
 from piezo_controllers.trajectories import circle, MultiSine, Sine
-from piezo_msgs_py.params import defaults, ParamSpec
+from piezo_msgs_py.params import defaults, ParamSpec, resolve
 from piezo_stage_sim.model import stage_profile
 from piezo_stage_sim.parameters import plant_specs, plant_values, stage_params_from
 
@@ -77,6 +78,33 @@ def test_open_bound_is_refused_at_the_bound_and_the_descriptor_shows_the_largest
     assert spec.check(high) is None and high < 500.0 and low == 1e-6
     assert spec.descriptor().floating_point_range[0].to_value == high
     assert 'half the command rate' in spec.descriptor().additional_constraints
+
+
+@pytest.mark.parametrize('rate', [1.0, 3.0, 200.0, 1000.0, 1e5])
+def test_rate_bounds_and_defaults_follow_the_command_rate(rate):
+    """dither.frequency and the trajectory frequency: range below half the rate, default
+    valid at every rate command_rate_hz allows (the builders accept the defaults)."""
+    for specs, build, name in ((FEEDFORWARD_SPECS, build_feedforward_config, 'dither.frequency'),
+                               (TRAJECTORY_SPECS, build_trajectory_config, 'frequency')):
+        resolved = {s.name: s for s in resolve(specs, {'command_rate_hz': rate})}
+        values = {**{n: s.default for n, s in resolved.items()}, 'command_rate_hz': rate}
+        build(values)
+        spec = resolved[name]
+        low, high = spec.bounds()
+        assert high < rate / 2 and spec.default <= rate / 4
+        for value in (low, high, spec.default):
+            assert spec.check(value) is None
+            build({**values, name: value})
+        assert spec.check(rate / 2) is not None
+    assert resolve(FEEDFORWARD_SPECS) == FEEDFORWARD_SPECS  # as written: the 1 kHz case
+
+
+def test_trajectory_peak_stays_within_the_travel():
+    values = defaults(TRAJECTORY_SPECS)
+    build_trajectory_config({**values, 'amplitude': 150e-6})
+    build_trajectory_config({**values, 'shape': 'circle', 'amplitude': 150e-6, 'offset': 1e-4})
+    with pytest.raises(ValueError, match='amplitude.*offset'):
+        build_trajectory_config({**values, 'amplitude': 100e-6, 'offset': 60e-6})
 
 
 def test_consistency_refusal_has_the_core_reason():

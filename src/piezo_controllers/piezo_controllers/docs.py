@@ -20,11 +20,16 @@ def node_specs() -> dict:
 
 
 def _range(spec) -> str:
+    """Allowed strings, or the range (``)`` an open bound; at the default command rate where
+    it follows the rate), then any rule involving other parameters."""
     if spec.choices:
-        return ', '.join(spec.choices)
-    if spec.low is None and spec.high is None:
-        return ''
-    return f'[{spec.low:g}, {spec.high:g}]'
+        text = ', '.join(spec.choices)
+    elif spec.low is None and spec.high is None:
+        text = ''
+    else:
+        text = (f'{"(" if spec.low_open else "["}{spec.low:g}, '
+                f'{spec.high:g}{")" if spec.high_open else "]"}')
+    return '; '.join(t for t in (text, spec.constraint) if t)
 
 
 def parameter_tables() -> str:

@@ -15,9 +15,11 @@ frequency and seed, the controller's model (the hats), the trajectory's shape an
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
+import math
 
 from piezo_msgs_py.params import ParamSpec, Value
+from piezo_msgs_py.validation import TRAVEL_M
 from piezo_stage_sim.model import AxisParams, DAHL_FORMS
 from piezo_stage_sim.parameters import AXIS_DOC, MODES
 
@@ -29,6 +31,25 @@ from .pid import PidGains
 from .trajectories import make_trajectory, MultiSine, Sine, SHAPES
 
 BIG = 1e15
+RATE_RULE = 'below half the command rate, command_rate_hz / 2'
+PEAK_SHAPES = ('sine', 'step')
+"""Shapes whose peak is abs(amplitude) + abs(offset) (the others ignore the offset)."""
+PEAK_RULE = (f'{", ".join(PEAK_SHAPES)}: abs(amplitude) + abs(offset) <= {TRAVEL_M:g} m (the '
+             'travel: the other nodes refuse references beyond it)')
+
+
+def below_half_rate(high: float = math.inf):
+    """``ParamSpec.derive`` of a frequency that must stay below half ``command_rate_hz`` (read
+    only, so the bound is known at declaration) and at most ``high``: the range ends at
+    min(rate / 2 (open), ``high``), the default is the written one but at most a quarter of
+    the rate (valid at every rate ``command_rate_hz`` allows)."""
+    def derive(spec: ParamSpec, values) -> ParamSpec:
+        half = float(values['command_rate_hz']) / 2
+        bound = dict(high=half, high_open=True) if half <= high else dict(high=high,
+                                                                         high_open=False)
+        return replace(spec, default=min(spec.default, half / 2), **bound)
+    return derive
+
 
 COMMON = (
     ParamSpec('command_rate_hz', 1000.0, "command rate 1/Ts, equal to the plant's [Hz]", 1.0,
@@ -41,10 +62,13 @@ COMMON = (
 TRAJECTORY_SPECS = COMMON + (
     ParamSpec('shape', 'sine', 'reference shape (trajectories.SHAPES)', choices=SHAPES),
     ParamSpec('amplitude', 110e-6, 'peak (sine, triangle), radius (circle), half width '
-              '(raster) or height (step) [m]', -1e-3, 1e-3),
-    ParamSpec('frequency', 1.0, 'reference frequency [Hz]', 1e-6, 1e3),
+              '(raster) or height (step) [m]', -TRAVEL_M, TRAVEL_M, constraint=PEAK_RULE),
+    ParamSpec('frequency', 1.0, 'reference frequency, below half the command rate (default '
+              '1 Hz, at most a quarter of the rate) [Hz]', 1e-6, 500.0, high_open=True,
+              constraint=RATE_RULE, derive=below_half_rate(1e3)),
     ParamSpec('phase', 0.0, 'sine phase [rad]', -1e3, 1e3),
-    ParamSpec('offset', 0.0, 'offset (sine, step) [m]', -1e-3, 1e-3),
+    ParamSpec('offset', 0.0, 'offset (sine, step) [m]', -TRAVEL_M, TRAVEL_M,
+              constraint=PEAK_RULE),
     ParamSpec('enabled', True, 'true: the reference moves; false: it holds its last '
               'position (zero rate) and the trajectory time stops [bool]'),
     ParamSpec('lookahead', 10, "periods the reference is published ahead of the plant's "
@@ -74,8 +98,14 @@ PID_DOC = dict(
 )
 
 
+CROSS_RULES = {'a_min': 'a_min <= a_max', 'a_max': 'a_min <= a_max',
+               'pid.u_min': 'pid.u_min <= pid.u_max', 'pid.u_max': 'pid.u_min <= pid.u_max'}
+"""Rules between two live parameters (the core's ValueError), shown in their descriptors."""
+
+
 def _dataclass_specs(prefix: str, default, doc: dict) -> tuple[ParamSpec, ...]:
-    return tuple(ParamSpec(prefix + f.name, float(getattr(default, f.name)), d, lo, hi)
+    return tuple(ParamSpec(prefix + f.name, float(getattr(default, f.name)), d, lo, hi,
+                           constraint=CROSS_RULES.get(prefix + f.name, ''))
                  for f in fields(default) for d, lo, hi in [doc[f.name]])
 
 
@@ -102,7 +132,8 @@ FEEDFORWARD_SPECS = COMMON + _model_specs('x') + _model_specs('y') + (
               choices=EVALUATIONS),
     ParamSpec('dither.waveform', 'sine', 'dither waveform', choices=WAVEFORMS),
     ParamSpec('dither.frequency', 100.0, 'dither frequency f_d, below half the command rate '
-              '[Hz]', 1e-6, 5e4),
+              '(default 100 Hz, at most a quarter of the rate) [Hz]', 1e-6, 500.0,
+              high_open=True, constraint=RATE_RULE, derive=below_half_rate()),
     ParamSpec('dither.seed', 7, 'noise dither seed [integer]', 0, 2**31 - 1),
     ParamSpec('dither_amplitude', 0.0, 'constant dither amplitude A_eff, used when '
               'adaptive_amplitude is false [m]', 0.0, 1e-3),
@@ -157,6 +188,11 @@ def build_trajectory_config(values: dict[str, Value]) -> TrajectoryConfig:
                            values['phase'], values['offset'])
     if values['frequency'] >= values['command_rate_hz'] / 2:
         raise ValueError('frequency must be below half the command rate')
+    if values['shape'] in PEAK_SHAPES:
+        peak = abs(values['amplitude']) + abs(values['offset'])
+        if peak > TRAVEL_M:
+            raise ValueError(f'abs(amplitude) + abs(offset) must be <= {TRAVEL_M:g} m for shape '
+                             f"{values['shape']!r} (the travel), got {peak:g}")
     return TrajectoryConfig(traj, _period(values), values['mode'], values['enabled'],
                             int(values['lookahead']))
 

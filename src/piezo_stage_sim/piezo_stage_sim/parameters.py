@@ -36,7 +36,7 @@ AXIS_DOC = dict(
     M=('equivalent mass [kg]', 1e-6, 1e3),
     D=('damping [N s/m]', 0.0, 1e9),
     K=('stiffness [N/m]', 1e-3, 1e12),
-    T=('piezoelectric coefficient, force per volt [N/V]', -1e3, 1e3),
+    T=('piezoelectric coefficient, force per volt, non-zero [N/V]', -1e3, 1e3),
     a1=('Dahl oscillator coefficient a1 (path domain) [1/m]', 0.0, BIG),
     a2=('Dahl oscillator coefficient a2 (path domain) [1/m^2]', 1e-6, 1e18),
     b1=('Dahl output gain b1 [N per unit q1]', -BIG, BIG),
@@ -106,9 +106,9 @@ def plant_specs(profile: str = 'paper') -> tuple[ParamSpec, ...]:
         ParamSpec('dac.bits', int(dac.bits), 'DAC resolution, 0 = clip only [bits]', 0, 32,
                   read_only=ro),
         ParamSpec('dac.u_min', float(dac.u_min), 'DAC lower limit [V]', -1e4, 1e4,
-                  read_only=ro),
+                  read_only=ro, constraint='dac.u_min < dac.u_max'),
         ParamSpec('dac.u_max', float(dac.u_max), 'DAC upper limit [V]', -1e4, 1e4,
-                  read_only=ro),
+                  read_only=ro, constraint='dac.u_min < dac.u_max'),
         ParamSpec('sensor.enabled', sp.sensor is not None, 'sensor noise and ADC on/off '
                   '[bool]', read_only=ro),
         ParamSpec('sensor.noise_std', float(sensor.noise_std), 'sensor white noise standard '
@@ -153,9 +153,11 @@ def guard_specs(hw: GuardLimits) -> list[ParamSpec]:
     """Command guard and watchdog parameters; the guard's ranges are the hardware limits."""
     return [
         ParamSpec('safety.u_min', float(hw.u_min), 'command guard lower voltage limit, never '
-                  'below the hardware range [V]', hw.u_min, hw.u_max),
+                  'below the hardware range [V]', hw.u_min, hw.u_max,
+                  constraint='safety.u_min < safety.u_max'),
         ParamSpec('safety.u_max', float(hw.u_max), 'command guard upper voltage limit, never '
-                  'above the hardware range [V]', hw.u_min, hw.u_max),
+                  'above the hardware range [V]', hw.u_min, hw.u_max,
+                  constraint='safety.u_min < safety.u_max'),
         ParamSpec('safety.max_slew', float(hw.max_slew), 'command guard slew-rate limit, '
                   'never above the hardware limit [V/s]', 1e-3, hw.max_slew),
         ParamSpec('watchdog.timeout_periods', 5.0, 'realtime: consecutive periods without their '
