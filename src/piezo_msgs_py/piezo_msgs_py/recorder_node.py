@@ -54,7 +54,7 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (Parameter, ParameterDescriptor, ParameterEvent, ParameterType,
-                                ParameterValue, SetParametersResult)
+                                ParameterValue)
 from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.event_handler import SubscriptionEventCallbacks
@@ -67,10 +67,27 @@ from rclpy.serialization import serialize_message
 
 from .bag import BagWriter
 from .node_base import run_node
+from .params import ParameterSet, ParamSpec
 from .ros_util import message_class, qos_to_dict
 from .topics import DIAGNOSTICS, GAPS_TOPIC, qos_profile
 
 PARAMETER_EVENTS = '/parameter_events'
+RECORDER_SPECS = (
+    ParamSpec('output', '', 'bag directory to create; empty = bags/<timestamp> under the cwd',
+              read_only=True),
+    ParamSpec('flush_period_s', 0.5, 'flush data and rewrite metadata.yaml at least this '
+              'often [s]', 1e-3, 3600.0),
+    ParamSpec('diagnostics_period_s', 1.0, '/diagnostics period [s]', 1e-3, 3600.0,
+              read_only=True),
+    ParamSpec('discovery_period_s', 0.5, 'graph discovery period [s]', 1e-3, 3600.0,
+              read_only=True),
+    ParamSpec('poll_period_s', 0.01, 'single-publisher topics are taken from the middleware '
+              'this often [s] (every waiting message at once; the reader history holds 1000 '
+              'per topic)', 1e-4, 10.0, read_only=True),
+    ParamSpec('queue_limit', 200000, 'messages queued for the writer thread before new ones '
+              'count as dropped', 1, 2**31 - 1, read_only=True),
+)
+"""``bag_recorder``'s parameters but ``topics`` (a string array, declared by the node)."""
 GAP_TYPE = 'diagnostic_msgs/msg/DiagnosticStatus'
 EVENT_TOPICS = frozenset({'/rosout', PARAMETER_EVENTS, '/diagnostics'})
 """Topics of events, not streams: no gap markers there."""
@@ -161,37 +178,19 @@ class BagRecorder(Node):
 
     def __init__(self) -> None:
         super().__init__('bag_recorder')
-        ro = {'read_only': True}
-        self.declare_parameter('output', '', ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING, description=(
-                'bag directory to create; empty = bags/<timestamp> under the cwd'), **ro))
         self.declare_parameter('topics', RclpyParameter.Type.STRING_ARRAY, ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING_ARRAY, description=(
-                'topics to record; empty = all topics of the graph (discovered periodically)'),
-            **ro))
-        self.declare_parameter('flush_period_s', 0.5, ParameterDescriptor(
-            type=ParameterType.PARAMETER_DOUBLE, description=(
-                'flush data and rewrite metadata.yaml at least this often [s], > 0')))
-        self.declare_parameter('diagnostics_period_s', 1.0, ParameterDescriptor(
-            type=ParameterType.PARAMETER_DOUBLE, description='/diagnostics period [s]', **ro))
-        self.declare_parameter('discovery_period_s', 0.5, ParameterDescriptor(
-            type=ParameterType.PARAMETER_DOUBLE, description='graph discovery period [s]', **ro))
-        self.declare_parameter('poll_period_s', 0.01, ParameterDescriptor(
-            type=ParameterType.PARAMETER_DOUBLE, description=(
-                'single-publisher topics are taken from the middleware this often [s] (every '
-                'waiting message at once; the reader history holds 1000 per topic)'), **ro))
-        self.declare_parameter('queue_limit', 200000, ParameterDescriptor(
-            type=ParameterType.PARAMETER_INTEGER, description=(
-                'messages queued for the writer thread before new ones count as dropped'), **ro))
+            type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True, description=(
+                'topics to record; empty = all topics of the graph (discovered periodically)')))
+        # validated in one place (piezo_msgs_py.params), like every node's: ranges in the
+        # descriptors, a numeric string accepted for a double (ros2 param set ... 5e-1)
+        self.params = ParameterSet(self, RECORDER_SPECS, dict, self._apply_parameters)
 
         output = self.get_parameter('output').value or default_output()
         try:
             wanted = [t for t in self.get_parameter('topics').value if t]
         except ParameterUninitializedException:
             wanted = []  # not given: record everything
-        flush = float(self.get_parameter('flush_period_s').value)
-        if flush <= 0.0:
-            raise ValueError(f'flush_period_s must be > 0, got {flush}')
+        flush = float(self.params.values['flush_period_s'])
         self._queue_limit = int(self.get_parameter('queue_limit').value)
         self._wanted = {expand_topic_name(t, self.get_name(), self.get_namespace())
                         for t in wanted}
@@ -220,7 +219,6 @@ class BagRecorder(Node):
         self._thread.start()
         self._t_start = time.monotonic()
 
-        self.add_on_set_parameters_callback(self._on_set_parameters)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS.name,
                                                qos_profile(DIAGNOSTICS))
         self._service_group = MutuallyExclusiveCallbackGroup()
@@ -233,16 +231,12 @@ class BagRecorder(Node):
                                          namespace=self.get_namespace(), context=self.context,
                                          start_parameter_services=False, enable_rosout=False)
         self._polled: list[tuple[Any, Any, Any]] = []  # (subscription, class, on_message)
-        poll = float(self.get_parameter('poll_period_s').value)
-        if not poll > 0.0:
-            raise ValueError(f'poll_period_s must be > 0, got {poll}')
+        poll = float(self.params.values['poll_period_s'])
         self.create_timer(poll, self._poll)
-        period = float(self.get_parameter('discovery_period_s').value)
+        period = float(self.params.values['discovery_period_s'])
         self._discover()
         self.create_timer(period, self._discover)
-        diag = float(self.get_parameter('diagnostics_period_s').value)
-        if not diag > 0.0:
-            raise ValueError(f'diagnostics_period_s must be > 0, got {diag}')
+        diag = float(self.params.values['diagnostics_period_s'])
         self.create_timer(diag, self._publish_diagnostics)
         print(f'bag_recorder: recording to {self.bag_path}', flush=True)
         self.get_logger().info(
@@ -251,17 +245,11 @@ class BagRecorder(Node):
 
     # -- parameters
 
-    def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
-        for p in params:
-            if p.name == 'flush_period_s':
-                if p.value is None or float(p.value) <= 0.0:
-                    return SetParametersResult(successful=False,
-                                               reason='flush_period_s must be > 0')
-        for p in params:
-            if p.name == 'flush_period_s':
-                with self._lock:
-                    self._writer.flush_period_s = float(p.value)
-        return SetParametersResult(successful=True)
+    def _apply_parameters(self, values: dict, changed: set[str]) -> None:
+        """An accepted live change (flush_period_s; the others are read-only)."""
+        if 'flush_period_s' in changed:
+            with self._lock:
+                self._writer.flush_period_s = float(values['flush_period_s'])
 
     # -- discovery and subscriptions
 
