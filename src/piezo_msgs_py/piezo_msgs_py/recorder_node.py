@@ -59,9 +59,8 @@ from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.expand_topic_name import expand_topic_name
-from rclpy.exceptions import InvalidHandle, ParameterUninitializedException
+from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
-from rclpy.parameter import Parameter as RclpyParameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 
@@ -178,18 +177,18 @@ class BagRecorder(Node):
 
     def __init__(self) -> None:
         super().__init__('bag_recorder')
-        self.declare_parameter('topics', RclpyParameter.Type.STRING_ARRAY, ParameterDescriptor(
+        # a value, not just the type: an uninitialised parameter makes get_parameters fail
+        # for the whole node (``ros2 param dump /bag_recorder`` printed nothing)
+        self.declare_parameter('topics', [''], ParameterDescriptor(
             type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True, description=(
-                'topics to record; empty = all topics of the graph (discovered periodically)')))
+                "topics to record; [''] or empty names = all topics of the graph "
+                '(discovered periodically)')))
         # validated in one place (piezo_msgs_py.params), like every node's: ranges in the
         # descriptors, a numeric string accepted for a double (ros2 param set ... 5e-1)
         self.params = ParameterSet(self, RECORDER_SPECS, dict, self._apply_parameters)
 
         output = self.get_parameter('output').value or default_output()
-        try:
-            wanted = [t for t in self.get_parameter('topics').value if t]
-        except ParameterUninitializedException:
-            wanted = []  # not given: record everything
+        wanted = [t for t in self.get_parameter('topics').value if t]  # none: everything
         flush = float(self.params.values['flush_period_s'])
         self._queue_limit = int(self.get_parameter('queue_limit').value)
         self._wanted = {expand_topic_name(t, self.get_name(), self.get_namespace())
