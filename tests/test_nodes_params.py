@@ -4,8 +4,9 @@ One lockstep graph (four node processes, adaptive controller, paper profile) run
 test sets parameters as ``ros2 param set`` does: accepted changes show in the published
 values within the next periods; refusals (NaN, range, wrong type, a_min > a_max, unknown
 waveform, read-only) come back with a reason, change nothing, and are counted in
-/diagnostics. Range, type and read-only refusals carry rclpy's own reason (its descriptor
-check runs before the node's callback); consistency refusals carry the core's ValueError.
+/diagnostics. Every refusal carries the reason of piezo_msgs_py.params (it judges a set before
+rclpy's descriptor check, whose generic reasons come second); consistency refusals carry the
+core's ValueError.
 """
 import math
 import re
