@@ -14,11 +14,20 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <!-- rosbags (piezo-lab analyze): PyPI only, rosdep's pip key -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- mcap (piezo-lab bench reads bags raw) has no rosdep key: pip install mcap (README) -->
+  <!-- the launch file: ros2 launch piezo_controllers lab.launch.py -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -16,6 +16,10 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <!-- rosbags (bag reading, the recorder's typestore): PyPI only, rosdep's pip key -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- mcap (the bag writer and reader) has no rosdep key: pip install mcap (README) -->
 
   <test_depend>python3-pytest</test_depend>
 
