@@ -19,7 +19,7 @@ from dataclasses import dataclass, fields, replace
 import math
 
 from piezo_msgs_py.params import ParamSpec, Value
-from piezo_msgs_py.validation import TRAVEL_M
+from piezo_msgs_py.validation import DITHER_MAX_M, TRAVEL_M
 from piezo_stage_sim.model import AxisParams, DAHL_FORMS
 from piezo_stage_sim.parameters import AXIS_DOC, MODES
 
@@ -83,8 +83,8 @@ ADAPTIVE_DOC = dict(
     k_i=('adaptive law integral gain K_i, eq. (9) [1/(m s)]', -BIG, BIG),
     k_d=('adaptive law derivative gain K_d, eq. (9) [s/m]', -BIG, BIG),
     k_s=('scale K_s from the PID output to A, eq. (9) [dimensionless]', -BIG, BIG),
-    a_min=('lower limit A_min of A, eq. (10) [dimensionless]', -1e6, 1e6),
-    a_max=('upper limit A_max of A, eq. (10) [dimensionless]', -1e6, 1e6),
+    a_min=('lower limit A_min of A, eq. (10) [dimensionless]', 0.0, 1e6),
+    a_max=('upper limit A_max of A, eq. (10) [dimensionless]', 0.0, 1e6),
     dither_unit=('metres per unit of A, A_eff = A dither_unit [m]', 0.0, 1e-3),
     window=('sliding RMS window of the tracking error e_t [s]', 1e-6, 1e3),
 )
@@ -98,9 +98,14 @@ PID_DOC = dict(
 )
 
 
-CROSS_RULES = {'a_min': 'a_min <= a_max', 'a_max': 'a_min <= a_max',
+AMPLITUDE_RULE = (f'a_max * dither_unit <= {DITHER_MAX_M:g} m (the feedforward refuses '
+                  'larger dither amplitudes)')
+CROSS_RULES = {'a_min': 'a_min <= a_max', 'a_max': f'a_min <= a_max; {AMPLITUDE_RULE}',
+               'dither_unit': AMPLITUDE_RULE,
                'pid.u_min': 'pid.u_min <= pid.u_max', 'pid.u_max': 'pid.u_min <= pid.u_max'}
-"""Rules between two live parameters (the core's ValueError), shown in their descriptors."""
+"""Rules between two live parameters (ValueError of the core or the builder), shown in their
+descriptors. A = clip(., a_min, a_max) >= 0 (a_min's range) and A_eff = A dither_unit must stay
+what the feedforward takes (validation.DITHER_MAX_M)."""
 
 
 def _dataclass_specs(prefix: str, default, doc: dict) -> tuple[ParamSpec, ...]:
@@ -201,6 +206,10 @@ def build_adaptive_config(values: dict[str, Value]) -> AdaptiveConfig:
     """Builder of the adaptive_dither_pid node (ValueError if invalid)."""
     adaptive = AdaptiveDitherParams(**{f.name: values[f.name]
                                        for f in fields(AdaptiveDitherParams)})
+    if adaptive.a_max * adaptive.dither_unit > DITHER_MAX_M:
+        raise ValueError(f'a_max * dither_unit must be <= {DITHER_MAX_M:g} m (the largest '
+                         'dither amplitude the feedforward takes), got '
+                         f'{adaptive.a_max * adaptive.dither_unit:g}')
     pid = PidGains(**{f.name: values['pid.' + f.name] for f in fields(PidGains)})
     # this node runs no dither waveform; a valid one keeps ControlStack's check quiet
     dither = DitherParams(frequency=values['command_rate_hz'] / 4)
