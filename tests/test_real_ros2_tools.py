@@ -33,7 +33,8 @@ packages come only from the install tree. Then, as on a lab PC with ROS 2 Jazzy:
 The ``ros2 param`` calls run through ros2cli's own entry point (``ros2cli.cli.main``, what the
 ``ros2`` script calls) in a few long-lived driver processes, one command after another, so that
 about two hundred calls do not each pay a Python start; the issue's own example also runs as
-the ``ros2`` executable. No ros2 daemon (``--no-daemon`` throughout). Each graph has its own
+the ``ros2`` executable. The standalone nodes' domains have a ros2 daemon (``ros2 daemon
+start``/``stop``), as ros2 would start by itself; elsewhere ``--no-daemon``. Each graph has its own
 ROS_DOMAIN_ID in 200-228 (one with no node on it when taken: another session's graph was once
 seen on one) and localhost discovery. Skipped, with the reason, where
 ``../shared/ros2-jazzy-tools`` is absent.
@@ -487,10 +488,16 @@ def standalone(jazzy):
     with ThreadPoolExecutor(len(procs)) as pool:
         seen = dict(zip(procs, pool.map(lambda e: jazzy.wait_nodes(
             procs[e][0], {f'/{e}'}, [procs[e][1]]), procs)))
+        # the parameter calls on these domains use a ros2 daemon, as ros2 does by default:
+        # it knows the graph already, which halves a call (0.6 s instead of 1.1 s here)
+        started = list(pool.map(lambda e: jazzy.ros2(['daemon', 'start'], procs[e][0]), procs))
+    assert all(r.returncode == 0 for r in started), started
     yield {exe: (domain, proc, seen[exe]) for exe, (domain, proc) in procs.items()}
     for _, proc in procs.values():
         if proc.alive():
             proc.ctrl_c()
+    with ThreadPoolExecutor(len(procs)) as pool:
+        list(pool.map(lambda e: jazzy.ros2(['daemon', 'stop'], procs[e][0]), procs))
 
 
 @pytest.mark.parametrize('exe', sorted(NODE_EXECUTABLES))
@@ -566,12 +573,14 @@ def _partners(name: str, constraint: str, names) -> list[str]:
 
 
 COMMON = ['--no-daemon', '--timeout', '30']
+DAEMON = ['--timeout', '30']
+"""Options of the parameter calls on the standalone nodes' domains (their ros2 daemon)."""
 TYPES = {'double': float, 'integer': int, 'string': str, 'boolean': bool}
 
 
 def _set(node: str, name: str, text: str) -> list[str]:
     # '--' ends the options: a value such as -1e6 is not an option (as on a command line)
-    return ['param', 'set', *COMMON, '--', f'/{node}', name, text]
+    return ['param', 'set', *DAEMON, '--', f'/{node}', name, text]
 
 
 def plan_node(node: str, desc: dict[str, dict], values: dict) -> list[dict]:
@@ -673,7 +682,7 @@ def _chunks(plans: list[dict], size: int) -> list[list[dict]]:
 
 
 def _dump(jazzy, domain: int, node: str) -> dict:
-    res = jazzy.cli(domain, [['param', 'dump', f'/{node}', *COMMON]])[0]
+    res = jazzy.cli(domain, [['param', 'dump', f'/{node}', *DAEMON]])[0]
     return _flat(yaml.safe_load(res['stdout'])[f'/{node}']['ros__parameters'])
 
 
@@ -683,12 +692,12 @@ def described(jazzy, standalone):
     def one(exe):
         domain = standalone[exe][0]
         for _ in range(10):  # list has no --timeout: 'Node not found' until discovered
-            listed = jazzy.cli(domain, [['param', 'list', f'/{exe}', '--no-daemon']])[0]
+            listed = jazzy.cli(domain, [['param', 'list', f'/{exe}']])[0]
             names = [n.strip() for n in listed['stdout'].splitlines() if n.strip()]
             if names:
                 break
         assert names, listed
-        res = jazzy.cli(domain, [['param', 'describe', f'/{exe}', *names, *COMMON]])[0]
+        res = jazzy.cli(domain, [['param', 'describe', f'/{exe}', *names, *DAEMON]])[0]
         desc = parse_descriptions(res['stdout'])
         assert sorted(desc) == sorted(names), res
         values = _dump(jazzy, domain, exe)
@@ -755,11 +764,11 @@ def test_the_issues_example_through_the_ros2_executable(jazzy, standalone, probe
     is no number, through the ``ros2`` executable itself."""
     domain = standalone['trajectory_generator'][0]
     node = '/trajectory_generator'
-    res = jazzy.ros2(['param', 'set', node, 'amplitude', '5e-05', *COMMON], domain)
+    res = jazzy.ros2(['param', 'set', node, 'amplitude', '5e-05', *DAEMON], domain)
     assert 'Set parameter successful' in res.stdout, res.stdout + res.stderr
-    res = jazzy.ros2(['param', 'get', node, 'amplitude', *COMMON], domain)
+    res = jazzy.ros2(['param', 'get', node, 'amplitude', *DAEMON], domain)
     assert res.stdout.strip() == 'Double value is: 5e-05', res.stdout + res.stderr
-    res = jazzy.ros2(['param', 'set', node, 'amplitude', '5e-5m', *COMMON], domain)
+    res = jazzy.ros2(['param', 'set', node, 'amplitude', '5e-5m', *DAEMON], domain)
     assert 'Setting parameter failed' in res.stderr and 'not a number' in res.stderr, res
 
 
