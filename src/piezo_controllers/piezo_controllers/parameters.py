@@ -16,9 +16,11 @@ frequency and seed, the controller's model (the hats), the trajectory's shape an
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
+import math
 
 from piezo_msgs_py.params import ParamSpec, Value
+from piezo_msgs_py.validation import DITHER_MAX_M, TRAVEL_M
 from piezo_stage_sim.model import AxisParams, DAHL_FORMS
 from piezo_stage_sim.parameters import AXIS_DOC, MODES
 
@@ -30,6 +32,25 @@ from piezo_stage_sim.servo import PidGains
 from .trajectories import make_trajectory, MultiSine, Sine, SHAPES
 
 BIG = 1e15
+RATE_RULE = 'below half the command rate, command_rate_hz / 2'
+PEAK_SHAPES = ('sine', 'step')
+"""Shapes whose peak is abs(amplitude) + abs(offset) (the others ignore the offset)."""
+PEAK_RULE = (f'{", ".join(PEAK_SHAPES)}: abs(amplitude) + abs(offset) <= {TRAVEL_M:g} m (the '
+             'travel: the other nodes refuse references beyond it)')
+
+
+def below_half_rate(high: float = math.inf):
+    """``ParamSpec.derive`` of a frequency that must stay below half ``command_rate_hz`` (read
+    only, so the bound is known at declaration) and at most ``high``: the range ends at
+    min(rate / 2 (open), ``high``), the default is the written one but at most a quarter of
+    the rate (valid at every rate ``command_rate_hz`` allows)."""
+    def derive(spec: ParamSpec, values) -> ParamSpec:
+        half = float(values['command_rate_hz']) / 2
+        bound = dict(high=half, high_open=True) if half <= high else dict(high=high,
+                                                                         high_open=False)
+        return replace(spec, default=min(spec.default, half / 2), **bound)
+    return derive
+
 
 COMMON = (
     ParamSpec('command_rate_hz', 1000.0, "command rate 1/Ts, equal to the plant's [Hz]", 1.0,
@@ -42,10 +63,13 @@ COMMON = (
 TRAJECTORY_SPECS = COMMON + (
     ParamSpec('shape', 'sine', 'reference shape (trajectories.SHAPES)', choices=SHAPES),
     ParamSpec('amplitude', 110e-6, 'peak (sine, triangle), radius (circle), half width '
-              '(raster) or height (step) [m]', -1e-3, 1e-3),
-    ParamSpec('frequency', 1.0, 'reference frequency [Hz]', 1e-6, 1e3),
+              '(raster) or height (step) [m]', -TRAVEL_M, TRAVEL_M, constraint=PEAK_RULE),
+    ParamSpec('frequency', 1.0, 'reference frequency, below half the command rate (default '
+              '1 Hz, at most a quarter of the rate) [Hz]', 1e-6, 500.0, high_open=True,
+              constraint=RATE_RULE, derive=below_half_rate(1e3)),
     ParamSpec('phase', 0.0, 'sine phase [rad]', -1e3, 1e3),
-    ParamSpec('offset', 0.0, 'offset (sine, step) [m]', -1e-3, 1e-3),
+    ParamSpec('offset', 0.0, 'offset (sine, step) [m]', -TRAVEL_M, TRAVEL_M,
+              constraint=PEAK_RULE),
     ParamSpec('enabled', True, 'true: the reference moves; false: it holds its last '
               'position (zero rate) and the trajectory time stops [bool]'),
     ParamSpec('lookahead', 100, "periods the reference is published ahead of the plant's "
@@ -60,13 +84,23 @@ ADAPTIVE_DOC = dict(
     k_i=('adaptive law integral gain K_i, eq. (9) [1/(m s)]', -BIG, BIG),
     k_d=('adaptive law derivative gain K_d, eq. (9) [s/m]', -BIG, BIG),
     k_s=('scale K_s from the PID output to A, eq. (9) [dimensionless]', -BIG, BIG),
-    a_min=('lower limit A_min of A, eq. (10) [dimensionless]', -1e6, 1e6),
-    a_max=('upper limit A_max of A, eq. (10) [dimensionless]', -1e6, 1e6),
+    a_min=('lower limit A_min of A, eq. (10) [dimensionless]', 0.0, 1e6),
+    a_max=('upper limit A_max of A, eq. (10) [dimensionless]', 0.0, 1e6),
     dither_unit=('metres per unit of A, A_eff = A dither_unit [m]', 0.0, 1e-3),
     window=('sliding RMS window of the tracking error e_t [s]', 1e-6, 1e3),
 )
+AMPLITUDE_RULE = (f'a_max * dither_unit <= {DITHER_MAX_M:g} m (the feedforward refuses '
+                  'larger dither amplitudes)')
+CROSS_RULES = {'a_min': 'a_min <= a_max', 'a_max': f'a_min <= a_max; {AMPLITUDE_RULE}',
+               'dither_unit': AMPLITUDE_RULE}
+"""Rules between two live parameters (ValueError of the core or the builder), shown in their
+descriptors. A = clip(., a_min, a_max) >= 0 (a_min's range) and A_eff = A dither_unit must stay
+what the feedforward takes (validation.DITHER_MAX_M)."""
+
+
 def _dataclass_specs(prefix: str, default, doc: dict) -> tuple[ParamSpec, ...]:
-    return tuple(ParamSpec(prefix + f.name, float(getattr(default, f.name)), d, lo, hi)
+    return tuple(ParamSpec(prefix + f.name, float(getattr(default, f.name)), d, lo, hi,
+                           constraint=CROSS_RULES.get(prefix + f.name, ''))
                  for f in fields(default) for d, lo, hi in [doc[f.name]])
 
 
@@ -90,7 +124,8 @@ FEEDFORWARD_SPECS = COMMON + _model_specs('x') + _model_specs('y') + (
               choices=EVALUATIONS),
     ParamSpec('dither.waveform', 'sine', 'dither waveform', choices=WAVEFORMS),
     ParamSpec('dither.frequency', 100.0, 'dither frequency f_d, below half the command rate '
-              '[Hz]', 1e-6, 5e4),
+              '(default 100 Hz, at most a quarter of the rate) [Hz]', 1e-6, 500.0,
+              high_open=True, constraint=RATE_RULE, derive=below_half_rate()),
     ParamSpec('dither.seed', 7, 'noise dither seed [integer]', 0, 2**31 - 1),
     ParamSpec('dither_amplitude', 0.0, 'constant dither amplitude A_eff, used when '
               'adaptive_amplitude is false [m]', 0.0, 1e-3),
@@ -144,6 +179,11 @@ def build_trajectory_config(values: dict[str, Value]) -> TrajectoryConfig:
                            values['phase'], values['offset'])
     if values['frequency'] >= values['command_rate_hz'] / 2:
         raise ValueError('frequency must be below half the command rate')
+    if values['shape'] in PEAK_SHAPES:
+        peak = abs(values['amplitude']) + abs(values['offset'])
+        if peak > TRAVEL_M:
+            raise ValueError(f'abs(amplitude) + abs(offset) must be <= {TRAVEL_M:g} m for shape '
+                             f"{values['shape']!r} (the travel), got {peak:g}")
     return TrajectoryConfig(traj, _period(values), values['mode'], values['enabled'],
                             int(values['lookahead']))
 
@@ -152,6 +192,10 @@ def build_adaptive_config(values: dict[str, Value]) -> AdaptiveConfig:
     """Builder of the adaptive_dither_pid node (ValueError if invalid)."""
     adaptive = AdaptiveDitherParams(**{f.name: values[f.name]
                                        for f in fields(AdaptiveDitherParams)})
+    if adaptive.a_max * adaptive.dither_unit > DITHER_MAX_M:
+        raise ValueError(f'a_max * dither_unit must be <= {DITHER_MAX_M:g} m (the largest '
+                         'dither amplitude the feedforward takes), got '
+                         f'{adaptive.a_max * adaptive.dither_unit:g}')
     # this node runs no dither waveform; a valid one keeps ControlStack's check quiet
     dither = DitherParams(frequency=values['command_rate_hz'] / 4)
     controller = ControllerConfig(name='adaptive', adaptive=adaptive, dither=dither)
