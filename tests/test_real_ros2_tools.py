@@ -205,7 +205,8 @@ class Jazzy:
             check=True, capture_output=True, text=True, env=base).stdout.strip())
         code = PTH_CODE.format(base=sys.prefix, site=sysconfig.get_paths()['purelib'])
         (site / 'zz_project_venv.pth').write_text(PTH.format(code=code))
-        res = subprocess.run([str(TOOLS / 'install'), str(self.venv)], env=base,
+        # through bash: CI's copy of ../shared has no write bits, and may lack exec bits too
+        res = subprocess.run(['bash', str(TOOLS / 'install'), str(self.venv)], env=base,
                              capture_output=True, text=True, timeout=600)
         assert res.returncode == 0, f'{TOOLS}/install failed:\n{res.stdout}\n{res.stderr}'
         self.setup_s = time.monotonic() - t0
