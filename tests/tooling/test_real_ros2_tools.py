@@ -62,7 +62,7 @@ pytestmark = pytest.mark.ros
 
 ROOT = Path(__file__).resolve().parents[2]
 TOOLS = ROOT.parent / 'shared' / 'ros2-jazzy-tools'
-PACKAGES = ('piezo_msgs_py', 'piezo_stage_sim', 'piezo_controllers')
+PACKAGES = ('piezo_msgs_py', 'piezo_stage_sim', 'piezo_controllers', 'piezo_lab')
 NODE_EXECUTABLES = {'dahl_plant': 'piezo_stage_sim',
                     'trajectory_generator': 'piezo_controllers',
                     'adaptive_dither_pid': 'piezo_controllers',
@@ -463,11 +463,11 @@ def test_ros2_launch_lab_starts_the_graph_and_ctrl_c_stops_it(jazzy, case):
 def test_every_installed_executable_is_tested_here(jazzy):
     assert _installed_executables(jazzy) == {**NODE_EXECUTABLES,
                                              'composed_graph': 'piezo_controllers',
-                                             'piezo-lab': 'piezo_controllers'}
+                                             'piezo-lab': 'piezo_lab'}
 
 
 def test_ros2_run_piezo_lab_answers(jazzy):
-    res = jazzy.ros2(['run', 'piezo_controllers', 'piezo-lab', '--help'], 229)  # no node
+    res = jazzy.ros2(['run', 'piezo_lab', 'piezo-lab', '--help'], 229)  # no node
     assert res.returncode == 0 and 'usage' in res.stdout, res.stdout + res.stderr
 
 
