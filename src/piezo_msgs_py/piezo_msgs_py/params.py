@@ -35,7 +35,7 @@ This module imports rclpy only inside :class:`ParameterSet` (the specs are plain
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 import math
 import re
 from typing import Any
@@ -111,12 +111,6 @@ class ParamSpec:
         if isinstance(self.default, str):
             return 'string'
         raise TypeError(f'{self.name}: unsupported default {self.default!r}')
-
-    def with_default(self, default: Value) -> 'ParamSpec':
-        """Return a copy with another default of the same kind."""
-        if self.kind == 'double':
-            default = float(default)
-        return replace(self, default=default)
 
     def coerce(self, value: Any) -> Any:
         """``value`` as this parameter stores it: a double parameter's integer or numeric
