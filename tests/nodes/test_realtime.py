@@ -1,12 +1,12 @@
 """The fast loop's clock (``piezo_msgs_py.realtime``): absolute deadlines, late and skipped
-periods, the real-time factor; and the setup a process may or may not be allowed."""
+periods; and the setup a process may or may not be allowed."""
 import gc
 import os
 import time
 
 import pytest
 
-from piezo_msgs_py.realtime import DeadlineClock, lateness_floor, RateWindow, realtime_setup
+from piezo_msgs_py.realtime import DeadlineClock, lateness_floor, realtime_setup
 
 
 def test_deadlines_are_absolute_a_late_period_does_not_shift_the_next():
@@ -40,13 +40,6 @@ def test_a_long_stall_skips_periods_counts_them_and_re_anchors():
     assert c.due() == pytest.approx(1.001)  # the grid goes on from now
     # wall periods since the start count the skipped ones: the stage ran slower than real time
     assert c.wall_periods(1.001) == pytest.approx(1001)
-
-
-def test_rate_window_is_periods_stepped_per_period_of_wall_time():
-    w = RateWindow(1e-3)
-    time.sleep(0.05)
-    f = w.factor(25)  # 25 periods in about 50 ms of wall time
-    assert 0.2 < f < 0.55
 
 
 def test_wait_reaches_each_deadline_and_never_returns_early():

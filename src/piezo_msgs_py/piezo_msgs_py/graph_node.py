@@ -45,6 +45,7 @@ class GraphNode(_node_base()):
         self.counters: dict[str, int] = {'refused_inputs': 0, 'deadline_misses': 0,
                                          'clipped_commands': 0}
         self.periods_done = RateMeter()
+        self.rate_hz = 0.0  # periods per second in the last report window
         self.params = None
         self.refused_by_topic: dict[str, int] = {}
         self.last_refused_input = ''
@@ -76,8 +77,9 @@ class GraphNode(_node_base()):
     def diagnostic_status(self):
         """Return this node's DiagnosticStatus now (also resets the rate window)."""
         from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+        self.rate_hz = self.periods_done.rate()  # this report's window; health() may use it
         level, message, extra = self.health()
-        values = {'rate_hz': f'{self.periods_done.rate():.1f}',
+        values = {'rate_hz': f'{self.rate_hz:.1f}',
                   'periods': str(self.periods_done.count)}
         values.update({k: str(v) for k, v in self.counters.items()})
         if self.params is not None:

@@ -118,23 +118,6 @@ class DeadlineClock:
             pass
 
 
-class RateWindow:
-    """Real-time factor over report windows: periods stepped per period of wall time."""
-
-    def __init__(self, period: float) -> None:
-        self.period = period
-        self._t = time.monotonic()
-        self._n = 0
-
-    def factor(self, steps: int) -> float:
-        """Stepped periods per wall period since the previous call."""
-        now = time.monotonic()
-        dt = now - self._t
-        f = (steps - self._n) * self.period / dt if dt > 0 else float('nan')
-        self._t, self._n = now, steps
-        return f
-
-
 def realtime_setup(priority: int, cpu: int) -> str:
     """Prepare the calling thread for its fast loop; return one line saying what was done.
 

@@ -59,7 +59,7 @@ from piezo_msgs_py.graph_node import GraphNode
 from piezo_msgs_py.packing import joint_state_bytes
 from piezo_msgs_py.params import ParameterSet, ParamSpec
 from piezo_msgs_py.periods import Periods
-from piezo_msgs_py.realtime import DeadlineClock, RateWindow, realtime_setup
+from piezo_msgs_py.realtime import DeadlineClock, realtime_setup
 from piezo_msgs_py.runner import run_node
 from piezo_msgs_py.stats import Histogram
 from piezo_msgs_py.validation import check_command, check_reference, reference_rows, STAMP_AHEAD_S
@@ -140,8 +140,6 @@ class DahlPlantNode(GraphNode):
         self._t_start = self._t_end = 0.0
         self.clock = DeadlineClock(cfg.stage.command_period)
         self._start_queue = 10  # realtime: periods of commands queued before period 0
-        self._rt_window = RateWindow(cfg.stage.command_period)
-        self.realtime_factor = float('nan')
         self.realtime_setup = ''
         self.fast_loop = None if self.lockstep else self  # runner.spin keeps its pace
         self.spin_tail = self.clock.spin_tail
@@ -443,8 +441,8 @@ class DahlPlantNode(GraphNode):
             end = self._t_end if self.finished else time.monotonic()
             extra['run_wall_time_s'] = f'{end - self._t_start:.6f}'
             if not self.lockstep:
-                self.realtime_factor = self._rt_window.factor(self.stage.k)
-                extra['realtime_factor'] = f'{self.realtime_factor:.4f}'
+                # periods stepped per period of wall time, this report's window
+                extra['realtime_factor'] = f'{self.rate_hz * self.periods.period:.4f}'
                 wall = self.clock.wall_periods(end)
                 extra['realtime_factor_run'] = (f'{self.stage.k / wall:.4f}' if wall > 0
                                                 else 'nan')
