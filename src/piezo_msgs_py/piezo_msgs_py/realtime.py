@@ -110,12 +110,23 @@ class DeadlineClock:
 
     def wait(self) -> None:
         """Sleep, then busy-wait, until the next deadline (for loops without an executor)."""
-        due = self.due()
-        rest = due - time.monotonic() - self.spin_tail
-        if rest > 0:
-            time.sleep(rest)
-        while time.monotonic() < due:
+        while not wait_until(self.due(), self.spin_tail):
             pass
+
+
+def wait_until(due: float, spin_tail: float, max_sleep: float = 1.0) -> bool:
+    """Wait for monotonic time ``due``: sleep until ``spin_tail`` before it (at most
+    ``max_sleep`` at a time), then busy-wait the tail. False if it returned after a capped
+    sleep, before ``due`` (the caller checks whether to stop, then waits again)."""
+    rest = due - time.monotonic() - spin_tail
+    if rest > max_sleep:
+        time.sleep(max_sleep)
+        return False
+    if rest > 0:
+        time.sleep(rest)
+    while time.monotonic() < due:
+        pass
+    return True
 
 
 def realtime_setup(priority: int, cpu: int) -> str:

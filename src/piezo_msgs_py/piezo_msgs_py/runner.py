@@ -165,19 +165,15 @@ def run_fast_loop(loop: Any, stop: list) -> None:
     ``loop.prepare()`` runs once on this thread first (scheduling, see
     ``realtime.realtime_setup``), ``loop.step()`` runs each period. It sleeps until
     ``loop.spin_tail`` before each deadline, then busy-waits to it."""
+    from .realtime import wait_until
     loop.prepare()
     while not stop:
         due = loop.due()
         if due is None:
             time.sleep(0.001)
             continue
-        rest = due - time.monotonic() - loop.spin_tail
-        if rest > 0:
-            time.sleep(min(rest, 0.05))
-            continue
-        while time.monotonic() < due:
-            pass
-        loop.step()
+        if wait_until(due, loop.spin_tail, max_sleep=0.05):
+            loop.step()
 
 
 def ignore_signals() -> None:
