@@ -186,11 +186,10 @@ def bag_tracking_rms_nm(bag, settling: float) -> float:
 
 def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
                  controller: str = 'adaptive', record: bool | None = None,
-                 rate_hz: float = 1000.0, composed: bool = False,
-                 plant: dict | None = None) -> dict:
+                 rate_hz: float = 1000.0, composed: bool = False) -> dict:
     """The graph in realtime mode at ``rate_hz`` for ``duration`` s: the plant's final timing
     figures, each process's peak RSS and CPU time per period (``composed``: the four nodes
-    in one ``composed_graph`` process; ``plant``: parameters of the stage that differ)."""
+    in one ``composed_graph`` process)."""
     from piezo_controllers.parameters import graph_values
     from piezo_msgs_py import topics as tp
     from piezo_stage_sim.model import stage_profile
@@ -205,7 +204,6 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
     values['inverse_dahl_feedforward']['dither.frequency'] = min(
         values['inverse_dahl_feedforward'].get('dither.frequency', 100.0), rate_hz / 4)
     record = recorder_available() if record is None else record
-    values['dahl_plant'].update(plant or {})
     values['dahl_plant'].update({'max_steps': n, 'start_subscribers': 2 + int(record),
                                  'start.reference': 3 + int(record),
                                  'start.applied_command': int(record)})
