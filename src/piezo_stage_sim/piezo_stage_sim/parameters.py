@@ -30,7 +30,11 @@ START_COUNTS = (
     ('dither_amplitude', 1, 'subscriptions to dither_amplitude (feedforward)'),
     ('applied_command', 0, 'subscriptions to applied_command'),
     ('command', 1, 'publishers of command (feedforward) matched to the plant'),
+    ('reference_publishers', 1, "publishers of reference matched to the plant's own reader "
+     "(its servo's setpoints)"),
 )
+OWN_INPUTS = ('command', 'reference_publishers')
+"""Start counts taken from the plant's own readers (matched publishers), not the graph."""
 BIG = 1e12
 
 AXIS_DOC = dict(
@@ -56,12 +60,10 @@ class PlantConfig:
     mode : 'realtime' (wall-clock timer) or 'lockstep' (advance on each command, /clock)
     lockstep_timeout : wall time to wait for a period's command before holding [s]
     start_subscribers : matched ``state`` subscriptions needed before period 0
-    start_counts : topic -> subscriptions (graph count) needed before period 0; ``command``
-        and ``feedback_command`` count the publishers matched to the plant's own readers
+    start_counts : topic -> subscriptions (graph count) needed before period 0; those of
+        ``OWN_INPUTS`` count the publishers matched to the plant's own readers
     start_delay : extra wall time after that, for the rest of discovery [s]
     max_steps : stop after this many periods (0: run until stopped)
-    start_reference_publishers : reference publishers matched to the plant's own reader
-        needed before period 0
     start_lead : realtime: longest wait from period 0's state for its inputs [s]
     servo, servo_enabled : the position servo's gains and limits, and whether it runs
     rt_priority : realtime: SCHED_FIFO priority of the fast loop, 0 = normal scheduling
@@ -75,7 +77,6 @@ class PlantConfig:
     start_counts: tuple[tuple[str, int], ...] = ()
     start_delay: float = 0.5
     max_steps: int = 0
-    start_reference_publishers: int = 1
     start_lead: float = 2.0
     servo: PidGains = PidGains()
     servo_enabled: bool = False
@@ -147,15 +148,13 @@ def plant_specs(profile: str = 'paper') -> tuple[ParamSpec, ...]:
         ParamSpec('start_subscribers', 2, 'matched state subscriptions needed before period '
                   '0 is published [count]', 0, 100, read_only=ro),
         *[ParamSpec(f'start.{topic}', count, f'{what} needed before period 0 is published '
-                    '(graph count, so every node hears t_0) [count]', 0, 100, read_only=ro)
+                    + ('' if topic in OWN_INPUTS else '(graph count, so every node hears '
+                       't_0) ') + '[count]', 0, 100, read_only=ro)
           for topic, count, what in START_COUNTS],
         ParamSpec('start_delay', 0.5, 'wall time to wait after start_subscribers matched, '
                   "for the rest of the graph's discovery [s]", 0.0, 60.0, read_only=ro),
         ParamSpec('max_steps', 0, 'stop after this many periods, 0 = never [count]', 0,
                   2**31 - 1, read_only=ro),
-        ParamSpec('start.reference_publishers', 1, "reference publishers matched to the "
-                  "plant's own reader (its servo's setpoints) needed before period 0 [count]",
-                  0, 100, read_only=ro),
         ParamSpec('start_lead', 2.0, "realtime: period 0 is stepped once its inputs and 10 "
                   "periods of commands are queued, or this long after period 0's state at "
                   'the latest [s]', 0.0, 60.0, read_only=ro),
@@ -250,7 +249,6 @@ def build_plant_config(values: dict[str, Value]) -> PlantConfig:
                        start_subscribers=values['start_subscribers'],
                        start_counts=tuple((t, values[f'start.{t}']) for t, _, _ in START_COUNTS),
                        start_delay=values['start_delay'], max_steps=values['max_steps'],
-                       start_reference_publishers=values['start.reference_publishers'],
                        start_lead=float(values['start_lead']), servo=servo,
                        servo_enabled=bool(values['servo.enabled']),
                        rt_priority=int(values['realtime.priority']),

@@ -361,7 +361,6 @@ class DahlPlantNode(GraphNode):
             have = (inputs[topic] if topic in inputs
                     else self.count_subscribers(self.resolve_topic_name(topic)))
             ready = ready and have >= count
-        ready = ready and inputs['reference_publishers'] >= self.cfg.start_reference_publishers
         if not ready:
             self._gate_since = None
             return False
