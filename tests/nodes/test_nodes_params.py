@@ -26,11 +26,13 @@ PERIODS = Periods(1e-3)
 ADAPTIVE = 'adaptive_dither_pid'
 FF = 'inverse_dahl_feedforward'
 LOOKAHEAD = next(s.default for s in TRAJECTORY_SPECS if s.name == 'lookahead')
-MAX_LAG = 250
-"""Periods between the last one this process saw and the first with a new value. The lockstep
-graph runs at about 1000 periods/s and does not pause for a set: the window covers the
-SetParameters round trip and the messages in flight (published in bursts) under CI load,
-where 60 periods proved too tight (seen: 73)."""
+MAX_LAG = 20
+"""Periods between the node's own period when it applied a set (the stamp of its
+/parameter_events message, on the plant's /clock: ``use_sim_time`` below) and the first
+dither_amplitude with the new value: the next period it computes, plus the block of
+``publish_burst`` periods it may have computed already. Judged on the node's clock, not on
+the latest message this process has received: under CI load the test's own listener fell
+279 periods behind a free-running lockstep graph."""
 
 
 @pytest.fixture(scope='module')
@@ -39,8 +41,10 @@ def graph():
     values = graph_values('paper', 'lockstep', controller=ControllerConfig(name='adaptive'))
     # this test hears t_0 too: reference (adaptive, ff, test), dither_amplitude (ff, test)
     values['dahl_plant'].update({'start.reference': 4, 'start.dither_amplitude': 2})
+    # its parameter events are stamped with the period it is at (the plant's /clock)
+    values[ADAPTIVE]['use_sim_time'] = True
     client = RosClient(domain)
-    for topic in (tp.DITHER_AMPLITUDE, tp.REFERENCE, tp.DIAGNOSTICS):
+    for topic in (tp.DITHER_AMPLITUDE, tp.REFERENCE, tp.DIAGNOSTICS, tp.PARAMETER_EVENTS):
         client.listen(topic)
     g = Graph(values, env_for(domain)).start()
     try:
@@ -65,23 +69,47 @@ def _after(client, k0: int, lag: int = 3):
                 if PERIODS.index(m.header.stamp) > k0 + lag]
 
 
-def _switch(client, k0: int, ok) -> int:
-    """Period from which every dither_amplitude message satisfies ``ok``. Call right after
-    the set returned (the node has applied it by then): ``k0`` is the last period this process
-    had seen before the set. The switch must come after k0 and within MAX_LAG periods of the
-    last period seen now (the graph runs ahead of what the test has received, by the messages
-    in flight), however long the SetParameters round trip took."""
-    k_ret = _period_now(client)
-    assert wait_for(lambda: _period_now(client) > k_ret + MAX_LAG + 5, 20)
+def _set(client, name: str, value: float) -> int:
+    """Set ADAPTIVE ``name`` = ``value``; return the period the node was at when it applied
+    it: the stamp of the /parameter_events message the set caused (the node's clock is the
+    plant's /clock)."""
+    def events():
+        with client.lock:
+            return [m for m in client.messages['/parameter_events']
+                    if m.node == f'/{ADAPTIVE}'
+                    and any(p.name == name for p in m.changed_parameters)]
+    n = len(events())
+    assert client.set_param(ADAPTIVE, name, value).successful
+    assert wait_for(lambda: len(events()) > n, 10), f'no parameter event for {name}'
+    return PERIODS.index(events()[n].stamp)
+
+
+def _switch(client, k0: int, name: str, value: float, ok) -> int:
+    """Set ADAPTIVE ``name`` = ``value`` and return the period from which every
+    dither_amplitude message satisfies ``ok``. ``k0``: the last period this process had seen
+    before the set. The switch comes after k0 and within MAX_LAG periods of the period the
+    node was at when it applied the set."""
+    k_set = _set(client, name, value)
+    # the node's clock is at or ahead of what this process saw (less the /clock a state may
+    # come before)
+    assert k_set >= k0 - MAX_LAG, (k0, k_set)
+    assert wait_for(lambda: _period_now(client) > k_set + MAX_LAG + 5, 20)
     with client.lock:
         msgs = [m for m in client.messages['dither_amplitude']
                 if PERIODS.index(m.header.stamp) > k0]
     first = next((i for i, m in enumerate(msgs) if ok(m)), None)
-    assert first is not None, f'no period after {k0} shows the change (seen up to {k_ret})'
+    assert first is not None, f'no period after {k0} shows the change (set at {k_set})'
     assert all(ok(m) for m in msgs[first:])
     k1 = PERIODS.index(msgs[first].header.stamp)
-    assert k1 - k_ret <= MAX_LAG, (k0, k_ret, k1)
+    assert k1 - k_set <= MAX_LAG, (k0, k_set, k1)
     return k1
+
+
+def _law_at_a1_3(client) -> int:
+    """Set K_s = 0 and A_max above A1 = 3 (eq. (10) then gives A = clip(A1) = 3 exactly);
+    return the last period that may still show the values before."""
+    return max(_set(client, name, value)
+               for name, value in (('a_max', 10.0), ('k_s', 0.0), ('a1', 3.0))) + MAX_LAG
 
 
 def test_integer_literal_for_double_is_accepted_and_stored_as_double(graph):
@@ -98,13 +126,10 @@ def test_live_change_takes_effect_within_the_next_periods(graph):
     assert client.set_param(ADAPTIVE, 'a_max', 10.0).successful  # a rerun starts clean
     # with K_s = 0, eq. (10) gives A = clip(A1) exactly: the published level shows A1
     assert client.set_param(ADAPTIVE, 'k_s', 0.0).successful
-    k0 = _period_now(client)
-    assert client.set_param(ADAPTIVE, 'a1', 3).successful
     # A_eff = A dither_unit
-    _switch(client, k0, lambda m: m.effort[0] == 3.0 and m.position[0] == 3.0 * 1e-11)
-    k0 = _period_now(client)
-    assert client.set_param(ADAPTIVE, 'a_max', 2.5).successful  # now clipped at A_max
-    _switch(client, k0, lambda m: m.effort[0] == 2.5)
+    _switch(client, _period_now(client), 'a1', 3.0,
+            lambda m: m.effort[0] == 3.0 and m.position[0] == 3.0 * 1e-11)
+    _switch(client, _period_now(client), 'a_max', 2.5, lambda m: m.effort[0] == 2.5)
     assert client.set_param(ADAPTIVE, 'a_max', 10.0).successful
 
 
@@ -134,17 +159,18 @@ def test_invalid_value_is_refused_with_a_reason_and_changes_nothing(graph, node,
 @pytest.mark.flaky(reruns=2)
 def test_refusals_leave_the_law_running_and_are_counted_in_diagnostics(graph):
     _, client = graph
-    k0 = _period_now(client)
+    k0 = _law_at_a1_3(client)
     assert not client.set_param(ADAPTIVE, 'a_min', 50.0).successful
-    assert all(m.effort[0] == 3.0 for m in _after(client, k0))  # A1 = 3 from above
+    assert all(m.effort[0] == 3.0 for m in _after(client, k0))
 
     def refusals():
-        msg = client.latest('/diagnostics')
-        for m in reversed(client.messages['/diagnostics']):
-            for st in m.status:
-                if st.name == f'piezo/{ADAPTIVE}':
-                    return int({kv.key: kv.value for kv in st.values}['parameter_refusals'])
-        return 0 if msg is None else 0
+        with client.lock:
+            for m in reversed(client.messages['/diagnostics']):
+                for st in m.status:
+                    if st.name == f'piezo/{ADAPTIVE}':
+                        return int({kv.key: kv.value for kv in st.values}
+                                   ['parameter_refusals'])
+        return 0
     assert wait_for(lambda: refusals() >= 6, 5), refusals()
 
 
