@@ -1,0 +1,185 @@
+"""``gcs_bridge`` in the real graph, against a real ``gcs_emulator`` process over TCP.
+
+One realtime graph (lab profile: trajectory, feedforward and adaptive nodes as processes;
+the bridge in place of ``dahl_plant``, the servo in the controller) runs through the faults
+of issue 14 in order, none of them restarting a node by hand: the controller is not there at
+start (the bridge keeps trying, with a growing wait), then starts; an error code; a garbled
+reply; a truncated reply and a reply slower than the timeout (the controller goes to its
+safe state meanwhile: the bridge reports its code and starts a new stream); the controller
+killed and started again; a hostile command far beyond the output range. After each fault
+the stage streams again (state every period) and no voltage beyond the controller's range
+ever reached the wire (the emulator's own count).
+"""
+import time
+
+from gcs_helpers import Emulator
+import numpy as np
+import pytest
+from ros_helpers import env_for, next_domain, RosClient, wait_for
+
+from piezo_controllers.parameters import graph_values
+from piezo_lab.graph import BRIDGE, Graph, with_stage
+from piezo_msgs_py import topics as tp
+from piezo_msgs_py.packing import joint_state
+from piezo_msgs_py.periods import Periods
+
+pytestmark = pytest.mark.ros
+PERIODS = Periods(1e-3)
+
+
+def _bridge(client) -> dict[str, str]:
+    with client.lock:
+        for m in reversed(client.messages['/diagnostics']):
+            for st in m.status:
+                if st.name == f'piezo/{BRIDGE}':
+                    return {kv.key: kv.value for kv in st.values}
+    return {}
+
+
+def _n(client, key: str) -> int:
+    return int(_bridge(client).get(key, 0))
+
+
+def _streams_again(client, timeout: float = 30.0) -> None:
+    """State flows every period again: 500 contiguous periods after now."""
+    with client.lock:
+        start = len(client.messages['state'])
+
+    def fresh():
+        with client.lock:
+            ks = [PERIODS.index(m.header.stamp) for m in client.messages['state'][start:]]
+        return len(ks) > 520 and ks[-500:] == list(range(ks[-500], ks[-500] + 500))
+    assert wait_for(fresh, timeout), _bridge(client)
+
+
+def _tracking_rms(client, periods: int = 1000) -> float:
+    """RMS of reference - state over the last ``periods`` periods with both [m]."""
+    with client.lock:
+        y = {PERIODS.index(m.header.stamp): m.position[0] for m in client.messages['state']}
+        r = {}
+        for m in client.messages['reference']:
+            k = PERIODS.index(m.header.stamp)
+            for j in range(0, len(m.points) - 1, 2):
+                r[k + j // 2] = m.points[j].positions[0]
+    ks = sorted(set(y) & set(r))[-periods:]
+    return float(np.sqrt(np.mean([(y[k] - r[k]) ** 2 for k in ks])))
+
+
+@pytest.fixture(scope='module')
+def lab():
+    domain = next_domain()
+    emu = Emulator(None, '--profile', 'lab')
+    values = with_stage(graph_values('lab', 'realtime'), 'emulator', emu.port)
+    values.pop('gcs_emulator')  # started by the test, after the graph
+    # the test hears period 0 too; the guard may use more than the controller's range: the
+    # bridge must narrow it to VMI?/VMA? itself
+    values[BRIDGE].update({'start_subscribers': 3, 'start.reference': 4,
+                           'device.u_min': -1000.0, 'device.u_max': 1000.0,
+                           'safety.u_min': -1000.0, 'safety.u_max': 1000.0})
+    client = RosClient(domain)
+    for topic in (tp.DIAGNOSTICS, tp.STATE, tp.REFERENCE):
+        client.listen(topic)
+    g = Graph(values, env_for(domain)).start()
+    try:
+        yield g, emu, client
+    finally:
+        codes = g.stop()
+        client.close()
+        emu.stop()
+    assert all(c == 0 for c in codes.values()), (codes, g.log_tail(BRIDGE, 30))
+
+
+def test_controller_absent_at_start_is_retried_then_the_stage_streams(lab):
+    g, emu, client = lab
+    assert wait_for(lambda: _n(client, 'connect_failures') >= 3, 30), _bridge(client)
+    d = _bridge(client)
+    assert d['connected'] == 'False' and 'connect' in d['last_fault']
+    t0 = time.monotonic()
+    n0 = _n(client, 'connect_failures')
+    time.sleep(3.0)  # the wait doubles (0.2, 0.4, 0.8, ... s): few attempts in 3 s
+    assert _n(client, 'connect_failures') - n0 <= 4, 'no backoff'
+    assert time.monotonic() - t0 < 10
+    emu.start()
+    _streams_again(client, 60)
+    assert wait_for(lambda: _bridge(client).get('streaming') == 'True', 5)  # 1 report / s
+    d = _bridge(client)
+    assert d['connected'] == 'True'
+    assert d['guard_limits'].startswith('[-100, 100] V'), d['guard_limits']  # VMI?/VMA?
+    assert _tracking_rms(client) < 50e-9  # lab plant, feedforward + the controller's servo
+    assert int(d['input_misses']) < 0.01 * int(d['periods'])
+
+
+def test_controller_error_code_is_reported_with_its_meaning(lab):
+    _, emu, client = lab
+    streams = _n(client, 'streams')
+    with emu.client() as c:
+        c.send('XFI ERROR 17')
+    assert wait_for(lambda: _bridge(client).get('last_device_error', '').startswith(
+        '17: parameter out of range'), 10), _bridge(client)
+    _streams_again(client)
+    assert _n(client, 'streams') == streams  # an error code alone does not stop a stream
+
+
+def test_garbled_reply_drops_the_connection_and_the_stream_goes_on(lab):
+    _, emu, client = lab
+    faults = _n(client, 'connection_faults')
+    with emu.client() as c:
+        c.send('XFI GARBLE 1')
+    assert wait_for(lambda: _n(client, 'connection_faults') > faults, 10), _bridge(client)
+    assert 'ProtocolError' in _bridge(client)['last_fault']
+    _streams_again(client)
+
+
+@pytest.mark.parametrize('fault, name', [('TRUNCATE 1', 'GcsTimeout'),
+                                         ('DELAY 1 2.0', 'GcsTimeout')])
+def test_silent_host_puts_the_controller_in_its_safe_state_and_the_bridge_resumes(lab, fault,
+                                                                                  name):
+    """A truncated reply, or one slower than device.reply_timeout (0.5 s), leaves the bridge
+    waiting longer than its write-ahead: the controller runs out of points, goes to its safe
+    state (error 73 or the underrun 210), the bridge reports it and starts a new stream."""
+    _, emu, client = lab
+    faults, streams = _n(client, 'connection_faults'), _n(client, 'streams')
+    before = emu.counters()
+    with emu.client() as c:
+        c.send(f'XFI {fault}')
+    assert wait_for(lambda: _n(client, 'streams') > streams, 20), _bridge(client)
+    d = _bridge(client)
+    assert int(d['connection_faults']) > faults and name in d['last_fault'], d
+    assert d['last_device_error'].split(':')[0] in ('73', '210'), d['last_device_error']
+    after = emu.counters()
+    assert after['safe_states'] > before['safe_states'], (before, after)
+    assert int(d['lost_periods']) > 0
+    _streams_again(client)
+
+
+def test_controller_killed_and_started_again(lab):
+    _, emu, client = lab
+    streams = _n(client, 'streams')
+    emu.kill()
+    assert wait_for(lambda: _bridge(client).get('connected') == 'False', 10)
+    emu.start()
+    assert wait_for(lambda: _n(client, 'streams') > streams, 30), _bridge(client)
+    _streams_again(client)
+
+
+def test_a_command_beyond_the_output_range_never_reaches_the_wire(lab):
+    """Commands of 500 V for periods ahead: the bridge's guard (narrowed to the controller's
+    VMA? of 100 V, its own limits set to 1000 V) clips them before the wire."""
+    _, emu, client = lab
+    clips = _n(client, 'guard_voltage_clips')
+    pub = client.node.create_publisher(tp.message_type(tp.COMMAND), tp.COMMAND.name,
+                                       tp.qos_profile(tp.COMMAND))
+    assert wait_for(lambda: pub.get_subscription_count() >= 1, 10)
+    # for periods the feedforward has sent already (it runs ahead of the write) and the
+    # bridge has not written yet (state comes back a block or two late): repeated, so some
+    # land in that window whatever the delays
+    for _ in range(40):
+        with client.lock:
+            k = PERIODS.index(client.messages['state'][-1].header.stamp)
+        for j in range(k + 75, k + 95):
+            pub.publish(joint_state(PERIODS.stamp(j), effort=[500.0, -500.0]))
+        time.sleep(0.025)
+    assert wait_for(lambda: _n(client, 'guard_voltage_clips') > clips, 10), _bridge(client)
+    assert emu.counters()['out_of_limit_voltages'] == 0
+    client.node.destroy_publisher(pub)
+    _streams_again(client)
