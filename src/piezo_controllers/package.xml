@@ -25,6 +25,8 @@
   <!-- the launch file: ros2 launch piezo_controllers lab.launch.py -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
+  <!-- the launch file's stage:=emulator / stage:=hardware (gcs_emulator, gcs_bridge) -->
+  <exec_depend>piezo_gcs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

@@ -15,7 +15,7 @@ import xml.etree.ElementTree as ET
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-PACKAGES = ('piezo_msgs_py', 'piezo_stage_sim', 'piezo_controllers', 'piezo_lab')
+PACKAGES = ('piezo_msgs_py', 'piezo_stage_sim', 'piezo_controllers', 'piezo_lab', 'piezo_gcs')
 ROSDEP_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy',
                'matplotlib': 'python3-matplotlib', 'yaml': 'python3-yaml',
                'numba': 'python3-numba', 'rosbags': 'python3-rosbags-pip'}

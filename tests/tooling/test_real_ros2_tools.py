@@ -62,12 +62,13 @@ pytestmark = pytest.mark.ros
 
 ROOT = Path(__file__).resolve().parents[2]
 TOOLS = ROOT.parent / 'shared' / 'ros2-jazzy-tools'
-PACKAGES = ('piezo_msgs_py', 'piezo_stage_sim', 'piezo_controllers', 'piezo_lab')
+PACKAGES = ('piezo_msgs_py', 'piezo_stage_sim', 'piezo_controllers', 'piezo_lab', 'piezo_gcs')
 NODE_EXECUTABLES = {'dahl_plant': 'piezo_stage_sim',
                     'trajectory_generator': 'piezo_controllers',
                     'adaptive_dither_pid': 'piezo_controllers',
                     'inverse_dahl_feedforward': 'piezo_controllers',
-                    'bag_recorder': 'piezo_msgs_py'}
+                    'bag_recorder': 'piezo_msgs_py',
+                    'gcs_bridge': 'piezo_gcs'}
 """Executables that are one node each (named as the executable), with their package."""
 GRAPH = ('/dahl_plant', '/trajectory_generator', '/adaptive_dither_pid',
          '/inverse_dahl_feedforward')
@@ -463,7 +464,8 @@ def test_ros2_launch_lab_starts_the_graph_and_ctrl_c_stops_it(jazzy, case):
 def test_every_installed_executable_is_tested_here(jazzy):
     assert _installed_executables(jazzy) == {**NODE_EXECUTABLES,
                                              'composed_graph': 'piezo_controllers',
-                                             'piezo-lab': 'piezo_lab'}
+                                             'piezo-lab': 'piezo_lab',
+                                             'gcs_emulator': 'piezo_gcs'}
 
 
 def test_ros2_run_piezo_lab_answers(jazzy):

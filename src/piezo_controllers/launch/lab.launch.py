@@ -4,8 +4,10 @@ Arguments: ``profile`` (paper | lab: the parameter files config/<profile>.yaml o
 piezo_stage_sim and piezo_controllers), ``mode`` (realtime | lockstep; lockstep nodes other
 than the plant use sim time from the plant's /clock), ``record`` (true: also run
 bag_recorder), ``composed`` (true: the four nodes in one ``composed_graph`` process, one
-executor: what keeps up at 1 kHz on a small machine; its nodes keep the wall clock). This is
-the ROS-install twin of ``piezo-lab up`` (which runs without ros2 launch).
+executor: what keeps up at 1 kHz on a small machine; its nodes keep the wall clock),
+``stage`` (sim: ``dahl_plant``; emulator: ``gcs_emulator`` on ``port`` and ``gcs_bridge`` to
+it, real time only; hardware: ``gcs_bridge`` to a real controller at ``host``:``port``).
+This is the ROS-install twin of ``piezo-lab up`` (which runs without ros2 launch).
 """
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
@@ -21,6 +23,9 @@ def generate_launch_description():
     mode = LaunchConfiguration('mode')
     record = LaunchConfiguration('record')
     composed = LaunchConfiguration('composed')
+    stage = LaunchConfiguration('stage')
+    host = LaunchConfiguration('host')
+    port = LaunchConfiguration('port')
     sim_time = PythonExpression(["'", mode, "' == 'lockstep'"])
 
     def params(package):
@@ -31,10 +36,20 @@ def generate_launch_description():
 
     controllers = params('piezo_controllers')
     separate = UnlessCondition(composed)
+    sim = PythonExpression(["'", stage, "' == 'sim' and '", composed, "' != 'true'"])
+    gcs = PythonExpression(["'", stage, "' != 'sim'"])
+    emulated = PythonExpression(["'", stage, "' == 'emulator'"])
     nodes = [
         Node(package='piezo_stage_sim', executable='dahl_plant', name='dahl_plant',
              output='screen', parameters=[params('piezo_stage_sim'), {'mode': mode}],
-             condition=separate),
+             condition=IfCondition(sim)),
+        # a GCS controller's emulator: a TCP server, not a ROS node (it ignores --ros-args)
+        Node(package='piezo_gcs', executable='gcs_emulator', output='screen',
+             arguments=['--port', port, '--profile', profile],
+             condition=IfCondition(emulated)),
+        Node(package='piezo_gcs', executable='gcs_bridge', name='gcs_bridge', output='screen',
+             parameters=[params('piezo_gcs'), {'host': host, 'port': port}],
+             condition=IfCondition(gcs)),
     ]
     for executable in ('trajectory_generator', 'adaptive_dither_pid',
                        'inverse_dahl_feedforward'):
@@ -57,6 +72,16 @@ def generate_launch_description():
         DeclareLaunchArgument('record', default_value='false', choices=['true', 'false'],
                               description='also record a bag with bag_recorder'),
         DeclareLaunchArgument('composed', default_value='false', choices=['true', 'false'],
-                              description='run the four nodes in one composed_graph process'),
+                              description='run the four nodes in one composed_graph process '
+                                          '(its stage is dahl_plant: stage sim only)'),
+        DeclareLaunchArgument('stage', default_value='sim',
+                              choices=['sim', 'emulator', 'hardware'],
+                              description='sim: dahl_plant; emulator: gcs_emulator + '
+                                          'gcs_bridge; hardware: gcs_bridge to host:port '
+                                          '(both real time only)'),
+        DeclareLaunchArgument('host', default_value='127.0.0.1',
+                              description="the GCS controller's address (stage hardware)"),
+        DeclareLaunchArgument('port', default_value='50000',
+                              description="the GCS controller's (or emulator's) TCP port"),
         *nodes,
     ])

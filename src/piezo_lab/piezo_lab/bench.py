@@ -186,21 +186,21 @@ def bag_tracking_rms_nm(bag, settling: float) -> float:
 
 def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
                  controller: str = 'adaptive', record: bool | None = None,
-                 rate_hz: float = 1000.0, composed: bool = False) -> dict:
+                 rate_hz: float = 1000.0, composed: bool = False, stage: str = 'sim') -> dict:
     """The graph in realtime mode at ``rate_hz`` for ``duration`` s: the plant's final timing
     figures, each process's peak RSS and CPU time per period (``composed``: the four nodes
-    in one ``composed_graph`` process)."""
+    in one ``composed_graph`` process; ``stage`` 'emulator': gcs_emulator + gcs_bridge)."""
     from piezo_controllers.parameters import graph_values
     from piezo_msgs_py import topics as tp
     from piezo_stage_sim.model import stage_profile
 
     from .experiments import controller_config, experiment
-    from .graph import Graph, RECORDER, recorder_available, ros_env
+    from .graph import BRIDGE, Graph, RECORDER, recorder_available, ros_env, with_stage
     from .ros_engine import Collector
-    stage = stage_profile(profile, command_period=1.0 / rate_hz)
-    n = int(round(duration / stage.command_period))
+    plant = stage_profile(profile, command_period=1.0 / rate_hz)
+    n = int(round(duration / plant.command_period))
     values = graph_values(profile, 'realtime', experiment('tracking').trajectory,
-                          controller_config(controller), stage)
+                          controller_config(controller), plant)
     values['inverse_dahl_feedforward']['dither.frequency'] = min(
         values['inverse_dahl_feedforward'].get('dither.frequency', 100.0), rate_hz / 4)
     record = recorder_available() if record is None else record
@@ -214,7 +214,9 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
         values[RECORDER] = {'output': str(workdir / 'bag'), 'topics': [
             '/' + t.name for t in (tp.STATE, tp.REFERENCE, tp.APPLIED_COMMAND,
                                    tp.DITHER_AMPLITUDE, tp.FEEDBACK_COMMAND, tp.COMMAND)]}
-    collector = Collector(n, stage.command_period, domain_id, series=False)
+    values = with_stage(values, stage)
+    collector = Collector(n, plant.command_period, domain_id, series=False,
+                          stage_node=BRIDGE if stage == 'emulator' else 'dahl_plant')
     graph = Graph(values, ros_env(domain_id), workdir=workdir, composed=composed).start()
     procs = {}
     cpu0: dict[str, float] | None = None
@@ -260,6 +262,7 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
         period_jitter_p99_us=f('period_jitter_p99_us'),
         period_jitter_max_us=f('period_jitter_max_us'),
         input_misses=int(d.get('input_misses', 0)), late_periods=int(d.get('late_periods', 0)),
+        lost_periods=int(d.get('lost_periods', 0)), stage=stage,
         skipped_periods=int(d.get('skipped_periods', 0)),
         realtime_factor_run=f('realtime_factor_run'),
         command_lead_p50_us=f('command_lead_p50_us'),
@@ -540,6 +543,9 @@ def markdown(result: dict) -> str:
                  for n, m in result['memory'].items()]
         rows += ['', 'Composed run, CPU per period [us]: ' + ', '.join(
             f'{n} {v:.0f}' for n, v in com['cpu_us_per_period'].items()) + '.']
+    if result.get('gcs'):
+        from .bench_gcs import markdown as gcs_rows
+        rows += gcs_rows(result['gcs'])
     rec = result.get('recorder')
     if rec:
         rows += ['', 'Recorder (bag_recorder process; one two-axis JointState topic published '
@@ -572,6 +578,8 @@ def run_bench(quick: bool, graph: bool = True) -> dict:
         out['platform'], out['graph'] = bench_graph(quick)
         out['memory'] = out['graph'].pop('memory')  # peak RSS of each node, realtime run
         out['recorder'] = bench_recorder(quick)
+        from .bench_gcs import bench_gcs
+        out['gcs'] = bench_gcs(quick, GRAPH_DOMAIN_ID + 10, out['graph']['realtime_separate'])
     else:
         out['recorder'] = dict(analyze=analyze_time(10.0 if quick else 60.0))
     return out

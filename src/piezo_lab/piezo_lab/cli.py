@@ -41,13 +41,26 @@ def _out_dir(path: str) -> Path:
     return out
 
 
+ENGINES = {'ros': dict(mode='lockstep', stage='sim'),
+           'realtime': dict(mode='realtime', stage='sim'),
+           'bridge': dict(mode='realtime', stage='emulator')}
+"""The node-graph engines: ros (lockstep, bit-equal to batch), realtime (the simulated
+stage at 1 period per Ts of wall time), bridge (gcs_emulator + gcs_bridge in real time)."""
+ENGINE_HELP = ('batch: in-process simulation; ros: the node graph in lockstep (separate '
+               'processes, ROS_DOMAIN_ID $PIEZO_ROS_DOMAIN_ID or 200); realtime: the graph in '
+               'real time; bridge: the graph in real time through gcs_bridge and gcs_emulator '
+               '(a GCS controller around the same plant)')
+
+
 def _runner(engine: str):
     if engine == 'batch':
         from piezo_controllers.closed_loop import run_closed_loop
         return run_closed_loop
-    if engine == 'ros':
+    if engine in ENGINES:
+        from functools import partial
+
         from .ros_engine import run_closed_loop_ros
-        return run_closed_loop_ros
+        return partial(run_closed_loop_ros, **ENGINES[engine])
     raise CliError(f'engine {engine!r} is not available')
 
 
@@ -216,9 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument('--profile', choices=PROFILES, default='paper',
                         help='paper: ideal plant equal to the model; lab: mismatched plant, '
                              'DAC, sensor noise, coupling, 0.02 N step disturbance at 2 s')
-        sp.add_argument('--engine', choices=('batch', 'ros'), default='batch',
-                        help='batch: in-process simulation; ros: the node graph in lockstep '
-                             '(separate processes, ROS_DOMAIN_ID $PIEZO_ROS_DOMAIN_ID or 200)')
+        sp.add_argument('--engine', choices=('batch', *ENGINES), default='batch',
+                        help=ENGINE_HELP)
         sp.add_argument('--settling', type=float, default=0.5,
                         help='seconds left out of every metric at the start [s]')
         sp.add_argument('--out', required=True, help='output directory')

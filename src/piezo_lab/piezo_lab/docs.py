@@ -21,10 +21,11 @@ from piezo_msgs_py.topics import markdown_table
 def node_specs() -> dict:
     """Parameter specs of every node, by executable name."""
     from piezo_controllers.parameters import ADAPTIVE_SPECS, FEEDFORWARD_SPECS, TRAJECTORY_SPECS
+    from piezo_gcs.parameters import bridge_specs
     from piezo_stage_sim.parameters import plant_specs
     return {'dahl_plant': plant_specs('paper'), 'trajectory_generator': TRAJECTORY_SPECS,
             'adaptive_dither_pid': ADAPTIVE_SPECS,
-            'inverse_dahl_feedforward': FEEDFORWARD_SPECS}
+            'inverse_dahl_feedforward': FEEDFORWARD_SPECS, 'gcs_bridge': bridge_specs()}
 
 
 def _range(spec) -> str:

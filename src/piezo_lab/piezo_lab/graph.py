@@ -27,6 +27,11 @@ from piezo_controllers.nodes import NODES  # executables (= node names), in star
 
 RECORDER = 'bag_recorder'
 COMPOSED = 'composed_graph'
+EMULATOR = 'gcs_emulator'
+"""The GCS controller emulator (not a ROS node: its values are its command-line options)."""
+BRIDGE = 'gcs_bridge'
+STAGES = ('sim', 'emulator')
+"""``sim``: ``dahl_plant`` is the stage; ``emulator``: ``gcs_emulator`` + ``gcs_bridge``."""
 """Executable running several of the nodes in one process (``Graph(composed=True)``)."""
 
 
@@ -129,20 +134,29 @@ class Graph:
             self.workdir = Path(tempfile.mkdtemp(prefix='piezo-graph-'))
         self.workdir.mkdir(parents=True, exist_ok=True)
         params = self.workdir / 'graph.yaml'
-        params.write_text(graph_yaml(self.values))
+        params.write_text(graph_yaml({n: v for n, v in self.values.items() if n != EMULATOR}))
         nodes = [n for n in NODES if n in self.values]
+        if self.composed and BRIDGE in self.values:
+            raise ValueError('the GCS bridge runs as a process of its own (no --composed)')
         starts: list[tuple[str, tuple[str, ...]]] = (
             [(COMPOSED, ('--nodes', ','.join(nodes)))] if self.composed and nodes
             else [(n, ()) for n in nodes])
+        starts = [(BRIDGE, ())] * (BRIDGE in self.values) + starts
         starts += [(RECORDER, ())] if RECORDER in self.values else []
+        if EMULATOR in self.values:
+            opts = [f'--{k.replace("_", "-")}={v}' for k, v in self.values[EMULATOR].items()]
+            self._launch(EMULATOR, [executable(EMULATOR), *opts], ())
         for name, args in starts:
             cmd = [executable(name), *args, '--ros-args', '--params-file', str(params)]
-            log = self.workdir / f'{name}.log'
-            with open(log, 'wb') as fh:
-                popen = subprocess.Popen(cmd, env=self.env, stdout=fh, stderr=subprocess.STDOUT,
-                                         stdin=subprocess.DEVNULL, start_new_session=True)
-            self.procs.append(Proc(name, popen, log, args=args))
+            self._launch(name, cmd, args)
         return self
+
+    def _launch(self, name: str, cmd: list[str], args: tuple[str, ...]) -> None:
+        log = self.workdir / f'{name}.log'
+        with open(log, 'wb') as fh:
+            popen = subprocess.Popen(cmd, env=self.env, stdout=fh, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, start_new_session=True)
+        self.procs.append(Proc(name, popen, log, args=args))
 
     def restart(self, name: str) -> Proc:
         """Start process ``name`` again with the same parameters (after it died or was
@@ -155,8 +169,11 @@ class Graph:
         if old.popen.poll() is None:
             old.popen.kill()
             old.popen.wait()
-        cmd = [executable(name), *old.args, '--ros-args', '--params-file',
-               str(self.workdir / 'graph.yaml')]
+        cmd = ([executable(name), *[f'--{k.replace("_", "-")}={v}'
+                                    for k, v in self.values[name].items()]]
+               if name == EMULATOR else
+               [executable(name), *old.args, '--ros-args', '--params-file',
+                str(self.workdir / 'graph.yaml')])
         output = self.values.get(name, {}).get('output') if name == RECORDER else None
         if output:
             n = 1
@@ -224,6 +241,33 @@ class Graph:
 
 # piezo-lab up ------------------------------------------------------------------------------
 
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now (for an emulator)."""
+    import socket
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        return s.getsockname()[1]
+
+
+def with_stage(values: dict[str, dict[str, Any]], stage: str,
+               port: int | None = None) -> dict[str, dict[str, Any]]:
+    """The graph's values with ``stage`` as its stage: ``sim`` leaves ``dahl_plant``;
+    ``emulator`` puts ``gcs_emulator`` (on ``port``, default a free one; the plant's profile
+    and sensor seed) and ``gcs_bridge`` (the plant's contract parameters) in its place."""
+    if stage not in STAGES:
+        raise ValueError(f'stage must be one of {STAGES}, got {stage!r}')
+    if stage == 'sim':
+        return values
+    from piezo_gcs.parameters import bridge_values
+    values = dict(values)
+    plant = values.pop('dahl_plant')
+    port = free_port() if port is None else port
+    values[BRIDGE] = bridge_values(plant, port=port)
+    values[EMULATOR] = {'port': port, 'profile': plant.get('profile', 'paper'),
+                        'seed': int(plant.get('sensor.seed', 1))}
+    return values
+
+
 def status_line(name: str, proc_state: str, diag: dict[str, str] | None) -> str:
     """One line of ``piezo-lab up``'s status table."""
     if not diag:
@@ -245,7 +289,13 @@ def cmd_up(args) -> int:
 
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        values = graph_values(args.profile, args.mode)
+        stage = getattr(args, 'stage', 'sim')
+        if stage == 'emulator' and args.mode != 'realtime':
+            print('piezo-lab up: error: --stage emulator runs in real time only (a '
+                  'controller keeps its own time): drop --mode lockstep', file=sys.stderr)
+            return 2
+        values = with_stage(graph_values(args.profile, args.mode), stage,
+                            getattr(args, 'port', None))
         env = ros_env(args.domain_id)
         if args.record:
             if not recorder_available():
@@ -253,7 +303,8 @@ def cmd_up(args) -> int:
                 return 2
             values[RECORDER] = {'output': str(Path(args.record).resolve())}
         graph = Graph(values, env, composed=getattr(args, 'composed', False)).start()
-        print(f'piezo-lab up: profile {args.profile}, mode {args.mode}, ROS_DOMAIN_ID '
+        print(f'piezo-lab up: profile {args.profile}, mode {args.mode}, stage {stage}, '
+              f'ROS_DOMAIN_ID '
               f'{env.get("ROS_DOMAIN_ID", "0")}, logs in {graph.workdir}; Ctrl-C stops',
               flush=True)
         from .listener import GraphListener  # keeps the last /diagnostics of each node
@@ -318,6 +369,11 @@ def add_up_parser(sub, profiles) -> None:
                    help='realtime: 1 kHz wall clock; lockstep: as fast as the graph computes')
     u.add_argument('--domain-id', type=int, default=None,
                    help="ROS_DOMAIN_ID of the graph (default: the environment's)")
+    u.add_argument('--stage', choices=STAGES, default='sim',
+                   help='sim: the simulated stage dahl_plant; emulator: gcs_emulator (a GCS '
+                        'controller around the same model, on 127.0.0.1:--port) driven through '
+                        'gcs_bridge')
+    u.add_argument('--port', type=int, default=50000, help='the emulator\'s TCP port')
     u.add_argument('--record', default=None, help='record a bag to this path (bag_recorder)')
     u.add_argument('--status-period', type=float, default=2.0, help='seconds between status')
     u.add_argument('--composed', action='store_true',

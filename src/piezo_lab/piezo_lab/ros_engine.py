@@ -1,4 +1,5 @@
-"""The ``ros`` engine: one closed-loop run on the real node graph, in lockstep.
+"""The ``ros`` engine: one closed-loop run on the real node graph (lockstep by default; real
+time, on the simulated stage or through the GCS emulator and bridge: the ``bridge`` engine).
 
 :func:`run_closed_loop_ros` has the signature of ``closed_loop.run_closed_loop`` and returns
 the same ``RunResult``. It starts the four nodes as separate processes on an isolated
@@ -35,7 +36,15 @@ from piezo_controllers.closed_loop import ControllerConfig, RunResult
 from piezo_controllers.parameters import graph_values
 from piezo_msgs_py import topics as tp
 
-from .graph import default_domain_id, Graph, RECORDER, recorder_available, ros_env
+from .graph import (
+    BRIDGE,
+    default_domain_id,
+    Graph,
+    RECORDER,
+    recorder_available,
+    ros_env,
+    with_stage,
+)
 from .listener import GraphListener
 
 RECORDER_REPORT_S = 0.2
@@ -59,9 +68,10 @@ class Collector(GraphListener):
     """
 
     def __init__(self, n: int, period: float, domain_id: int, series: bool = True,
-                 amplitude: bool = False) -> None:
+                 amplitude: bool = False, stage_node: str = 'dahl_plant') -> None:
         super().__init__(f'piezo_ros_engine_{domain_id}', domain_id, period)
         self.n = n
+        self.stage_node = stage_node
         self.series = series
         self.data: dict[str, dict] = {name: {} for name in ('r', 'rd', 'y', 'v', 'f_h', 'u',
                                                             'amp')}
@@ -109,7 +119,7 @@ class Collector(GraphListener):
                                           list(msg.velocity))
 
     def on_status(self, node: str, values: dict[str, str]) -> None:
-        if node == 'dahl_plant':
+        if node == self.stage_node:
             self.plant_diag = values
             if values.get('finished') == 'True':
                 self.done.set()
@@ -158,9 +168,10 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
                         timeout: float | None = None, record: bool | None = None,
                         workdir: Path | None = None,
                         allow_lockstep_faults: bool = False,
-                        composed: bool = False) -> RunResult:
-    """Run the stack on the node graph (lockstep, separate processes unless ``composed``)
-    for ``duration`` [s].
+                        composed: bool = False, mode: str = 'lockstep',
+                        stage: str = 'sim') -> RunResult:
+    """Run the stack on the node graph (separate processes unless ``composed``) for
+    ``duration`` [s].
 
     Parameters
     ----------
@@ -173,6 +184,10 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
     allow_lockstep_faults : return a run in which the plant held a command past
         ``lockstep_timeout`` (default: raise GraphFailed, the run is not the experiment's)
     composed : the four nodes in one ``composed_graph`` process (the recorder apart)
+    mode : 'lockstep' (the plant is the graph's clock: bit-equal to the batch loop) or
+        'realtime' (1 period per Ts of wall time)
+    stage : 'sim' (``dahl_plant``) or 'emulator' (``gcs_emulator`` + ``gcs_bridge``; real
+        time only; the emulator's plant is the profile's, at its own servo cycle)
 
     Raises
     ------
@@ -188,12 +203,16 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
     if domain_id is None:
         domain_id = default_domain_id()
     record = recorder_available() if record is None else record
-    values = graph_values('lab' if stage_params.sensor else 'paper', 'lockstep', trajectory,
+    if stage == 'emulator' and mode != 'realtime':
+        raise ValueError('the emulator stage runs in real time only (mode realtime)')
+    values = graph_values('lab' if stage_params.sensor else 'paper', mode, trajectory,
                           controller, stage_params)
     # trajectory_generator, adaptive_dither_pid and the recorder or this process hear t_0
     values['dahl_plant'].update({'max_steps': n, 'start_subscribers': 3,
                                  'start.reference': 4, 'start.dither_amplitude': 2,
                                  'start.applied_command': 1})
+    values = with_stage(values, stage)
+    stage_node = BRIDGE if stage == 'emulator' else 'dahl_plant'
     workdir = Path(tempfile.mkdtemp(prefix='piezo-ros-run-')) if workdir is None else workdir
     bag = workdir / 'bag'
     if record:
@@ -203,7 +222,7 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
                                 tp.DITHER_AMPLITUDE)]}
     timeout = 60.0 + 0.02 * n if timeout is None else timeout
     collector = Collector(n, ts, domain_id, series=not record,
-                          amplitude=controller.adaptive_on)
+                          amplitude=controller.adaptive_on, stage_node=stage_node)
     graph = Graph(values, ros_env(domain_id), workdir=workdir, composed=composed).start()
     t0 = time.monotonic()
     try:
@@ -252,7 +271,10 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
                     refused_commands=int(diag.get('stage_refused_commands', 0)),
                     lockstep_faults=int(diag.get('lockstep_faults', 0)),
                     wall_time_s=wall, steps_per_s=n / wall if wall > 0 else float('nan'),
-                    recorded=bool(record), teardown_hangs=hung)
+                    recorded=bool(record), teardown_hangs=hung, mode=mode, stage=stage,
+                    **{k: int(diag[k]) for k in ('deadline_misses', 'input_misses',
+                                                 'watchdog_trips', 'lost_periods',
+                                                 'connection_faults') if k in diag})
     if counters['lockstep_faults'] and not allow_lockstep_faults:
         raise GraphFailed(f'{counters["lockstep_faults"]} lockstep fault(s): a command missed '
                           'its period and the plant held the last one; not a valid run')
