@@ -254,19 +254,29 @@ def test_fuzzed_lines_never_raise_and_leave_a_working_device():
     assert _counter(d, 'cycles') >= 100 + 5 * 100
 
 
-def test_a_cycle_costs_well_under_its_period():
-    """Worst case: both servos on, four stream generators, the recorder every cycle. The
-    figure is printed (pytest -s); the bound is only a sanity check (200 us = the period)."""
+def test_the_worst_case_cycle_runs_every_part():
+    """Both servos on, four stream generators, the recorder every cycle: every cycle runs
+    (its cost is a figure of ``piezo-lab bench``, section gcs, not asserted here)."""
     d = EmulatedController('lab', 5000.0, host_timeout=10.0)
     pts = ' '.join(['0'] * 1000)
     _ok(d, 'SVO 1 1 2 1', *(f'WAV {t} X PNT 1 1000 {pts}' for t in (1, 2, 3, 4)),
         'WGO 1 0x1001 2 0x1001 3 0x1001 4 0x1001')
-    d.run_cycles(200)
-    t0 = time.perf_counter()
-    d.run_cycles(4000)
-    cost = (time.perf_counter() - t0) / 4000
-    print(f'device cycle: {cost * 1e6:.1f} us')
-    assert cost < 200e-6
+    d.run_cycles(800)
+    c = parse_items(d.handle('XCN?', 't'))
+    assert int(c['cycles']) == 800 and int(c['internal_errors']) == 0
+    assert int(c['underrun_points']) == 0  # 1000 points written, 800 output
+
+
+def test_the_lab_disturbance_counts_from_the_first_generator_start():
+    """0.02 N at 2 s of the stream, as at 2 s of an experiment on the simulated stage."""
+    d = EmulatedController('lab', 1000.0)
+    d.run_cycles(3000)  # 3 s powered on, nothing started
+    assert d.stage.disturbance_force(d.stage.time)[0] == 0.0
+    _ok(d, 'WAV 1 X PNT 1 10 ' + ' '.join(['0'] * 10), 'WGO 1 1')
+    d.run_cycles(1990)
+    assert d.stage.disturbance_force(d.stage.time)[0] == 0.0
+    d.run_cycles(20)
+    assert d.stage.disturbance_force(d.stage.time)[0] == 0.02
 
 
 # ------------------------------------------------------------------ processes over TCP

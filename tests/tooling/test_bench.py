@@ -25,7 +25,16 @@ def test_bench_quick_writes_every_section(tmp_path: Path):
                          timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     bench = json.loads((tmp_path / 'bench.json').read_text())
-    assert {'machine', 'quick', 'batch', 'platform', 'graph', 'recorder', 'memory'} <= set(bench)
+    assert {'machine', 'quick', 'batch', 'platform', 'graph', 'recorder', 'memory',
+            'gcs'} <= set(bench)
+    gcs = bench['gcs']  # the link's round trips beside a bare TCP one, and the bridge's run
+    for key in ('device_cycle', 'tcp_floor', 'query_idle', 'query_streaming'):
+        assert gcs[key]['n'] > 0 and gcs[key]['p50_us'] > 0, key
+    assert gcs['stream_points_per_s'] > 0 and gcs['recorder_blocks_per_s'] > 0
+    b = gcs['bridge']  # every period published, or counted lost (a new stream after a fault)
+    assert b['periods'] + b['lost_periods'] >= 10_000 and b['rms_error_nm'] > 0, b
+    assert {'gcs_bridge', 'gcs_emulator'} <= set(gcs['bridge']['cpu_us_per_period'])
+    assert gcs['rms_ratio_vs_sim'] > 0
     assert 'axis_steps_per_s' in bench['batch']
     for key in PLATFORM_KEYS:
         assert bench['platform'][key] >= 0, key

@@ -278,6 +278,12 @@ class EmulatedController:
         self._ramp_step = self.ramp_slew * self.dt
         params = stage_profile(profile, command_period=self.dt, seed=seed)
         self.stage = DahlStage(params)
+        # the step disturbance waits for the first generator start (_arm_disturbance)
+        self._disturbance_t_on = params.disturbance.t_on if params.disturbance else None
+        self._disturbance_armed = False
+        if params.disturbance is not None:
+            self.stage.params = replace(params, disturbance=replace(
+                params.disturbance, t_on=math.inf))
         hw = self.stage.guard.hardware
         self.v_min, self.v_max = float(hw.u_min), float(hw.u_max)
         travel = params.sensor.range_m if params.sensor else DEFAULT_TRAVEL_UM * 1e-6
@@ -669,6 +675,18 @@ class EmulatedController:
         if started:
             self.ramping = False
             self._restart_recording()
+            self._arm_disturbance()
+
+    def _arm_disturbance(self) -> None:
+        """The profile's step disturbance (lab: 0.02 N at 2 s) counts from the first
+        wave-generator start, as it counts from period 0 on the simulated stage: an
+        experiment through the emulator meets it at the same time as on ``dahl_plant``."""
+        d = self.stage.params.disturbance
+        if self._disturbance_armed or d is None:
+            return
+        self._disturbance_armed = True
+        self.stage.params = replace(self.stage.params, disturbance=replace(
+            d, t_on=self.stage.time + self._disturbance_t_on))
 
     def _c_drc(self, args):
         triples = []

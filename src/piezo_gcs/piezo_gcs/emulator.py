@@ -163,6 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the emulator until SIGINT/SIGTERM (exit 0); 2 if it cannot start."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if '--ros-args' in argv:  # started as a launch_ros Node: not a ROS node, none apply
+        argv = argv[:argv.index('--ros-args')]
     args = build_parser().parse_args(argv)
     try:
         device = EmulatedController(args.profile, args.cycle_hz, args.host_timeout,

@@ -579,7 +579,8 @@ def run_bench(quick: bool, graph: bool = True) -> dict:
         out['memory'] = out['graph'].pop('memory')  # peak RSS of each node, realtime run
         out['recorder'] = bench_recorder(quick)
         from .bench_gcs import bench_gcs
-        out['gcs'] = bench_gcs(quick, GRAPH_DOMAIN_ID + 10, out['graph']['realtime_separate'])
+        base = int(os.environ.get('PIEZO_BENCH_DOMAIN_ID', GRAPH_DOMAIN_ID))
+        out['gcs'] = bench_gcs(quick, base + 10, out['graph']['realtime_separate'])
     else:
         out['recorder'] = dict(analyze=analyze_time(10.0 if quick else 60.0))
     return out

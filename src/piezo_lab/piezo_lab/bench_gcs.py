@@ -1,5 +1,8 @@
 """``piezo-lab bench`` section ``gcs``: the GCS link and the bridge, against same-run floors.
 
+- ``device_cycle_us``: one servo cycle of the emulated controller in this process, worst
+  case (both servos on, four stream generators, the recorder every cycle), against the 200 us
+  of its 5 kHz cycle.
 - ``tcp_floor``: a bare TCP request/reply on loopback (a one-line echo server process, the
   same socket options as the client): the round trip no GCS exchange can beat.
 - ``query``: ``POS?`` round trips to a ``gcs_emulator`` process, idle and while it streams
@@ -73,6 +76,23 @@ def _queries(client, n: int) -> dict:
     return _percentiles(out)
 
 
+def device_cycle(cycles: int) -> dict:
+    """Cost of one emulated servo cycle, worst case, in this process."""
+    from piezo_gcs.device import EmulatedController
+    d = EmulatedController('lab', 5000.0, host_timeout=10.0)
+    pts = ' '.join(['0'] * 1000)
+    for line in ('SVO 1 1 2 1', *(f'WAV {t} X PNT 1 1000 {pts}' for t in (1, 2, 3, 4)),
+                 'WGO 1 0x1001 2 0x1001 3 0x1001 4 0x1001'):
+        d.handle(line, 'bench')
+    d.run_cycles(100)
+    out = []
+    for _ in range(min(cycles, 900)):
+        t0 = time.perf_counter()
+        d.run_cycles(1)
+        out.append(time.perf_counter() - t0)
+    return dict(**_percentiles(out), cycle_period_us=200.0)
+
+
 def link(seconds: float) -> dict:
     """The ``tcp_floor``, ``query``, ``stream`` and ``recorder`` figures on a fresh emulator."""
     from piezo_gcs.client import GcsClient
@@ -80,7 +100,6 @@ def link(seconds: float) -> dict:
 
     from .graph import free_port
     n = int(200 * seconds)
-    floor = tcp_floor(n)
     port = free_port()
     emu = subprocess.Popen([sys.executable, '-m', 'piezo_gcs.emulator', '--port', str(port),
                             '--profile', 'lab'], stdout=subprocess.PIPE, text=True)
@@ -88,6 +107,9 @@ def link(seconds: float) -> dict:
         for _ in range(600):
             if 'listening on' in (emu.stdout.readline() or ''):
                 break
+        # the floor with the emulator running too: the machine in the same state (a lone
+        # echo pair on an otherwise idle VM pays the CPUs' wake-up from idle instead)
+        floor = tcp_floor(n)
         client = GcsClient('127.0.0.1', port, 2.0).connect()
         idle = _queries(client, n)
         cfg = StreamConfig(period=1e-3, table_points=2000, write_ahead=50)
@@ -107,13 +129,14 @@ def link(seconds: float) -> dict:
             if m > 0:
                 stream.write(stream.written + 1, np.zeros((m, 2)), np.zeros((m, 2)))
             # and a full block of 100 points rewritten (the rate the link could carry)
-            t = (k + 1) % cfg.table_points + 1
+            t = (k + 1) % (cfg.table_points - 100) + 1
             for table in (1, 2, 3, 4):
                 client.send(f'WAV {table} & PNT {t} 100 ' + ' '.join(['0'] * 100))
-            client.error()
-            points += 400
+            if client.error() == 0:
+                points += 400
         rate = points / (time.perf_counter() - t0)
         busy = _queries(client, n)
+        stream.stop()  # the recorder goes on recording
         # recorder blocks of 10 periods
         blocks, t0 = 0, time.perf_counter()
         while time.perf_counter() - t0 < seconds:
@@ -121,12 +144,12 @@ def link(seconds: float) -> dict:
             client.array(f'DRR? {max(1, total - 9)} 10 1 2 3 4 5 6', 6)
             blocks += 1
         block_rate = blocks / (time.perf_counter() - t0)
-        stream.stop()
         client.close()
     finally:
         emu.terminate()
         emu.wait(10)
-    return dict(tcp_floor=floor, query_idle=idle, query_streaming=busy,
+    return dict(device_cycle=device_cycle(900), tcp_floor=floor, query_idle=idle,
+                query_streaming=busy,
                 stream_points_per_s=rate, stream_needed_points_per_s=4000.0,
                 recorder_blocks_per_s=block_rate, recorder_block_periods=10)
 
@@ -153,8 +176,11 @@ def bench_gcs(quick: bool, domain_id: int, sim_run: dict | None) -> dict:
 def markdown(g: dict) -> list[str]:
     """Rows of the ``gcs`` section for the bench's table."""
     f, i, b = g['tcp_floor'], g['query_idle'], g['query_streaming']
+    c = g['device_cycle']
     rows = ['', 'GCS link (loopback, `gcs_emulator` process):', '',
             '| figure | p50 [us] | p99 [us] |', '|---|---|---|',
+            f'| emulated servo cycle, worst case (of {c["cycle_period_us"]:.0f}) | '
+            f'{c["p50_us"]:.0f} | {c["p99_us"]:.0f} |',
             f'| bare TCP request/reply (floor) | {f["p50_us"]:.0f} | {f["p99_us"]:.0f} |',
             f'| `POS?` round trip, emulator idle | {i["p50_us"]:.0f} | {i["p99_us"]:.0f} |',
             f'| `POS?` round trip, emulator streaming | {b["p50_us"]:.0f} | '
