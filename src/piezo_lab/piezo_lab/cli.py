@@ -73,13 +73,22 @@ def experiment_figures(name: str, metrics: dict, runs: dict, out: Path) -> list[
 
 def cmd_experiment(args) -> int:
     from .experiments import run_experiment
+    if args.experiment == 'excitation':
+        from .identification import cmd_excitation
+        return cmd_excitation(args, _out_dir(args.out), _runner(args.engine), _say)
     out = _out_dir(args.out)
     t0 = time.perf_counter()
+    model = None
+    if args.model:
+        from .identification import load_model
+        model = load_model(Path(args.model))
     record = None if args.no_bag else bag_recorder(out / 'bags')
     metrics, runs = run_experiment(args.experiment, args.profile, args.controller,
                                    _runner(args.engine), args.engine, args.dither_amplitude,
                                    args.settling, args.cycles, progress=_say, on_run=record,
-                                   duration=args.duration)
+                                   duration=args.duration, model=model)
+    if args.model:
+        metrics['model'] = args.model
     metrics['wall_time_s'] = time.perf_counter() - t0
     if record is not None:
         metrics['bags'] = [str(p) for p in record.written]
@@ -226,11 +235,16 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser('experiment', help='run one of the seed\'s experiments',
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
                        description='Run one experiment; writes OUT/metrics.json and PNGs.')
-    e.add_argument('experiment', choices=EXPERIMENTS,
+    e.add_argument('experiment', choices=EXPERIMENTS + ('excitation',),
                    help='tracking: 110 um 1 Hz sine on x; multi: 90/110/130 um at '
                         '0.25/0.5/1 Hz; contour: 110 um circle at 1 Hz; sr-sweep: tracking '
                         'over 20 dither amplitudes 1e-12..1e-7 m; hysteresis: loops over '
-                        'the last of --cycles cycles')
+                        'the last of --cycles cycles; excitation: the open-loop signal for '
+                        'identify (x then y, --duration s, default 20; no controller)')
+    e.add_argument('--model', default=None,
+                   help="the controllers' model from a ROS parameter file for "
+                        'inverse_dahl_feedforward (model.x.*, model.y.*), e.g. '
+                        "identify's identified.yaml (default: Table I)")
     e.add_argument('--controller', choices=CONTROLLERS, default='pfc', help=CONTROLLER_HELP)
     e.add_argument('--dither-amplitude', type=float, default=None,
                    help='constant dither amplitude A_eff [m] (dither, feedback)')
@@ -296,6 +310,8 @@ def build_parser() -> argparse.ArgumentParser:
                         'ROS_DOMAIN_ID from $PIEZO_ROS_DOMAIN_ID, default 200)')
     m.set_defaults(func=cmd_main)
 
+    from .identification import add_identify_parser
+    add_identify_parser(sub)
     from .graph import add_up_parser
     add_up_parser(sub, PROFILES)
     from .faults import add_faults_parser

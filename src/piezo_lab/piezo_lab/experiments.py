@@ -91,6 +91,18 @@ def tracking_metrics(run: RunResult, axes: str, settling: float) -> dict:
                 rms_error_x_nm=mt.nm(mt.rms(e if axes == 'x' else e[:, 0])))
 
 
+def before_disturbance(run: RunResult, plant, axes: str, settling: float) -> dict:
+    """RMS error [nm] over [settling, disturbance.t_on), where a plant has a step disturbance
+    (no feedforward can reject it, so a model is judged before it); {} otherwise."""
+    d = plant.disturbance
+    if d is None or d.force == 0.0 or d.t_on <= settling:
+        return {}
+    m = mt.settled(run.t, settling) & (run.t < d.t_on - 1e-12)
+    e = (run.r - run.y)[m]
+    return dict(rms_error_before_disturbance_nm=mt.nm(mt.rms(e[:, 0] if axes == 'x' else e)),
+                disturbance_t_on_s=float(d.t_on))
+
+
 def contour_metrics(run: RunResult, settling: float, radius: float = RADIUS) -> dict:
     """RMS and max contour error [nm] of the measured circle."""
     m = mt.settled(run.t, settling)
@@ -197,10 +209,11 @@ def run_experiment(name: str, profile: str, controller: str, runner: Runner = ru
                    settling: float = mt.DEFAULT_SETTLING_S, hysteresis_cycles: int = 30,
                    progress: Callable[[str], None] | None = None,
                    on_run: OnRun | None = None,
-                   duration: float | None = None) -> tuple[dict, dict]:
+                   duration: float | None = None, model=None) -> tuple[dict, dict]:
     """Run one experiment; return (metrics, runs) where runs maps a label to RunResult.
 
     ``duration`` [s] overrides the experiment's simulated length (not for sr-sweep).
+    ``model``: the controllers' model (AxisParams of x and y) instead of Table I.
 
     ``dither`` without ``dither_amplitude`` first runs the profile's ``sr-sweep`` and uses
     its best amplitude. ``hysteresis`` also runs the undithered (pfc) stack for the percent
@@ -210,7 +223,8 @@ def run_experiment(name: str, profile: str, controller: str, runner: Runner = ru
         raise ValueError(f'unknown experiment {name!r}; choose one of {EXPERIMENTS}')
     if not (math.isfinite(settling) and settling >= 0.0):
         raise ValueError('settling must be finite and >= 0 s')
-    base = controller_config(controller, dither_amplitude)
+    base = controller_config(controller, dither_amplitude,
+                             **(dict(model_x=model[0], model_y=model[1]) if model else {}))
     result = dict(experiment=name, profile=profile, controller=controller, engine=engine,
                   settling_s=settling, error_definition=error_definition(name))
     if name == 'sr-sweep':
@@ -239,6 +253,7 @@ def run_experiment(name: str, profile: str, controller: str, runner: Runner = ru
     run = _run(runner, on_run, meta, plant, exp.trajectory, base, exp.duration)
     runs = {controller: run}
     result.update(run_metrics(name, run, settling))
+    result.update(before_disturbance(run, plant, exp.axes, settling))
     if name == 'hysteresis':
         if controller == 'pfc':
             base_run = run

@@ -120,3 +120,34 @@ def dither_level(runs: dict[str, RunResult], path: Path, events=None) -> Path:
     _mark_events(ax, events)
     ax.legend(fontsize=7)
     return _save(fig, path)
+
+
+def identification_response(t, u, measured, fitted, path: Path) -> Path:
+    """Measured against fitted position of both axes, and the residual (``identify``)."""
+    fig, axes = plt.subplots(3, 1, figsize=(7, 6.5), sharex=True)
+    for i, name in enumerate('xy'):
+        axes[0].plot(t, measured[:, i] * 1e6, lw=0.8, label=f'{name}_m measured')
+        axes[0].plot(t, fitted[:, i] * 1e6, lw=0.6, ls='--', label=f'{name}_m fitted')
+        axes[1].plot(t, u[:, i], lw=0.6, label=f'u_{name}')
+        axes[2].plot(t, (measured[:, i] - fitted[:, i]) * 1e9, lw=0.5, label=f'{name}')
+    axes[0].set_ylabel('position [um]')
+    axes[1].set_ylabel('applied voltage [V]')
+    axes[2].set_ylabel('measured - fitted [nm]')
+    axes[2].set_xlabel('time [s]')
+    for ax in axes:
+        ax.legend(fontsize=7, ncol=2, loc='upper right')
+    return _save(fig, path)
+
+
+def identification_loops(t, u, measured, fitted, path: Path) -> Path:
+    """Hysteresis loops, position against applied voltage, measured and fitted overlaid."""
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.6))
+    for i, (ax, name) in enumerate(zip(axes, 'xy')):
+        moving = np.abs(u[:, i]) > 0
+        ax.plot(u[moving, i], measured[moving, i] * 1e6, lw=0.8, label='measured')
+        ax.plot(u[moving, i], fitted[moving, i] * 1e6, lw=0.6, ls='--', label='fitted')
+        ax.set_xlabel(f'u_{name} [V]')
+        ax.set_ylabel(f'{name}_m [um]')
+        ax.set_title(f'axis {name}', fontsize=9)
+        ax.legend(fontsize=7)
+    return _save(fig, path)

@@ -121,6 +121,28 @@ def effective_dither(run: RunResult, meta: dict) -> RunResult:
     return run
 
 
+def align_periods(path, series: list[dict], period: float | None = None):
+    """The command periods present on every topic of ``series`` (read_joint_states-like
+    dicts, the first being ``state``): returns (Ts, periods k, pick) where
+    ``pick(i, field)`` gives that field of ``series[i]`` at those periods (the first message of
+    a period wins). Ts is ``period``, else the median interval of the first series' stamps."""
+    if len(series[0]['stamp']) < 2:
+        raise BagError(f'bag {path}: topic {tp.STATE.name} has fewer than two samples')
+    ts = period or float(np.median(np.diff(series[0]['stamp'])))
+    keys = [np.round(s['stamp'] / ts).astype(np.int64) for s in series]
+    common = keys[0]
+    for k in keys[1:]:
+        common = np.intersect1d(common, k)
+    if common.size == 0:
+        raise BagError(f'bag {path}: no command period is present on every topic')
+
+    def pick(i, field):
+        _, first = np.unique(keys[i], return_index=True)
+        lookup = dict(zip(keys[i][first], first))
+        return series[i][field][[lookup[c] for c in common]]
+    return ts, common, pick
+
+
 def read_run_bag(path: Path, progress=None) -> tuple[RunResult, dict]:
     """Read a run back from its bag: one row per command period present on every topic.
 
@@ -136,32 +158,18 @@ def read_run_bag(path: Path, progress=None) -> tuple[RunResult, dict]:
     topics = info['topics']
     dith = (read_joint_states(path, tp.DITHER_AMPLITUDE.name, progress=progress)
             if _abs(tp.DITHER_AMPLITUDE) in topics else None)
-    if len(state['stamp']) < 2:
-        raise BagError(f'bag {path}: topic {tp.STATE.name} has fewer than two samples')
-    ts = meta.get('command_period_s') or float(np.median(np.diff(state['stamp'])))
     series = [state, ref, cmd] + ([dith] if dith is not None else [])
-    keys = [np.round(s['stamp'] / ts).astype(np.int64) for s in series]
-    common = keys[0]
-    for k in keys[1:]:
-        common = np.intersect1d(common, k)
-    if common.size == 0:
-        raise BagError(f'bag {path}: no command period is present on every topic')
-
-    def pick(s, k, field):
-        _, first = np.unique(k, return_index=True)  # one message per period (first wins)
-        lookup = dict(zip(k[first], first))
-        return s[field][[lookup[c] for c in common]]
-
+    ts, common, pick = align_periods(path, series, meta.get('command_period_s'))
     n = common.size
     nan = np.full((n, 2), np.nan)
     zero = np.zeros((n, 2))
     run = RunResult(
-        t=common * ts, r=pick(ref, keys[1], 'positions'), rd=pick(ref, keys[1], 'velocities'),
-        y=pick(state, keys[0], 'position'), x=nan, v=pick(state, keys[0], 'velocity'),
-        f_h=pick(state, keys[0], 'effort'), u=pick(cmd, keys[2], 'effort'),
-        a=pick(dith, keys[3], 'effort') if dith is not None else zero,
-        a_eff=pick(dith, keys[3], 'position') if dith is not None else zero,
-        e_t=pick(dith, keys[3], 'velocity') if dith is not None else zero,
+        t=common * ts, r=pick(1, 'positions'), rd=pick(1, 'velocities'),
+        y=pick(0, 'position'), x=nan, v=pick(0, 'velocity'),
+        f_h=pick(0, 'effort'), u=pick(2, 'effort'),
+        a=pick(3, 'effort') if dith is not None else zero,
+        a_eff=pick(3, 'position') if dith is not None else zero,
+        e_t=pick(3, 'velocity') if dith is not None else zero,
         counters=counters)
     effective_dither(run, meta)
     meta = dict(meta)
