@@ -2,8 +2,9 @@
 
 A child Python gets a meta-path finder (through a ``sitecustomize`` on its path) that refuses
 rclpy, every ``*_msgs`` / ``*_interfaces`` package, rosidl and launch; it imports the stage
-model, safety guard, controllers, trajectories, metrics, the control stack and batch engine
-and the topic contract, then runs 0.2 s of the ``paper`` profile."""
+model, safety guard, controllers, trajectories, metrics, the excitation and identification, the control stack and batch engine
+and the topic contract, then runs 0.2 s of the ``paper`` profile
+and the identification's forward model on it."""
 from pathlib import Path
 import subprocess
 import sys
@@ -30,7 +31,8 @@ CORE = ('piezo_stage_sim.model', 'piezo_stage_sim.dahl', 'piezo_stage_sim.stage'
         'piezo_stage_sim.safety', 'piezo_stage_sim.servo', 'piezo_controllers.trajectories',
         'piezo_controllers.feedforward', 'piezo_controllers.dither',
         'piezo_controllers.adaptive_dither', 'piezo_controllers.closed_loop',
-        'piezo_controllers.metrics', 'piezo_controllers.nodes', 'piezo_msgs_py.topics',
+        'piezo_controllers.metrics', 'piezo_controllers.nodes', 'piezo_controllers.excitation',
+        'piezo_stage_sim.identify', 'scipy.optimize', 'piezo_msgs_py.topics',
         'piezo_msgs_py.validation', 'piezo_msgs_py.periods', 'piezo_msgs_py.cdr')
 
 PROGRAM = textwrap.dedent(f'''
@@ -52,6 +54,8 @@ PROGRAM = textwrap.dedent(f'''
     loaded = sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'sensor_msgs'))
     assert not loaded, loaded
     assert run.y.shape == (200, 2) and run.counters['steps'] == 200, run.counters
+    from piezo_stage_sim.identify import simulate_axis
+    assert (simulate_axis(run.u[:, 0], stage_profile('paper').x, 1e-3) == run.x[:, 0]).all()
     print('core ok', float(abs(run.y - run.r).max()))
     ''')
 
