@@ -25,3 +25,25 @@ def test_quick_main_job_writes_report_table_figures_and_bags(tmp_path):
                  'paper', '--out', str(serial)]) == 0
     assert json.loads((serial / 'paper' / 'results.json').read_text()) == \
         json.loads((out / 'paper' / 'results.json').read_text())
+
+
+def test_quick_main_job_identifies_lab_and_reports_both_models(tmp_path):
+    """The lab section adds the excitation, the fit and pfc/feedback on the identified model."""
+    out = tmp_path / 'results'
+    assert main(['main', '--engine', 'batch', '--quick', '--profiles', 'lab',
+                 '--out', str(out)]) == 0
+    report = (out / 'report.md').read_text()
+    assert '### Identification' in report and 'status ok' in report
+    ident = json.loads((out / 'lab' / 'results.json').read_text())['identification']
+    assert ident['fit']['status'] == 'ok'
+    assert (out / 'lab' / 'identification' / 'identified.yaml').exists()
+    rows = {(r['experiment'], r['controller'], r['model']): r for r in ident['rows']}
+    assert len(rows) == 8
+    assert rows[('tracking', 'pfc', 'identified')]['rms_error_before_disturbance_nm'] <= 20
+    for exp in ('tracking', 'contour'):
+        for key in ('rms_error_nm', 'rms_error_before_disturbance_nm'):
+            assert rows[(exp, 'pfc', 'identified')][key] < rows[(exp, 'pfc', 'nominal')][key]
+            assert (rows[(exp, 'feedback', 'identified')][key]
+                    <= rows[(exp, 'feedback', 'nominal')][key])
+    # paper's 25 bags, the excitation and the 4 identified-model runs
+    assert len(list((out / 'bags' / 'lab').iterdir())) == 25 + 1 + 4

@@ -27,6 +27,7 @@ from piezo_stage_sim.parameters import AXIS_DOC, MODES
 from .adaptive_dither import AdaptiveDitherParams
 from .closed_loop import ControllerConfig
 from .dither import DitherParams, WAVEFORMS
+from .excitation import Excitation
 from .feedforward import EVALUATIONS
 from piezo_stage_sim.servo import PidGains
 from .trajectories import make_trajectory, MultiSine, Sine, SHAPES
@@ -62,8 +63,8 @@ COMMON = (
 
 TRAJECTORY_SPECS = COMMON + (
     ParamSpec('shape', 'sine', 'reference shape (trajectories.SHAPES)', choices=SHAPES),
-    ParamSpec('amplitude', 110e-6, 'peak (sine, triangle), radius (circle), half width '
-              '(raster) or height (step) [m]', -TRAVEL_M, TRAVEL_M, constraint=PEAK_RULE),
+    ParamSpec('amplitude', 110e-6, 'peak (sine, triangle, excitation), radius (circle), half '
+              'width (raster) or height (step) [m]', -TRAVEL_M, TRAVEL_M, constraint=PEAK_RULE),
     ParamSpec('frequency', 1.0, 'reference frequency, below half the command rate (default '
               '1 Hz, at most a quarter of the rate) [Hz]', 1e-6, 500.0, high_open=True,
               constraint=RATE_RULE, derive=below_half_rate(1e3)),
@@ -235,6 +236,9 @@ def trajectory_values(trajectory) -> dict[str, Value]:
                                phase=x.phase, offset=x.offset))
         candidates.append(dict(shape='circle', amplitude=x.amplitude, frequency=x.frequency,
                                phase=0.0, offset=0.0))
+    elif isinstance(trajectory, Excitation):
+        candidates.append(dict(shape='excitation', amplitude=trajectory.amplitude,
+                               frequency=trajectory.frequency, phase=0.0, offset=0.0))
     elif isinstance(trajectory, MultiSine):
         candidates.append(dict(shape='multi', amplitude=110e-6, frequency=1.0, phase=0.0,
                                offset=0.0))
@@ -243,7 +247,7 @@ def trajectory_values(trajectory) -> dict[str, Value]:
                            c['offset']) == trajectory:
             return {k: (float(v) if not isinstance(v, str) else v) for k, v in c.items()}
     raise ValueError(f'the trajectory_generator node cannot express {trajectory!r} '
-                     '(shapes: sine on x, circle, default multi)')
+                     '(shapes: sine on x, circle, default multi, excitation)')
 
 
 def _axis_values(prefix: str, p: AxisParams) -> dict[str, float]:

@@ -211,15 +211,16 @@ class SmoothStep:
         return np.column_stack([r, z]), np.column_stack([rd, z]), np.column_stack([rdd, z])
 
 
-SHAPES = ('sine', 'circle', 'multi', 'triangle', 'raster', 'step')
+SHAPES = ('sine', 'circle', 'multi', 'triangle', 'raster', 'step', 'excitation')
 
 
 def make_trajectory(shape: str, amplitude: float = 110e-6, frequency: float = 1.0,
                     phase: float = 0.0, offset: float = 0.0):
     """Build a trajectory by name (what the trajectory_generator node's parameters select).
 
-    ``amplitude`` [m] is the peak (sine, circle radius, triangle, raster half width) or the
-    height (step); ``frequency`` [Hz]; ``phase`` [rad] (sine); ``offset`` [m].
+    ``amplitude`` [m] is the peak (sine, circle radius, triangle, raster half width,
+    excitation) or the height (step); ``frequency`` [Hz] (excitation: 1 / one axis's segment);
+    ``phase`` [rad] (sine); ``offset`` [m].
     """
     if shape == 'sine':
         return Sine(AxisSine(amplitude, frequency, phase, offset))
@@ -233,4 +234,7 @@ def make_trajectory(shape: str, amplitude: float = 110e-6, frequency: float = 1.
         return Raster(2 * amplitude, 2 * amplitude, frequency)
     if shape == 'step':
         return SmoothStep(amplitude, offset=offset)
+    if shape == 'excitation':  # the identification signal (for the pass-through model)
+        from .excitation import Excitation
+        return Excitation(amplitude, frequency)
     raise ValueError(f'unknown trajectory shape {shape!r}; choose one of {SHAPES}')

@@ -211,8 +211,10 @@ def identification_rows(profile: str, runner, engine: str, out: Path, say, recor
         for ctrl in ('pfc', 'feedback'):
             for label, model in (('nominal', None), ('identified', (fit.axes['x'],
                                                                     fit.axes['y']))):
+                # the nominal runs are Table II's (not recorded twice)
                 m, _ = run_experiment(name, profile, ctrl, runner, engine, progress=say,
-                                      on_run=record, duration=run_duration, model=model)
+                                      on_run=record if model else None,
+                                      duration=run_duration, model=model)
                 rows.append(dict(experiment=name, controller=ctrl, model=label,
                                  rms_error_nm=m['rms_error_nm'],
                                  rms_error_before_disturbance_nm=m.get(
@@ -223,6 +225,9 @@ def identification_rows(profile: str, runner, engine: str, out: Path, say, recor
 
 def identification_markdown(ident: dict, rel: str) -> list[str]:
     """The report's identification section; its figures are under ``rel`` (from the report)."""
+    if 'error' in ident:
+        return ['### Identification', '', f'The identification failed: {ident["error"]}. '
+                'No identified model was used.', '']
     fit = ident['fit']
     evals = sum(v for k, v in fit['evaluations'].items() if k != 'least_squares_jacobians')
     lines = ['### Identification (excitation, identify, the identified model)', '',

@@ -31,6 +31,8 @@ class Plan:
     duration: float | None = None  # tracking and contour; None: the experiment's own 4 s
     multi_duration: float | None = None  # None: the whole 12 s schedule
     cycles: int = 30  # hysteresis
+    excitation_s: float = 20.0  # identification on lab: the excitation's length
+    identify_maxiter: int = 20  # and the global search's generations
 
     def experiment_kwargs(self, name: str) -> dict:
         """Keyword arguments of run_experiment for experiment ``name``."""
@@ -42,7 +44,11 @@ class Plan:
 
 
 FULL = Plan()
-QUICK = Plan(amplitudes=SWEEP_AMPLITUDES[::4], duration=2.5, multi_duration=4.5, cycles=3)
+QUICK = Plan(amplitudes=SWEEP_AMPLITUDES[::4], duration=2.5, multi_duration=4.5, cycles=3,
+             excitation_s=6.0, identify_maxiter=10)
+IDENTIFY_PROFILES = ('lab',)
+"""Profiles whose section identifies the plant and reruns pfc and feedback on that model
+(``paper``'s plant is Table I itself)."""
 
 
 def _experiments(profile, runner, engine, best, plan: Plan, on_run=None, say=None):
@@ -129,6 +135,17 @@ def main_job(out: Path, profiles, runner, engine: str, say, workers: int = 1,
                 figs.append(pl.tracking_error(exp_runs, pdir / 'multi_error.png', 0.5))
             else:
                 figs.append(pl.hysteresis_loops(exp_runs, pdir / 'hysteresis.png'))
+        if profile in IDENTIFY_PROFILES:
+            from .identification import identification_rows
+            from .outputs import CliError
+            say(f'== profile {profile}: identification (excitation, identify, the identified '
+                'model)')
+            try:
+                results['identification'] = identification_rows(
+                    profile, runner, engine, pdir, say, record, plan.excitation_s,
+                    plan.duration, maxiter=plan.identify_maxiter)
+            except CliError as exc:  # a fit that did not hold is reported, not used
+                results['identification'] = dict(error=str(exc))
         write_json(pdir / 'results.json', results)
         say(f'== profile {profile}: {len(record.written)} runs recorded under '
             f'{out / "bags" / profile}')
@@ -157,7 +174,7 @@ def _profile_section(profile, table, results, figs, out: Path) -> list[str]:
              '| experiment | controller | RMS error (nm) | max error (nm) | extra |',
              '|---|---|---|---|---|']
     for key, m in results.items():
-        if key == 'table2':
+        if key in ('table2', 'identification'):
             continue
         name, ctrl = key.split('/')
         extra = ''
@@ -177,4 +194,8 @@ def _profile_section(profile, table, results, figs, out: Path) -> list[str]:
     for f in figs:
         lines.append(f'![{f.stem}]({f.relative_to(out)})')
     lines.append('')
+    if 'identification' in results:
+        from .identification import identification_markdown
+        lines += identification_markdown(results['identification'],
+                                         f'{profile}/identification')
     return lines
