@@ -16,10 +16,10 @@
   <exec_depend>python3-numpy</exec_depend>
   <!-- compiles the plant's RK4 loop (piezo_stage_sim.dahl) -->
   <exec_depend>python3-numba</exec_depend>
+  <!-- identify (differential_evolution, least_squares); the plant tests' solve_ivp -->
+  <exec_depend>python3-scipy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
-  <!-- the solve_ivp reference of the plant tests -->
-  <test_depend>python3-scipy</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -2,9 +2,9 @@
 
 A child Python gets a meta-path finder (through a ``sitecustomize`` on its path) that refuses
 rclpy, every ``*_msgs`` / ``*_interfaces`` package, rosidl and launch; it imports the stage
-model, safety guard, controllers, trajectories, metrics, the excitation and identification, the control stack and batch engine
-and the topic contract, then runs 0.2 s of the ``paper`` profile
-and the identification's forward model on it."""
+model, safety guard, controllers, trajectories, metrics, the excitation and identification,
+the control stack and batch engine and the topic contract, then runs 0.2 s of the ``paper``
+profile and the identification's forward model on it."""
 from pathlib import Path
 import subprocess
 import sys

@@ -12,9 +12,18 @@ import pytest
 
 from piezo_controllers.closed_loop import run_closed_loop
 from piezo_controllers.excitation import Excitation, open_loop_controller
-from piezo_stage_sim.identify import (axis_cost, axis_from_combos, check_record, combos,
-                                      COMBOS, fit_summary, identify, IdentificationError,
-                                      Record, simulate_axis)
+from piezo_stage_sim.identify import (
+    axis_cost,
+    axis_from_combos,
+    check_record,
+    COMBOS,
+    combos,
+    fit_summary,
+    IdentificationError,
+    identify,
+    Record,
+    simulate_axis,
+)
 from piezo_stage_sim.model import AxisParams, DacParams, SensorParams, StageParams
 from piezo_stage_sim.stage import DahlStage
 

@@ -10,7 +10,7 @@ import yaml
 from piezo_lab.cli import main
 from piezo_lab.identification import load_model
 from piezo_lab.outputs import CliError
-from piezo_stage_sim.identify import combos, COMBOS
+from piezo_stage_sim.identify import COMBOS, combos
 from piezo_stage_sim.model import stage_profile
 
 

@@ -21,7 +21,7 @@ import numpy as np
 from piezo_controllers.excitation import Excitation, open_loop_controller
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.bag_reader import bag_info, BagError, read_joint_states
-from piezo_stage_sim.identify import fit_summary, identify, IdentificationError, Record
+from piezo_stage_sim.identify import fit_summary, IdentificationError, identify, Record
 from piezo_stage_sim.model import AxisParams, stage_profile
 
 from .outputs import CliError, write_json
@@ -233,7 +233,8 @@ def identification_markdown(ident: dict, rel: str) -> list[str]:
     lines = ['### Identification (excitation, identify, the identified model)', '',
              f'Excitation {ident["excitation"]["duration_s"]:g} s open loop (peak '
              f'{ident["excitation"]["peak_voltage_v"]:.1f} V), identified in '
-             f'{fit["wall_time_s"]:.1f} s ({evals} model evaluations); residual RMS x {fit["residual_rms_nm"]["x"]:.2f} nm, '
+             f'{fit["wall_time_s"]:.1f} s ({evals} model evaluations); residual RMS x '
+             f'{fit["residual_rms_nm"]["x"]:.2f} nm, '
              f'y {fit["residual_rms_nm"]["y"]:.2f} nm; status {fit["status"]}. T, u_p and b0 '
              'are fixed (not identifiable: the overall scale); the combinations:', '',
              '| axis | combination | identified | 1 sigma | true plant | error (%) |',

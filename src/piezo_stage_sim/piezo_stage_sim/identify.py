@@ -310,9 +310,9 @@ def identify(records: list[Record], reference: AxisParams = AxisParams(),
 
     lo = np.concatenate([[-bound] * 12, [-0.5, -0.5]])
     hi = -lo
-    ls = least_squares(residual, np.clip(x0, lo + 1e-12, hi - 1e-12), bounds=(lo, hi), jac=jacobian,
-                       x_scale='jac', method='trf', xtol=1e-12, ftol=1e-12, gtol=1e-12,
-                       max_nfev=200)
+    ls = least_squares(residual, np.clip(x0, lo + 1e-12, hi - 1e-12), bounds=(lo, hi),
+                       jac=jacobian, x_scale='jac', method='trf', xtol=1e-12, ftol=1e-12,
+                       gtol=1e-12, max_nfev=200)
     evaluations['least_squares'] = int(ls.nfev)
     evaluations['least_squares_jacobians'] = int(ls.njev or 0)
     arr, cpl = unpack(ls.x)
