@@ -7,13 +7,13 @@ FROM ros:jazzy-ros-base
 SHELL ["/bin/bash", "-o", "pipefail", "-c"]
 
 # Debian/Ubuntu packages for what package.xml lists, pip for what Ubuntu 24.04 lacks or has
-# too old (numba, mcap, rosbags), pinned like requirements.lock.
+# too old (numba, mcap, rosbags, dask, distributed), pinned like requirements.lock.
 RUN apt-get update && apt-get install -y --no-install-recommends \
         python3-pip python3-numpy python3-scipy python3-matplotlib python3-yaml \
         ros-jazzy-rosbag2-storage-mcap ros-jazzy-launch-ros ros-jazzy-diagnostic-msgs \
     && rm -rf /var/lib/apt/lists/*
 COPY requirements.lock /tmp/requirements.lock
-RUN grep -E '^(numba|llvmlite|mcap|mcap-ros2-support|rosbags|lz4|zstandard|ruamel)' \
+RUN grep -E '^(numba|llvmlite|mcap|mcap-ros2-support|rosbags|lz4|zstandard|ruamel|dask|distributed)' \
         /tmp/requirements.lock > /tmp/extra.txt \
     && pip3 install --no-cache-dir --break-system-packages -r /tmp/extra.txt
 

@@ -103,7 +103,7 @@ def period_cost(profile: str, n: int) -> dict:
 
 def bench_batch(quick: bool) -> dict:
     """The ``batch`` section."""
-    from .experiments import controller_config, sweep
+    from .experiments import sweep
     params = StageParams()
     n_fast = 2000 if quick else 20000
     n_ivp = 100 if quick else 400
@@ -116,7 +116,7 @@ def bench_batch(quick: bool) -> dict:
     per_period_ivp = t_ivp / n_ivp
     t0 = time.perf_counter()
     amps = np.logspace(-12, -7, 4 if quick else 20)
-    sweep('paper', controller_config('pfc'), amplitudes=amps)
+    sweep('paper', amplitudes=amps)
     t_sweep = time.perf_counter() - t0
     return dict(axis_steps_per_s=axis_steps, substeps_per_period=params.substeps,
                 speedup_vs_solve_ivp=per_period_ivp / per_period_ours,

@@ -71,15 +71,32 @@ def experiment_figures(name: str, metrics: dict, runs: dict, out: Path) -> list[
     return [f.name for f in figs]
 
 
+def _point_map(args):
+    """The point map of ``--workers``/``--scheduler`` (see piezo_lab.sweep.point_map)."""
+    from .sweep import point_map
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f'--workers must be >= 1, got {args.workers}')
+    if args.scheduler and args.workers is not None:
+        raise CliError('--workers sizes a local cluster; with --scheduler the cluster is '
+                       'the one at that address')
+    return point_map(workers=args.workers, scheduler=args.scheduler)
+
+
 def cmd_experiment(args) -> int:
     from .experiments import run_experiment
+    if args.engine == 'ros' and (args.scheduler or (args.workers or 1) > 1):
+        raise CliError('--workers/--scheduler run batch points; not with --engine ros')
+    if args.workers is None and not args.scheduler:
+        args.workers = 1
     out = _out_dir(args.out)
     t0 = time.perf_counter()
     record = None if args.no_bag else bag_recorder(out / 'bags')
-    metrics, runs = run_experiment(args.experiment, args.profile, args.controller,
-                                   _runner(args.engine), args.engine, args.dither_amplitude,
-                                   args.settling, args.cycles, progress=_say, on_run=record,
-                                   duration=args.duration)
+    with _point_map(args) as pmap:
+        metrics, runs = run_experiment(args.experiment, args.profile, args.controller,
+                                       _runner(args.engine), args.engine,
+                                       args.dither_amplitude, args.settling, args.cycles,
+                                       progress=_say, on_run=record, duration=args.duration,
+                                       pmap=pmap)
     metrics['wall_time_s'] = time.perf_counter() - t0
     if record is not None:
         metrics['bags'] = [str(p) for p in record.written]
@@ -195,6 +212,22 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from .sweep import load_spec
+    from .sweep.study import run_study
+    spec = load_spec(Path(args.spec))
+    out = _out_dir(args.out)
+    with _point_map(args) as pmap:
+        _say(f'sweep {spec.name}: {len(spec.points)} points, run {pmap.describe()}')
+        summary, result = run_study(spec, out, pmap)
+    for line in summary['failures'][:5]:
+        print(f'piezo-lab: error: {line}', file=sys.stderr)
+    print(f'{summary["points"]} points ({summary["computed"]} computed, {summary["reused"]} '
+          f'from the store, {summary["failed"]} failed) in {summary["wall_time_s"]:.1f} s -> '
+          f'{out / "results.csv"}')
+    return 1 if summary['failed'] else 0
+
+
 def cmd_main(args) -> int:
     from .report import FULL, main_job, QUICK
     return main_job(Path(args.out), args.profiles, _runner(args.engine), args.engine, _say,
@@ -242,8 +275,33 @@ def build_parser() -> argparse.ArgumentParser:
                         'hysteresis --cycles s; not for sr-sweep)')
     e.add_argument('--no-bag', action='store_true',
                    help='do not record the runs as bags under OUT/bags')
+    e.add_argument('--workers', type=int, default=None,
+                   help='sr-sweep points (also the sweep of dither without '
+                        '--dither-amplitude) on a local Dask cluster of this many worker '
+                        'processes (default 1: in this process; batch engine only)')
+    e.add_argument('--scheduler', default=None,
+                   help='run those points on the Dask cluster at this address instead')
     common(e)
     e.set_defaults(func=cmd_experiment)
+
+    w = sub.add_parser('sweep', help='a grid or Monte Carlo of batch experiments on Dask',
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                       description='Runs every point of SPEC.yaml (fixed inputs, a grid, '
+                                   'seeded distributions; see docs/command-line.md) that '
+                                   'OUT/points/ does not hold yet, storing each as it '
+                                   'finishes; writes OUT/results.csv (one row per point: '
+                                   'inputs and metrics), OUT/distribution.png, '
+                                   'OUT/error_vs_inputs.png and OUT/sweep.json. Rerun to '
+                                   'resume a killed sweep or to add points.')
+    w.add_argument('spec', help='the sweep spec (YAML)')
+    w.add_argument('--out', required=True, help='output directory (and the store)')
+    w.add_argument('--workers', type=int, default=None,
+                   help='worker processes of the local Dask cluster (default: one per CPU; '
+                        '1 runs every point in this process)')
+    w.add_argument('--scheduler', default=None,
+                   help='address of a running Dask scheduler (e.g. tcp://host:8786) to run '
+                        'the points on instead of a local cluster')
+    w.set_defaults(func=cmd_sweep)
 
     a = sub.add_parser('analyze', help='metrics, figures and Table II from recorded bags',
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter,

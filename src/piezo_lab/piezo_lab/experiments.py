@@ -8,6 +8,7 @@ its recording share one path.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import partial
 import math
 from typing import Callable
 
@@ -142,12 +143,14 @@ def error_definition(name: str) -> str:
     return 'r - x_m at each period start, x axis'
 
 
-def run_metrics(name: str, run: RunResult, settling: float) -> dict:
-    """All metrics of one run of experiment ``name`` (not ``sr-sweep``)."""
-    exp = experiment(name)
+def run_metrics(name: str, run: RunResult, settling: float,
+                exp: Experiment | None = None) -> dict:
+    """All metrics of one run of experiment ``name`` (not ``sr-sweep``); ``exp`` is the
+    experiment as run (default: its definition; a contour's radius is its x amplitude)."""
+    exp = exp or experiment(name)
     out = tracking_metrics(run, exp.axes, settling)
     if name == 'contour':
-        out.update(contour_metrics(run, settling))
+        out.update(contour_metrics(run, settling, exp.trajectory.x.amplitude))
     if name == 'multi':
         out['switches'] = switch_metrics(run, exp.trajectory)
     if name == 'hysteresis':
@@ -157,28 +160,51 @@ def run_metrics(name: str, run: RunResult, settling: float) -> dict:
     return out
 
 
-def sweep(profile: str, base: ControllerConfig, runner: Runner = run_closed_loop,
-          amplitudes=SWEEP_AMPLITUDES, settling: float = mt.DEFAULT_SETTLING_S,
+def sr_sweep_points(profile: str, amplitudes=SWEEP_AMPLITUDES,
+                    settling: float = mt.DEFAULT_SETTLING_S) -> list[dict]:
+    """The ``sr-sweep`` as sweep points (see :mod:`piezo_lab.sweep`): the undithered
+    tracking run, then one ``dither`` run per constant amplitude [m]."""
+    base = dict(experiment='tracking', profile=profile, settling=float(settling))
+    return [dict(base, controller='pfc')] + [
+        dict(base, controller='dither', **{'dither.amplitude': float(a)}) for a in amplitudes]
+
+
+def sweep(profile: str, runner: Runner = run_closed_loop, amplitudes=SWEEP_AMPLITUDES,
+          settling: float = mt.DEFAULT_SETTLING_S,
           progress: Callable[[str], None] | None = None, on_run: OnRun | None = None,
-          engine: str = 'batch') -> dict:
-    """The ``sr-sweep``: tracking with constant dither amplitudes; the undithered run too."""
-    exp = experiment('tracking')
-    plant = stage_profile(profile)
-    meta = dict(experiment='sr-sweep', profile=profile, engine=engine, settling_s=settling)
-    undithered = tracking_metrics(
-        _run(runner, on_run, dict(meta, sweep_point=-1), plant, exp.trajectory,
-             replace(base, name='pfc'), exp.duration), 'x', settling)['rms_error_nm']
-    points = []
-    for i, amp in enumerate(amplitudes):
-        cfg = replace(base, name='dither', dither_amplitude=float(amp))
-        run = _run(runner, on_run, dict(meta, sweep_point=i), plant, exp.trajectory, cfg,
-                   exp.duration)
-        points.append(dict(amplitude_m=float(amp),
-                           rms_error_nm=tracking_metrics(run, 'x', settling)['rms_error_nm']))
-        if progress:
-            progress(f'sr-sweep {i + 1}/{len(amplitudes)}: A_eff = {amp:.3g} m, '
-                     f'RMS {points[-1]["rms_error_nm"]:.3f} nm')
-    return sweep_summary(points, undithered)
+          engine: str = 'batch', pmap=None) -> dict:
+    """The ``sr-sweep``: tracking with constant dither amplitudes; the undithered run too.
+
+    Its points run through :func:`piezo_lab.sweep.run_points` on ``pmap`` (a
+    :func:`piezo_lab.sweep.point_map`; default: in this process, with ``runner``, which is
+    what the node graph and the main job's prefetching need). Each run reaches ``on_run``
+    in point order, whichever process computed it.
+    """
+    from .sweep import point_map, run_points
+    from .sweep.point import evaluate
+    points = sr_sweep_points(profile, amplitudes, settling)
+    amps = [None, *amplitudes]
+
+    def say(done: int, total: int, record: dict) -> None:
+        if progress and record:
+            i = points.index(record['inputs'])
+            if i > 0:
+                progress(f'sr-sweep {i}/{len(amplitudes)}: A_eff = {amps[i]:.3g} m, RMS '
+                         f'{record["metrics"]["rms_error_nm"]:.3f} nm')
+
+    fn = partial(evaluate, runner=runner, engine=engine, keep_runs=on_run is not None)
+    result = run_points(points, fn, pmap or point_map(workers=1), on_point=say)
+    result.raise_failures()
+    records = result.records
+    if on_run is not None:
+        meta = dict(experiment='sr-sweep', profile=profile, engine=engine, settling_s=settling)
+        for i, record in enumerate(records):
+            for run_meta, run in record['runs']:
+                on_run(dict(run_meta, **meta, sweep_point=i - 1), run)
+    undithered = records[0]['metrics']['rms_error_nm']
+    sweep_pts = [dict(amplitude_m=float(a), rms_error_nm=r['metrics']['rms_error_nm'])
+                 for a, r in zip(amplitudes, records[1:])]
+    return sweep_summary(sweep_pts, undithered)
 
 
 def sweep_summary(points: list, undithered_nm: float) -> dict:
@@ -197,10 +223,15 @@ def run_experiment(name: str, profile: str, controller: str, runner: Runner = ru
                    settling: float = mt.DEFAULT_SETTLING_S, hysteresis_cycles: int = 30,
                    progress: Callable[[str], None] | None = None,
                    on_run: OnRun | None = None,
-                   duration: float | None = None) -> tuple[dict, dict]:
+                   duration: float | None = None, *, plant=None, trajectory=None,
+                   config: ControllerConfig | None = None, pmap=None) -> tuple[dict, dict]:
     """Run one experiment; return (metrics, runs) where runs maps a label to RunResult.
 
     ``duration`` [s] overrides the experiment's simulated length (not for sr-sweep).
+    ``plant`` (StageParams), ``trajectory`` and ``config`` (the ControllerConfig of
+    ``controller``) override the profile's plant, the experiment's reference and the
+    controller's defaults (what a sweep point varies). ``pmap`` runs an sr-sweep's points
+    (see :func:`sweep`).
 
     ``dither`` without ``dither_amplitude`` first runs the profile's ``sr-sweep`` and uses
     its best amplitude. ``hysteresis`` also runs the undithered (pfc) stack for the percent
@@ -210,19 +241,21 @@ def run_experiment(name: str, profile: str, controller: str, runner: Runner = ru
         raise ValueError(f'unknown experiment {name!r}; choose one of {EXPERIMENTS}')
     if not (math.isfinite(settling) and settling >= 0.0):
         raise ValueError('settling must be finite and >= 0 s')
-    base = controller_config(controller, dither_amplitude)
+    if config is not None and config.name != controller:
+        raise ValueError(f'config is for {config.name!r}, not {controller!r}')
+    base = config or controller_config(controller, dither_amplitude)
     result = dict(experiment=name, profile=profile, controller=controller, engine=engine,
                   settling_s=settling, error_definition=error_definition(name))
     if name == 'sr-sweep':
-        s = sweep(profile, base, runner, settling=settling, progress=progress, on_run=on_run,
-                  engine=engine)
+        s = sweep(profile, runner, settling=settling, progress=progress, on_run=on_run,
+                  engine=engine, pmap=pmap)
         result.update(s)
         result['rms_error_nm'] = s['best_rms_error_nm']
         result['max_error_nm'] = float('nan')
         return result, {}
-    if controller == 'dither' and dither_amplitude is None:
-        s = sweep(profile, base, runner, settling=settling, progress=progress, on_run=on_run,
-                  engine=engine)
+    if controller == 'dither' and dither_amplitude is None and config is None:
+        s = sweep(profile, runner, settling=settling, progress=progress, on_run=on_run,
+                  engine=engine, pmap=pmap)
         base = replace(base, dither_amplitude=s['best_amplitude_m'])
         result['best_amplitude_m'] = s['best_amplitude_m']
     result['dither_amplitude_m'] = base.constant_amplitude()
@@ -232,13 +265,15 @@ def run_experiment(name: str, profile: str, controller: str, runner: Runner = ru
             raise ValueError(f'duration must be longer than the settling window '
                              f'({settling:g} s), got {duration!r}')
         exp = replace(exp, duration=float(duration))
-    plant = stage_profile(profile)
+    if trajectory is not None:
+        exp = replace(exp, trajectory=trajectory)
+    plant = plant or stage_profile(profile)
     if progress:
         progress(f'{name} / {profile} / {controller}: {exp.duration:g} s simulated')
     meta = dict(experiment=name, profile=profile, engine=engine, settling_s=settling)
     run = _run(runner, on_run, meta, plant, exp.trajectory, base, exp.duration)
     runs = {controller: run}
-    result.update(run_metrics(name, run, settling))
+    result.update(run_metrics(name, run, settling, exp))
     if name == 'hysteresis':
         if controller == 'pfc':
             base_run = run
@@ -265,7 +300,7 @@ def table2(profile: str, runner: Runner = run_closed_loop, engine: str = 'batch'
     Returns (table, runs) with ``table['rows']`` one per controller. ``amplitudes`` of the
     sweep and ``duration`` [s] of each run may be reduced for a quick run.
     """
-    s = sweep(profile, controller_config('pfc'), runner, amplitudes, settling=settling,
+    s = sweep(profile, runner, amplitudes, settling=settling,
               progress=progress, on_run=on_run, engine=engine)
     best = s['best_amplitude_m']
     rows, runs = [], {}

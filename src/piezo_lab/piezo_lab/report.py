@@ -7,11 +7,12 @@ from pathlib import Path
 import platform
 import time
 
+import numpy as np
+
 from piezo_controllers.closed_loop import CONTROLLERS
 
 from . import plotting as pl
 from .experiments import (
-    controller_config,
     run_experiment,
     SEED_TABLE2,
     sweep,
@@ -31,6 +32,8 @@ class Plan:
     duration: float | None = None  # tracking and contour; None: the experiment's own 4 s
     multi_duration: float | None = None  # None: the whole 12 s schedule
     cycles: int = 30  # hysteresis
+    robustness_samples: int = 200  # plants of the Monte Carlo robustness study
+    robustness_duration: float | None = None  # None: tracking's own 4 s
 
     def experiment_kwargs(self, name: str) -> dict:
         """Keyword arguments of run_experiment for experiment ``name``."""
@@ -42,7 +45,70 @@ class Plan:
 
 
 FULL = Plan()
-QUICK = Plan(amplitudes=SWEEP_AMPLITUDES[::4], duration=2.5, multi_duration=4.5, cycles=3)
+QUICK = Plan(amplitudes=SWEEP_AMPLITUDES[::4], duration=2.5, multi_duration=4.5, cycles=3,
+             robustness_samples=8, robustness_duration=1.5)
+
+ROBUST_FACTORS = ('M', 'D', 'K', 'T', 'a2', 'b1')
+ROBUST_SPREAD = 0.10
+
+
+def robustness_spec(plan: Plan):
+    """The robustness study: ``tracking`` on plants with each of M, D, K, T, a2, b1 drawn
+    uniformly within +-10 % of Table I (both axes alike; the controllers keep the Table I
+    model), pfc against feedback on the same plants."""
+    from .sweep import parse_spec
+    fixed = dict(experiment='tracking', profile='paper')
+    if plan.robustness_duration is not None:
+        fixed['duration'] = plan.robustness_duration
+    lo, hi = 1.0 - ROBUST_SPREAD, 1.0 + ROBUST_SPREAD
+    return parse_spec(dict(
+        name='robustness', fixed=fixed, grid=dict(controller=['pfc', 'feedback']),
+        monte_carlo=dict(samples=plan.robustness_samples, seed=16, parameters={
+            f'plant_factor.{k}': {'uniform': [lo, hi]} for k in ROBUST_FACTORS})),
+        'robustness')
+
+
+def robustness_study(out: Path, plan: Plan, workers: int, say) -> dict:
+    """Run the study into ``out`` (resumable store, results.csv, figures) on ``workers``
+    processes (1: this one); return its summary with per-controller statistics."""
+    from .sweep import point_map
+    from .sweep.study import metric_stats, run_study
+    spec = robustness_spec(plan)
+    say(f'== robustness: {len(spec.points)} tracking runs ({plan.robustness_samples} plants '
+        f'x pfc, feedback), batch engine')
+    with point_map(workers=workers) as pmap:
+        summary, result = run_study(spec, out, pmap)
+    result.raise_failures()
+    summary['stats'] = metric_stats(result.records)
+    pairs = {}
+    for r in result.records:
+        pairs.setdefault(r['inputs']['sample'], {})[r['inputs']['controller']] = \
+            r['metrics']['rms_error_nm']
+    summary['feedback_better_fraction'] = float(np.mean(
+        [p['feedback'] < p['pfc'] for p in pairs.values()]))
+    return summary
+
+
+def _robustness_section(robust: dict, out: Path, rdir: Path) -> list[str]:
+    spread = f'+-{ROBUST_SPREAD * 100:g} %'
+    lines = ['## Robustness: tracking on plants off Table I', '',
+             f'{robust["points"] // 2} plants, each of {", ".join(ROBUST_FACTORS)} drawn '
+             f'uniformly within {spread} of Table I (both axes alike, seeded per sample), '
+             'profile `paper` otherwise; the controllers keep the Table I model. `tracking`, '
+             f'batch engine, run {robust["where"]} in {robust["wall_time_s"]:.1f} s. RMS '
+             'tracking error (nm) over the plants:', '',
+             '| controller | n | mean | min | 5 % | median | 95 % | max |',
+             '|---|---|---|---|---|---|---|---|']
+    for ctrl, st in robust['stats'].items():
+        lines.append(f'| {ctrl} | {st["n"]} | {st["mean"]:.3g} | {st["min"]:.3g} | '
+                     f'{st["p5"]:.3g} | {st["median"]:.3g} | {st["p95"]:.3g} | '
+                     f'{st["max"]:.3g} |')
+    lines += ['', f'feedback is below pfc on {robust["feedback_better_fraction"] * 100:.0f} % '
+              f'of the plants. Every point: `{(rdir / "results.csv").relative_to(out)}`.', '']
+    for f in robust['figures']:
+        lines.append(f'![{Path(f).stem}]({(rdir / f).relative_to(out)})')
+    lines.append('')
+    return lines
 
 
 def _experiments(profile, runner, engine, best, plan: Plan, on_run=None, say=None):
@@ -62,9 +128,8 @@ def prefetch_profile(runner: PrefetchRunner, profile: str, engine: str, plan: Pl
                      say) -> None:
     """Run every run the main job needs for ``profile``, ``runner.workers`` at a time: first
     the sr-sweep (the best dither amplitude depends on it), then the rest."""
-    base = controller_config('pfc')
-    runner.prefetch(dry_jobs(lambda r: sweep(profile, base, r, plan.amplitudes)), say)
-    best = sweep(profile, base, runner, plan.amplitudes)['best_amplitude_m']
+    runner.prefetch(dry_jobs(lambda r: sweep(profile, r, plan.amplitudes)), say)
+    best = sweep(profile, runner, plan.amplitudes)['best_amplitude_m']
     runner.prefetch(dry_jobs(lambda r: (
         table2(profile, r, engine, amplitudes=plan.amplitudes, duration=plan.duration),
         _experiments(profile, r, engine, best, plan)), runner.cache), say)
@@ -134,6 +199,10 @@ def main_job(out: Path, profiles, runner, engine: str, say, workers: int = 1,
             f'{out / "bags" / profile}')
         summary[profile] = results
         lines += _profile_section(profile, table, results, figs, out)
+    robust = robustness_study(out / 'robustness', plan, workers, say)
+    summary['robustness'] = {k: robust[k] for k in ('stats', 'feedback_better_fraction',
+                                                     'points')}
+    lines += _robustness_section(robust, out, out / 'robustness')
     write_json(out / 'summary.json', summary)
     if isinstance(runner, PrefetchRunner):
         lines += ['', f'Graph runs that failed and were repeated: {len(runner.failures)}'
