@@ -27,6 +27,11 @@ def test_bench_quick_writes_every_section(tmp_path: Path):
     bench = json.loads((tmp_path / 'bench.json').read_text())
     assert {'machine', 'quick', 'batch', 'platform', 'graph', 'recorder', 'memory'} <= set(bench)
     assert 'axis_steps_per_s' in bench['batch']
+    sw = bench['sweep']  # serial against a 2-worker local cluster, same points, same numbers
+    assert sw['workers'] == 2 and sw['cluster_equals_serial'] is True
+    for key in ('serial_points_per_s', 'cluster_points_per_s', 'speedup', 'pool_speedup',
+                'overhead_per_point_ms', 'point_cost_ms'):
+        assert sw[key] > 0, key
     for key in PLATFORM_KEYS:
         assert bench['platform'][key] >= 0, key
     g = bench['graph']
@@ -53,4 +58,4 @@ def test_bench_quick_writes_every_section(tmp_path: Path):
     assert sum(rec['recorder_reported_dropped_by_topic'].values()) == rec['dropped']
     assert rec['analyze']['errors'] == 0 and rec['analyze']['messages'] >= 4 * 10_000
     md = (tmp_path / 'bench.md').read_text()
-    assert 'Floors of this run' in md and 'Sustained without a drop' in md
+    assert 'Floors of this run' in md and 'speed-up' in md and 'Sustained without a drop' in md

@@ -20,8 +20,17 @@ def test_quick_main_job_writes_report_table_figures_and_bags(tmp_path):
     assert len(table['sweep']['sweep']) == 5
     bags = sorted((out / 'bags' / 'paper').iterdir())
     assert len(bags) == 6 + 8 + 4 + 4 + 3  # sweep, table II, multi, hysteresis (+ baselines)
+    # the robustness study: 8 plants x (pfc, feedback), its distribution in the report
+    assert 'Robustness: tracking on plants off Table I' in report
+    assert (out / 'robustness' / 'distribution.png').stat().st_size > 5000
+    robust = json.loads((out / 'summary.json').read_text())['robustness']
+    assert robust['points'] == 16 and set(robust['stats']) == {'pfc', 'feedback'}
+    assert robust['stats']['feedback']['median'] < robust['stats']['pfc']['median']
     serial = tmp_path / 'serial'
     assert main(['main', '--engine', 'batch', '--quick', '--workers', '1', '--profiles',
                  'paper', '--out', str(serial)]) == 0
     assert json.loads((serial / 'paper' / 'results.json').read_text()) == \
         json.loads((out / 'paper' / 'results.json').read_text())
+    # (the study ran on a 2-worker local cluster, then in this process: the same numbers)
+    assert (serial / 'robustness' / 'results.csv').read_text() == \
+        (out / 'robustness' / 'results.csv').read_text()

@@ -5,6 +5,10 @@ Section ``batch``: the compiled plant's RK4 sub-steps per second for one axis, a
 the cost of one 1 kHz plant period of both axes (what the realtime node pays), and the
 wall time of the 20-point ``sr-sweep``. Figures are distributions or same-run ratios.
 
+Section ``sweep`` (:mod:`piezo_lab.sweep.bench`): sweep points per second in this process
+against a 2-worker local Dask cluster, same points, same run; the scheduling overhead per point
+against the cost of one point.
+
 Section ``platform``: the floors of this machine in the same run: a bare Python loop to
 absolute 1 kHz deadlines, no ROS (``lateness_p50_us``, ``lateness_p99_us``,
 ``lateness_p999_us``, ``late_half_period_fraction``: late by more than Ts/2), and a bare rclpy
@@ -496,6 +500,9 @@ def markdown(result: dict) -> str:
             f' / {b["period_cost_lab"]["max_us"]:.1f} | <= 50 |',
             f'| sr-sweep, {b["sr_sweep_points"]} points (+ undithered), wall time | '
             f'{b["sr_sweep_wall_s"]:.1f} s | seconds |']
+    if 'sweep' in result:
+        from .sweep.bench import markdown_rows
+        rows += markdown_rows(result['sweep'])
     g = result.get('graph')
     if g:
         pf = result['platform']
@@ -567,7 +574,9 @@ def markdown(result: dict) -> str:
 
 def run_bench(quick: bool, graph: bool = True) -> dict:
     """All sections this build has (``graph=False``: the batch section only)."""
-    out = dict(machine=machine(), quick=quick, batch=bench_batch(quick))
+    from .sweep.bench import bench_sweep
+    out = dict(machine=machine(), quick=quick, batch=bench_batch(quick),
+               sweep=bench_sweep(quick))
     if graph:
         out['platform'], out['graph'] = bench_graph(quick)
         out['memory'] = out['graph'].pop('memory')  # peak RSS of each node, realtime run
