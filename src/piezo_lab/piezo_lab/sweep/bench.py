@@ -100,4 +100,5 @@ def markdown_rows(s: dict) -> list[str]:
             f'| scheduling overhead per point / cost of one point | '
             f'{s["overhead_per_point_ms"]:.1f} ms / {s["point_cost_ms"]:.0f} ms '
             f'({100 * s["overhead_fraction"]:.1f} %) | |',
-            f'| cluster (and plain processes) equal serial | {s["cluster_equals_serial"]} | True |']
+            f'| cluster (and plain processes) equal serial | {s["cluster_equals_serial"]} | '
+            'True |']
