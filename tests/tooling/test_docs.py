@@ -44,6 +44,15 @@ def test_topic_table_in_docs_is_current():
         assert f'| `{topic.name}` |' in table, topic.name
 
 
+def test_sweep_parameter_table_in_docs_is_current():
+    from piezo_lab.sweep.spec import PARAMETERS
+    text = (DOCS / 'command-line.md').read_text()
+    assert with_tables(text) == text, 'stale: python -m piezo_lab.docs --write-docs'
+    table = _between(text, docs.SWEEP_BEGIN, docs.SWEEP_END)
+    for name in PARAMETERS:
+        assert f'| `{name}` |' in table, name
+
+
 def test_generator_finds_the_pages_and_detects_staleness(tmp_path):
     assert docs.docs_dir() == DOCS
     assert docs.stale_pages() == []

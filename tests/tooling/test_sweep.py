@@ -183,3 +183,39 @@ def test_spec_expansion_is_canonical():
     assert [point_hash(p) for p in a.points] == [point_hash(p) for p in b.points]
     with pytest.raises(SpecError, match='set in more than one'):
         parse_spec(dict(fixed={'controller': 'pfc'}, grid={'controller': ['feedback']}))
+
+
+def test_sweep_on_a_running_cluster_given_its_address(tmp_path):
+    """``--scheduler``: a `dask scheduler` and a `dask worker` started as processes of their
+    own, as on a lab cluster; the sweep's numbers are the serial ones."""
+    sched_file = tmp_path / 'scheduler.json'
+    procs = [subprocess.Popen([str(BIN / 'dask'), 'scheduler', '--port', '0',
+                               '--no-dashboard', '--scheduler-file', str(sched_file)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        deadline = time.monotonic() + 60
+        while not sched_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(0.2)  # written whole
+        address = json.loads(sched_file.read_text())['address']
+        procs.append(subprocess.Popen(
+            [str(BIN / 'dask'), 'worker', address, '--nworkers', '1', '--nthreads', '1',
+             '--no-dashboard'], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        spec = tmp_path / 'spec.yaml'
+        spec.write_text(json.dumps(small_spec(samples=2)))
+        out = tmp_path / 'out'
+        assert main(['sweep', str(spec), '--out', str(out), '--scheduler', address]) == 0
+        summary = json.loads((out / 'sweep.json').read_text())
+        assert summary['computed'] == 4 and address in summary['where']
+        stored = [json.loads(p.read_text()) for p in (out / 'points').glob('*.json')]
+        assert all(r['pid'] != os.getpid() for r in stored)  # run by the worker
+        serial = run_points(list(parse_spec(small_spec(samples=2)).points))
+        assert {r['hash']: r['metrics'] for r in stored} == metrics_by_hash(serial)
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()

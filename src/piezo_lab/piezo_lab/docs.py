@@ -1,9 +1,11 @@
 """The docs pages' reference tables, generated from the code: ``python -m piezo_lab.docs``.
 
 The topic table comes from :mod:`piezo_msgs_py.topics`, the parameter tables from each node's
-parameter specs, so the docs cannot silently drift from what the nodes declare. Each table sits
-between a pair of markers in its page (``docs/node-graph.md``: parameter tables;
-``docs/topics.md``: topic table); ``tests/tooling/test_docs.py`` fails when a table is stale.
+parameter specs, the sweep parameter table from :mod:`piezo_lab.sweep.spec`, so the docs cannot
+silently drift from the code. Each table sits between a pair of markers in its page
+(``docs/node-graph.md``: parameter tables; ``docs/topics.md``: topic table;
+``docs/command-line.md``: sweep parameters); ``tests/tooling/test_docs.py`` fails when a table
+is stale.
 
     python -m piezo_lab.docs                  # print both tables
     python -m piezo_lab.docs --write-docs     # rewrite them in docs/ (from the checkout)
@@ -58,11 +60,38 @@ END = '<!-- parameter-tables:end -->'
 TOPICS_BEGIN = '<!-- topic-table:begin -->'
 TOPICS_END = '<!-- topic-table:end -->'
 
-DOCS_PAGES = {'node-graph.md': (BEGIN,), 'topics.md': (TOPICS_BEGIN,)}
+SWEEP_BEGIN = '<!-- sweep-parameters:begin -->'
+SWEEP_END = '<!-- sweep-parameters:end -->'
+MARKERS = ((BEGIN, END), (TOPICS_BEGIN, TOPICS_END), (SWEEP_BEGIN, SWEEP_END))
+
+
+def sweep_parameter_table() -> str:
+    """The inputs a sweep point may set (:data:`piezo_lab.sweep.spec.PARAMETERS`)."""
+    from .sweep.spec import PARAMETERS
+    out = ['| parameter | meaning [unit] | values |', '|---|---|---|']
+    for name, p in PARAMETERS.items():
+        if p.choices:
+            values = ', '.join(p.choices)
+        elif name == 'noise_seed':
+            values = 'integer >= 0, or point'
+        elif p.integer:
+            values = 'integer >= 0'
+        elif p.low is not None:
+            values = f'number {">" if p.low_open else ">="} {p.low:g}'
+        else:
+            values = 'number'
+        out.append(f'| `{name}` | {p.doc} | {values} |')
+    return '\n'.join(out)
+
+
+DOCS_PAGES = {'node-graph.md': (BEGIN,), 'topics.md': (TOPICS_BEGIN,),
+              'command-line.md': (SWEEP_BEGIN,)}
 """The pages under ``docs/`` that hold generated tables, and the tables each must hold."""
 
 
 def _generated(begin: str) -> str:
+    if begin == SWEEP_BEGIN:
+        return sweep_parameter_table()
     return parameter_tables() if begin == BEGIN else markdown_table()
 
 
@@ -76,7 +105,7 @@ def _replace(text: str, begin: str, end: str, body: str) -> str:
 
 def with_tables(text: str) -> str:
     """Return ``text`` with every generated table it has markers for brought up to date."""
-    for begin, end in ((BEGIN, END), (TOPICS_BEGIN, TOPICS_END)):
+    for begin, end in MARKERS:
         if begin in text:
             text = _replace(text, begin, end, _generated(begin))
     return text
@@ -118,7 +147,7 @@ def main(argv: list[str]) -> int:
     if len(argv) == 2 and argv[0] == '--write':
         path = Path(argv[1])
         text = path.read_text()
-        if BEGIN not in text and TOPICS_BEGIN not in text:
+        if not any(begin in text for begin, _ in MARKERS):
             print(f'docs: {path} has no table markers', file=sys.stderr)
             return 2
         path.write_text(with_tables(text))
