@@ -15,6 +15,7 @@ from piezo_controllers.parameters import (
     build_trajectory_config,
     controller_values,
     FEEDFORWARD_SPECS,
+    graph_values,
     profile_yaml,
     servo_values,
     TRAJECTORY_SPECS,
@@ -137,7 +138,8 @@ def test_colcon_build_of_ros2_ws(tmp_path):
     if not colcon.exists() and shutil.which('colcon') is None:
         pytest.skip('colcon not installed')
     ws = ROOT / 'ros2_ws'
-    for pkg in ('piezo_msgs_py', 'piezo_stage_sim', 'piezo_controllers'):
+    for pkg in ('piezo_msgs_py', 'piezo_stage_sim', 'piezo_controllers', 'piezo_lab',
+                'piezo_gcs'):
         link = ws / 'src' / pkg
         assert link.is_symlink() and not Path(link.readlink()).is_absolute()
         assert link.resolve() == (ROOT / 'src' / pkg).resolve()
@@ -153,8 +155,34 @@ def test_colcon_build_of_ros2_ws(tmp_path):
                      ('piezo_controllers', 'adaptive_dither_pid'),
                      ('piezo_controllers', 'inverse_dahl_feedforward'),
                      ('piezo_controllers', 'composed_graph'),
-                     ('piezo_msgs_py', 'bag_recorder')]:
+                     ('piezo_msgs_py', 'bag_recorder'),
+                     ('piezo_gcs', 'gcs_bridge'), ('piezo_gcs', 'gcs_emulator')]:
         assert (inst / pkg / 'lib' / pkg / exe).exists(), exe
         assert (inst / pkg / 'share/ament_index/resource_index/packages' / pkg).exists()
     assert (inst / 'piezo_controllers/share/piezo_controllers/launch/lab.launch.py').exists()
     assert (inst / 'piezo_stage_sim/share/piezo_stage_sim/config/lab.yaml').exists()
+    assert (inst / 'piezo_gcs/share/piezo_gcs/config/lab.yaml').exists()
+
+
+@pytest.mark.parametrize('profile', ['paper', 'lab'])
+def test_shipped_bridge_yaml_is_generated_and_has_the_graphs_stage_contract(profile):
+    """gcs_bridge's config/<profile>.yaml is generated, its values pass the bridge's one
+    builder, and its servo, guard and start values are those dahl_plant gets in the graph."""
+    from piezo_gcs.parameters import bridge_specs, build_bridge_config
+    from piezo_gcs.parameters import profile_yaml as bridge_yaml
+    path = ROOT / 'src' / 'piezo_gcs' / 'config' / f'{profile}.yaml'
+    assert path.read_text() == bridge_yaml(profile)
+    doc = yaml.safe_load(path.read_text())['gcs_bridge']['ros__parameters']
+
+    def flat(d, prefix=''):
+        for k, v in d.items():
+            if isinstance(v, dict):
+                yield from flat(v, f'{prefix}{k}.')
+            else:
+                yield f'{prefix}{k}', v
+    values = dict(flat(doc))
+    cfg = build_bridge_config({**{s.name: s.default for s in bridge_specs()}, **values})
+    plant = graph_values(profile)['dahl_plant']
+    assert cfg.servo_enabled == plant['servo.enabled']
+    for key in ('servo.k_p', 'servo.k_i', 'servo.u_max', 'command_rate_hz'):
+        assert values[key] == plant[key], key
