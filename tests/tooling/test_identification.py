@@ -107,3 +107,42 @@ def test_excitation_refuses_a_controller(tmp_path, capsys):
     assert main(['experiment', 'excitation', '--controller', 'feedback', '--out',
                  str(tmp_path)]) == 2
     assert 'open loop' in capsys.readouterr().err
+
+
+def test_the_global_search_on_a_local_dask_cluster_equals_it_in_process(identified, tmp_path):
+    """``identify --workers 2``: the populations go through the sweeps' point map (a local
+    Dask cluster of 2 processes); the same map run in this process gives the same fit."""
+    bags = json.loads((identified / 'exc' / 'metrics.json').read_text())['bags']
+    assert main(['identify', *bags, '--out', str(tmp_path / 'dask'), '--maxiter', '10',
+                 '--workers', '2']) == 0
+    from piezo_lab.identification import identify_bags
+    from piezo_lab.sweep import point_map
+    with point_map(workers=1) as pmap:
+        identify_bags(bags, tmp_path / 'here', lambda m: None, maxiter=10, workers=pmap)
+    a = json.loads((tmp_path / 'dask' / 'fit.json').read_text())
+    b = json.loads((tmp_path / 'here' / 'fit.json').read_text())
+    for axis in 'xy':
+        for c in COMBOS:
+            assert a['axes'][axis][c]['value'] == b['axes'][axis][c]['value'], (axis, c)
+    assert a['evaluations'] == b['evaluations']
+
+
+def test_analyze_keeps_identified_runs_apart_and_skips_the_excitation(identified, tmp_path):
+    """A main job's lab bags hold the excitation and runs on both models: ``analyze`` of all
+    of them recomputes each run's metrics on its own (the model is in the run description)."""
+    model = str(identified / 'fit' / 'identified.yaml')
+    runs = {}
+    for label, extra in (('nominal', []), ('identified', ['--model', model])):
+        d = tmp_path / label
+        assert main(['experiment', 'tracking', '--profile', 'lab', '--controller', 'pfc',
+                     '--duration', '2.5', '--out', str(d), *extra]) == 0
+        runs[label] = _metrics(d)
+    excitation = json.loads((identified / 'exc' / 'metrics.json').read_text())['bags']
+    bags = excitation + runs['nominal']['bags'] + runs['identified']['bags']
+    assert main(['analyze', *bags, '--out', str(tmp_path / 'an')]) == 0
+    analysed = _metrics(tmp_path / 'an')['runs']
+    assert len(analysed) == 2
+    by_model = {r.get('model', 'nominal'): r for r in analysed}
+    for label in ('nominal', 'identified'):
+        for key in ('rms_error_nm', 'rms_error_before_disturbance_nm'):
+            assert by_model[label][key] == runs[label][key], (label, key)

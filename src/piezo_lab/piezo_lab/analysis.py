@@ -22,10 +22,13 @@ from piezo_msgs_py.bag_reader import (
     read_joint_states,
     read_parameter_events,
 )
+from piezo_stage_sim.model import stage_profile
 
 from . import plotting as pl
 from .experiments import (
+    before_disturbance,
     error_definition,
+    experiment,
     EXPERIMENTS,
     hysteresis_metrics,
     run_metrics,
@@ -61,6 +64,9 @@ def load(bags, say=print) -> tuple[list, list[str]]:
             run, meta = read_run_bag(Path(bag), _progress_bar(Path(bag).name))
         except (BagError, OSError, ValueError, KeyError) as exc:
             errors.append(f'{bag}: {exc}')
+            continue
+        if meta.get('experiment') == 'excitation':  # not an experiment: `piezo-lab identify`
+            say(f'{bag}: an excitation run (open loop, for `piezo-lab identify`): skipped')
             continue
         if meta.get('experiment') not in EXPERIMENTS:
             errors.append(f'{bag}: no piezo run description (experiment) in its metadata')
@@ -122,6 +128,10 @@ def group_metrics(items: list) -> dict:
     meta, run = main[0] if main else items[0]
     out['dither_amplitude_m'] = meta.get('dither_amplitude_m', 0.0)
     out.update(run_metrics(name, run, settling))
+    out.update(before_disturbance(run, stage_profile(out['profile']), experiment(name).axes,
+                                  settling))
+    if meta.get('model', 'nominal') != 'nominal':
+        out['model'] = meta['model']
     if name == 'hysteresis':
         base = [r for m, r in items if m.get('baseline') or m['controller'] == 'pfc']
         if base:
@@ -137,7 +147,8 @@ def group_metrics(items: list) -> dict:
 def _group_key(meta: dict) -> tuple:
     ctrl = 'sweep' if meta['experiment'] == 'sr-sweep' else meta['controller']
     return (meta['experiment'], meta['profile'], meta.get('engine'), ctrl,
-            meta.get('dither_amplitude_m') if meta['experiment'] == 'sr-sweep' else None)
+            meta.get('dither_amplitude_m') if meta['experiment'] == 'sr-sweep' else None,
+            meta.get('model', 'nominal'))
 
 
 def analyze(bags, out: Path, say=print) -> tuple[dict, list[str]]:

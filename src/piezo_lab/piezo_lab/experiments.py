@@ -288,7 +288,8 @@ def run_experiment(name: str, profile: str, controller: str, runner: Runner = ru
     plant = plant or stage_profile(profile)
     if progress:
         progress(f'{name} / {profile} / {controller}: {exp.duration:g} s simulated')
-    meta = dict(experiment=name, profile=profile, engine=engine, settling_s=settling)
+    meta = dict(experiment=name, profile=profile, engine=engine, settling_s=settling,
+                **({'model': 'identified'} if model else {}))
     run = _run(runner, on_run, meta, plant, exp.trajectory, base, exp.duration)
     runs = {controller: run}
     result.update(run_metrics(name, run, settling, exp))
