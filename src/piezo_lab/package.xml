@@ -11,7 +11,7 @@
   <exec_depend>piezo_msgs_py</exec_depend>
   <exec_depend>piezo_stage_sim</exec_depend>
   <exec_depend>piezo_controllers</exec_depend>
-  <!-- the emulator stage (piezo-lab up --stage emulator, the bridge engine) -->
+  <!-- the emulator stage: piezo-lab up with stage emulator, the bridge engine -->
   <exec_depend>piezo_gcs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
