@@ -183,3 +183,34 @@ def test_a_command_beyond_the_output_range_never_reaches_the_wire(lab):
     assert emu.counters()['out_of_limit_voltages'] == 0
     client.node.destroy_publisher(pub)
     _streams_again(client)
+
+
+def test_piezo_lab_up_stage_emulator_streams_and_stops_cleanly(tmp_path):
+    """``piezo-lab up --stage emulator``: gcs_emulator and gcs_bridge in place of dahl_plant,
+    the bridge connected and stepping periods in its status line, Ctrl-C stops every process
+    with status 0."""
+    import signal
+    import subprocess
+
+    from piezo_lab.graph import executable, free_port
+    env = env_for(next_domain())
+    out, err = tmp_path / 'out', tmp_path / 'err'
+    with open(out, 'wb') as fo, open(err, 'wb') as fe:
+        p = subprocess.Popen([executable('piezo-lab'), 'up', '--profile', 'lab', '--stage',
+                              'emulator', '--port', str(free_port()), '--status-period', '1'],
+                             env=env, stdout=fo, stderr=fe)
+        try:
+            def streaming():
+                lines = [ln for ln in out.read_text().splitlines() if 'gcs_bridge ' in ln]
+                return any('connected=True' in ln and 'periods=' in ln
+                           and int(ln.split('periods=')[1].split()[0]) > 1000 for ln in lines)
+            assert wait_for(streaming, 60), out.read_text()
+            assert 'gcs_emulator' in out.read_text() and 'dahl_plant' not in out.read_text()
+        finally:
+            p.send_signal(signal.SIGINT)
+            rc = p.wait(30)
+    text = out.read_text()
+    assert rc == 0, (text, err.read_text())
+    assert 'Traceback' not in err.read_text()
+    for name in ('gcs_emulator', 'gcs_bridge', 'trajectory_generator'):
+        assert f'{name}=0' in text, text

@@ -274,7 +274,8 @@ def status_line(name: str, proc_state: str, diag: dict[str, str] | None) -> str:
         return f'  {name:26s} {proc_state:10s} (no diagnostics yet)'
     keys = ('rate_hz', 'periods', 'realtime_factor', 'deadline_misses', 'input_misses',
             'late_periods', 'skipped_periods', 'watchdog_trips', 'lockstep_faults',
-            'clipped_commands', 'refused_inputs', 'parameter_refusals')
+            'clipped_commands', 'refused_inputs', 'parameter_refusals', 'connected',
+            'lost_periods', 'connection_faults', 'last_device_error')
     vals = ' '.join(f'{k}={diag[k]}' for k in keys if k in diag)
     return f'  {name:26s} {proc_state:10s} {vals}'
 
@@ -321,6 +322,11 @@ def cmd_up(args) -> int:
                     next_print += args.status_period
                     print(time.strftime('%H:%M:%S'), flush=True)
                     for p in graph.procs:
+                        if p.name == EMULATOR:  # a TCP server, not a ROS node
+                            print(f'  {p.name:26s} {p.state():10s} GCS controller on '
+                                  f'127.0.0.1:{values[EMULATOR]["port"]} (see gcs_bridge)',
+                                  flush=True)
+                            continue
                         for name in p.nodes():
                             print(status_line(name, p.state(), watcher.status(name)),
                                   flush=True)
