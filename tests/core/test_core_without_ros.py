@@ -33,7 +33,8 @@ CORE = ('piezo_stage_sim.model', 'piezo_stage_sim.dahl', 'piezo_stage_sim.stage'
         'piezo_controllers.adaptive_dither', 'piezo_controllers.closed_loop',
         'piezo_controllers.metrics', 'piezo_controllers.nodes', 'piezo_controllers.excitation',
         'piezo_stage_sim.identify', 'scipy.optimize', 'piezo_msgs_py.topics',
-        'piezo_msgs_py.validation', 'piezo_msgs_py.periods', 'piezo_msgs_py.cdr')
+        'piezo_msgs_py.validation', 'piezo_msgs_py.periods', 'piezo_msgs_py.cdr',
+        'piezo_lab.live_feed')
 
 PROGRAM = textwrap.dedent(f'''
     import importlib
