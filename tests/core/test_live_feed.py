@@ -18,32 +18,19 @@ def test_decimation_refuses_bad_rates():
         lf.decimation(1000.0, 0.0)
 
 
-def test_sampled_spans_of_periods():
-    # a 10-period reference message carries a sampled period iff a multiple of every is in it
-    every = 20
-    assert lf.sampled(0, 1, every) and lf.sampled(20, 1, every)
-    assert not lf.sampled(1, 1, every) and not lf.sampled(19, 1, every)
-    assert lf.sampled(11, 10, every)        # 11 .. 20
-    assert not lf.sampled(1, 10, every)     # 1 .. 10
-    assert lf.sampled(15, 10, every) and not lf.sampled(21, 10, every)
-    # every block of the stream is looked at once: the sampled periods found are exactly the
-    # multiples of every
-    found = {j for k in range(0, 400, 10) if lf.sampled(k, 10, every)
-             for j in range(k, k + 10) if j % every == 0}
-    assert found == set(range(0, 400, every))
-
-
-def test_join_pairs_reference_and_state_by_period_and_stays_bounded():
-    join = lf.PeriodJoin(every=4, keep=40)
-    for k in range(0, 200):
+def test_join_pairs_by_period_forgets_the_older_and_stays_bounded():
+    join = lf.PeriodJoin(keep=100)
+    for k in range(0, 120):
         join.stash('reference', k, (1e-6 * k, 0.0))
-    assert set(join.store['reference']) == set(range(0, 200, 4))  # only the sampled ones
     assert join.take('reference', 8) == (8e-6, 0.0)
     assert join.take('reference', 8) is None  # taken once
-    assert join.take('reference', 9) is None
-    # the stage stopped long ago: what waits beyond keep is dropped, and counted
-    join.take('reference', 196)
-    assert min(join.store['reference']) >= 196 - 40 and join.dropped > 0
+    assert min(join.store['reference']) == 9  # no later sample is of an earlier period
+    assert join.take('reference', 200) is None  # not come (yet)
+    # no state for long (the stage stopped): what waits beyond keep is dropped, and counted
+    for k in range(200, 600):
+        join.stash('reference', k, (0.0, 0.0))
+    assert len(join.store['reference']) <= 2 * 100 + 1 and join.dropped > 0
+    assert max(join.store['reference']) == 599
 
 
 def test_error_is_reference_minus_position_of_the_period():

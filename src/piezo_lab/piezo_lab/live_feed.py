@@ -1,18 +1,21 @@
-"""What the live view sends, without ROS: decimation, the tracking error, the JSON messages.
+"""What the live view sends, without ROS: its sampling, the tracking error, the JSON messages.
 
 The graph runs at the command rate (1 kHz); a browser plots a few dozen points per second per
 series smoothly, and every JSON message costs the viewer's process and the browser alike. The
-live view therefore *samples* the graph: it keeps the periods k with ``k % every == 0``
-(:func:`decimation`: ``every = round(command_rate / live_rate)``, 20 at 1 kHz for the default
-:data:`LIVE_RATE_HZ` of 50 Hz) and drops the others unparsed. A sampled period's values are
-the graph's own values of that period, not averages, so a plot of the live view lies on the
-plot of a recorded bag; what happens between two samples (a 100 Hz dither, a one-period spike)
-is not shown live (the bag has it).
+live view therefore *samples* the graph at :data:`LIVE_RATE_HZ` (50 Hz): at each tick it takes
+the newest period of each per-period topic (its readers keep only the newest sample, so the
+middleware hands the Python side one message per topic per tick instead of twenty at 1 kHz)
+and sends that period's values; about every :func:`decimation`-th period (20 at 1 kHz) is
+shown, at the pace of the wall clock. A sample's values are the graph's own values of that
+period, not averages, so a plot of the live view lies on the plot of a recorded bag; what
+happens between two samples (a 100 Hz dither, a one-period spike) is not shown live (the bag
+has every period).
 
 The tracking error of period k is ``e_k = r_k - y_k``: the reference at the period start
-(point 2m of the ``reference`` message carrying k) minus the measured position of
-``state`` stamped t_k, the same pairing by stamp as the adaptive node and the ros engine's
-``Collector`` (``validation.reference_rows``). :class:`PeriodJoin` pairs them.
+(point 2m of the ``reference`` message carrying k; every reference message is kept, they come
+ten periods at a time ahead) minus the measured position of ``state`` stamped t_k, the same
+pairing by stamp as the adaptive node and the ros engine's ``Collector``
+(``validation.reference_rows``). :class:`PeriodJoin` holds the references until then.
 
 Messages are dicts shaped like the ROS messages of the same topics (``header.stamp``, ``name``,
 ``position``, ...; ``/reference`` as a JointTrajectory with one point, the period's start), so
@@ -31,16 +34,10 @@ messages of a 1 kHz graph (seven channels: 350 JSON messages/s instead of 7000).
 
 
 def decimation(command_rate_hz: float, live_rate_hz: float) -> int:
-    """Periods per sample: ``round(command_rate_hz / live_rate_hz)``, at least 1."""
+    """Periods per sample, nominally: ``round(command_rate_hz / live_rate_hz)``, at least 1."""
     if not (command_rate_hz > 0 and live_rate_hz > 0):
         raise ValueError('rates must be > 0')
     return max(1, int(round(command_rate_hz / live_rate_hz)))
-
-
-def sampled(k: int, periods: int, every: int) -> bool:
-    """True if one of the periods ``k .. k + periods - 1`` is sampled (``j % every == 0``)."""
-    first = -(-k // every) * every  # the first multiple of every at or after k
-    return first <= k + max(periods, 1) - 1
 
 
 def stamp(k: int, period_ns: int) -> dict[str, int]:
@@ -71,41 +68,39 @@ class ErrorSample:
 
 
 class PeriodJoin:
-    """Values of the sampled periods by period index, until their ``state`` comes.
+    """Values by period index, until the ``state`` of their period is taken.
 
-    The reference and the command of period k arrive ahead of its state (lookahead); they are
-    kept (:meth:`stash`) until the state of k is in (:meth:`take`). Memory stays bounded: on
-    each :meth:`take` entries more than ``keep`` periods older than it are dropped, and
-    ``dropped`` counts them.
+    The references of period k arrive ahead of its state (lookahead); they are kept
+    (:meth:`stash`) until a state of k is in (:meth:`take`), which also forgets the older
+    ones (no later sample is of an earlier period). Memory stays bounded: past ``2 keep``
+    entries (no state came for long), those more than ``keep`` periods older than the newest
+    are dropped, counted in ``dropped``.
     """
 
-    def __init__(self, every: int, keep: int = 4000) -> None:
-        self.every = int(every)
+    def __init__(self, keep: int = 4000) -> None:
         self.keep = int(keep)
         self.store: dict[str, dict[int, Any]] = {}
         self.dropped = 0
 
-    def wants(self, k: int, periods: int = 1) -> bool:
-        """True if a message of periods ``k .. k + periods - 1`` carries a sampled one."""
-        return sampled(k, periods, self.every)
-
     def stash(self, name: str, k: int, value: Any) -> None:
-        """Keep ``value`` of period ``k`` under ``name`` if k is sampled."""
-        if k % self.every == 0:
-            self.store.setdefault(name, {})[k] = value
-
-    def take(self, name: str, k: int) -> Any:
-        """The value of period ``k`` under ``name`` (None if it has not come), removed; older
-        entries beyond ``keep`` periods are dropped."""
-        values = self.store.get(name)
-        if not values:
-            return None
-        value = values.pop(k, None)
-        if len(values) > 2 * self.keep // self.every + 8:
+        """Keep ``value`` of period ``k`` under ``name``."""
+        values = self.store.setdefault(name, {})
+        values[k] = value
+        if len(values) > 2 * self.keep:
             old = [j for j in values if j < k - self.keep]
             for j in old:
                 del values[j]
             self.dropped += len(old)
+
+    def take(self, name: str, k: int) -> Any:
+        """The value of period ``k`` under ``name`` (None if it has not come), removed with
+        every older one."""
+        values = self.store.get(name)
+        if not values:
+            return None
+        value = values.pop(k, None)
+        for j in [j for j in values if j < k]:
+            del values[j]
         return value
 
 
@@ -242,9 +237,9 @@ def _specs():
     return (
         ParamSpec('command_rate_hz', 1000.0, "the graph's command rate 1/Ts, equal to the "
                   "plant's [Hz]", 1.0, 100000.0, read_only=True),
-        ParamSpec('rate_hz', LIVE_RATE_HZ, 'samples per second sent to the Foxglove app: every '
-                  'round(command_rate_hz / rate_hz)-th period, the others dropped unparsed '
-                  '[Hz]', 0.1, 1000.0, read_only=True),
+        ParamSpec('rate_hz', LIVE_RATE_HZ, 'samples per second sent to the Foxglove app: at '
+                  'each tick the newest period of every topic (about every '
+                  'command_rate_hz / rate_hz-th period) [Hz]', 0.1, 1000.0, read_only=True),
         ParamSpec('host', '127.0.0.1', 'address the WebSocket server listens on (0.0.0.0: '
                   'every interface)', read_only=True),
         ParamSpec('port', 8765, 'TCP port of the WebSocket server (the Foxglove app\'s '
@@ -266,7 +261,7 @@ class LiveViewConfig:
 
     @property
     def every(self) -> int:
-        """Periods per sample."""
+        """Periods per sample, nominally."""
         return decimation(self.command_rate_hz, self.rate_hz)
 
     @property

@@ -148,15 +148,13 @@ class GraphNode(_node_base()):
 
     def polled_sub(self, topic: tp.Topic, callback: Callable, period: float | None = None,
                    skip: Callable[[int, int], bool] | None = None,
-                   receive_time: bool = False, qos=None,
-                   skip_counter: str = 'stale_inputs') -> 'PolledSubscription':
+                   receive_time: bool = False, qos=None) -> 'PolledSubscription':
         """A subscription to a JointState/JointTrajectory contract topic that no executor
         wakes for: :meth:`PolledSubscription.poll` takes every waiting message and calls
         ``callback`` on each as :meth:`topic_sub` does (``receive_time``: also the
         middleware's receive time [ns, system clock]). ``period`` [s]: a steady timer polls it;
         None: the node polls it itself (the plant, at its period boundary). ``qos``: a QoS
-        profile instead of the contract's (a viewer reads best effort); ``skip_counter``: the
-        counter of messages ``skip`` dropped (a decimating viewer's are not stale).
+        profile instead of the contract's (a viewer reads the newest sample, best effort).
 
         The subscription lives on a hidden reader node (``_<name>_reader``, no global
         arguments) under the topic name this node resolves, remappings included. One wake-up
@@ -173,17 +171,15 @@ class GraphNode(_node_base()):
         sub = self._reader.create_subscription(
             tp.message_type(topic), self.resolve_topic_name(topic.name), _never_called,
             tp.qos_profile(topic) if qos is None else qos, raw=True)
-        polled = PolledSubscription(sub, self._raw_handler(parse, callback, skip, receive_time,
-                                                           skip_counter))
+        polled = PolledSubscription(sub, self._raw_handler(parse, callback, skip, receive_time))
         if period is not None:
             self.create_timer(period, polled.poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
         return polled
 
     def _raw_handler(self, parse: Callable, callback: Callable,
-                     skip: Callable[[int, int], bool] | None, receive_time: bool = False,
-                     skip_counter: str = 'stale_inputs'):
+                     skip: Callable[[int, int], bool] | None, receive_time: bool = False):
         if skip is not None:
-            self.counters.setdefault(skip_counter, 0)
+            self.counters.setdefault('stale_inputs', 0)
         from .cdr import parse_trajectory, raw_point_count
         from .validation import reference_periods
         trajectory = parse is parse_trajectory
@@ -202,7 +198,7 @@ class GraphNode(_node_base()):
                     points = raw_point_count(buf)
                     n = reference_periods(points) if points else 1
                 if ns is not None and skip(ns, n):
-                    self.counters[skip_counter] += 1
+                    self.counters['stale_inputs'] += 1
                     return False
             if receive_time:
                 out = callback(parse(buf), (info or {}).get('received_timestamp',
