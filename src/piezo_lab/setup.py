@@ -10,17 +10,19 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/piezo_lab']),
         ('share/piezo_lab', ['package.xml']),
+        ('share/piezo_lab/layouts', ['layouts/piezo_stage.json']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
     maintainer='Piezo stage suite maintainers',
     maintainer_email='lab@example.org',
     description=('The piezo-lab tooling: experiments, ros engine, report, analysis, bench, '
-                 'faults, up'),
+                 'faults, up, the Foxglove live view'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'piezo-lab = piezo_lab.cli:main',
+            'live_view = piezo_lab.live_view:main',
         ],
     },
 )

@@ -20,7 +20,8 @@ ROSDEP_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy',
                'matplotlib': 'python3-matplotlib', 'yaml': 'python3-yaml',
                'numba': 'python3-numba', 'rosbags': 'python3-rosbags-pip'}
 """Module -> rosdep key (rosdistro rosdep/python.yaml)."""
-PIP_ONLY = {'mcap': 'mcap', 'dask': 'dask', 'distributed': 'distributed'}
+PIP_ONLY = {'mcap': 'mcap', 'dask': 'dask', 'distributed': 'distributed',
+            'foxglove': 'foxglove-sdk', 'websockets': 'websockets'}
 """Module -> PyPI name, for modules rosdep has no key for (the README says to pip them)."""
 ROS = {'rclpy', 'rcl_interfaces', 'builtin_interfaces', 'std_msgs', 'sensor_msgs',
        'trajectory_msgs', 'diagnostic_msgs', 'rosgraph_msgs', 'launch', 'launch_ros'}
