@@ -30,6 +30,8 @@ COMPOSED = 'composed_graph'
 EMULATOR = 'gcs_emulator'
 """The GCS controller emulator (not a ROS node: its values are its command-line options)."""
 BRIDGE = 'gcs_bridge'
+LIVE_VIEW = 'live_view'
+"""The Foxglove live view (``piezo-lab up --live``; a ROS node of ``piezo_lab``)."""
 STAGES = ('sim', 'emulator')
 """``sim``: ``dahl_plant`` is the stage; ``emulator``: ``gcs_emulator`` + ``gcs_bridge``."""
 """Executable running several of the nodes in one process (``Graph(composed=True)``)."""
@@ -143,6 +145,7 @@ class Graph:
             else [(n, ()) for n in nodes])
         starts = [(BRIDGE, ())] * (BRIDGE in self.values) + starts
         starts += [(RECORDER, ())] if RECORDER in self.values else []
+        starts += [(LIVE_VIEW, ())] if LIVE_VIEW in self.values else []
         if EMULATOR in self.values:
             opts = [f'--{k.replace("_", "-")}={v}' for k, v in self.values[EMULATOR].items()]
             self._launch(EMULATOR, [executable(EMULATOR), *opts], ())
@@ -268,6 +271,33 @@ def with_stage(values: dict[str, dict[str, Any]], stage: str,
     return values
 
 
+def with_live_view(values: dict[str, dict[str, Any]], port: int,
+                   host: str = '127.0.0.1') -> str | None:
+    """Add ``live_view`` (on ``host:port``, at the stage's command rate) to the graph's values;
+    the stage then waits for its state and reference subscriptions too, as for the recorder's
+    (the viewer's must not stand in for a controller's at the start gate). Returns an error
+    line if the port is taken (nothing added)."""
+    from .live_server import port_free
+    if not port_free(host, port):
+        return (f'--live-port {port} on {host} is already in use (another live view or '
+                'foxglove_bridge?); choose another with --live-port')
+    stage = values.get('dahl_plant', values.get(BRIDGE))
+    rate = float(stage.get('command_rate_hz', 1000.0)) if stage else 1000.0
+    if stage is not None:
+        stage['start_subscribers'] = int(stage.get('start_subscribers', 2)) + 1
+        stage['start.reference'] = int(stage.get('start.reference', 3)) + 1
+    values[LIVE_VIEW] = {'host': host, 'port': int(port), 'command_rate_hz': rate}
+    return None
+
+
+def layout_path() -> str:
+    """The shipped Foxglove layout: in the checkout, else under the install's share/."""
+    from .layout import LAYOUT_FILE
+    if LAYOUT_FILE.exists():
+        return str(LAYOUT_FILE)
+    return str(Path(sys.prefix) / 'share' / 'piezo_lab' / 'layouts' / LAYOUT_FILE.name)
+
+
 def status_line(name: str, proc_state: str, diag: dict[str, str] | None) -> str:
     """One line of ``piezo-lab up``'s status table."""
     if not diag:
@@ -302,11 +332,21 @@ def cmd_up(args) -> int:
                 print('piezo-lab up: error: bag_recorder is not installed', file=sys.stderr)
                 return 2
             values[RECORDER] = {'output': str(Path(args.record).resolve())}
+        if getattr(args, 'live', False):
+            error = with_live_view(values, args.live_port)
+            if error:
+                print(f'piezo-lab up: error: {error}', file=sys.stderr)
+                return 2
         graph = Graph(values, env, composed=getattr(args, 'composed', False)).start()
         print(f'piezo-lab up: profile {args.profile}, mode {args.mode}, stage {stage}, '
               f'ROS_DOMAIN_ID '
               f'{env.get("ROS_DOMAIN_ID", "0")}, logs in {graph.workdir}; Ctrl-C stops',
               flush=True)
+        if LIVE_VIEW in values:
+            lv = values[LIVE_VIEW]
+            print(f'piezo-lab up: live view on ws://{lv["host"]}:{lv["port"]} (Foxglove app: '
+                  'Open connection, Foxglove WebSocket; layout: '
+                  f'{layout_path()})', flush=True)
         from .listener import GraphListener  # keeps the last /diagnostics of each node
         watcher = GraphListener('piezo_lab_up', int(env['ROS_DOMAIN_ID'])
                                 if env.get('ROS_DOMAIN_ID') else None, diagnostics_depth=None)
@@ -375,6 +415,12 @@ def add_up_parser(sub, profiles) -> None:
                         'gcs_bridge')
     u.add_argument('--port', type=int, default=50000, help='the emulator\'s TCP port')
     u.add_argument('--record', default=None, help='record a bag to this path (bag_recorder)')
+    u.add_argument('--live', action='store_true',
+                   help='also start live_view: the graph served to the Foxglove app over its '
+                        'WebSocket protocol on 127.0.0.1:--live-port (50 samples/s, the '
+                        'tracking error per axis, /diagnostics)')
+    u.add_argument('--live-port', type=int, default=8765,
+                   help="the live view's WebSocket port")
     u.add_argument('--status-period', type=float, default=2.0, help='seconds between status')
     u.add_argument('--composed', action='store_true',
                    help='run the four nodes in one composed_graph process (one executor): '
