@@ -25,9 +25,12 @@ def node_specs() -> dict:
     from piezo_controllers.parameters import ADAPTIVE_SPECS, FEEDFORWARD_SPECS, TRAJECTORY_SPECS
     from piezo_gcs.parameters import bridge_specs
     from piezo_stage_sim.parameters import plant_specs
+
+    from .live_feed import LIVE_VIEW_SPECS
     return {'dahl_plant': plant_specs('paper'), 'trajectory_generator': TRAJECTORY_SPECS,
             'adaptive_dither_pid': ADAPTIVE_SPECS,
-            'inverse_dahl_feedforward': FEEDFORWARD_SPECS, 'gcs_bridge': bridge_specs()}
+            'inverse_dahl_feedforward': FEEDFORWARD_SPECS, 'gcs_bridge': bridge_specs(),
+            'live_view': LIVE_VIEW_SPECS}
 
 
 def _range(spec) -> str:
