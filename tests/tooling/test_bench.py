@@ -54,6 +54,15 @@ def test_bench_quick_writes_every_section(tmp_path: Path):
                                            'rms_error_nm', 'cpu_us_per_period_total',
                                            'period_jitter_p99_us'}
     assert set(g['realtime_composed']['cpu_us_per_period']) >= {'composed_graph'}
+    # the same run with the live view and a Foxglove protocol client subscribed to it all
+    live = g['realtime_separate_live']
+    for key in RUN_KEYS:
+        assert key in live, key
+    assert live['periods'] == 10_000 and live['rms_error_nm'] > 0, live
+    lv = live['live_view']
+    assert lv['client_error'] == '' and lv['messages_received'] > 0, lv
+    assert lv['by_topic'].get('/live_view/tracking_error', 0) > 0, lv
+    assert live['cpu_us_per_period']['live_view'] > 0 and lv['peak_rss_mib'] > 0
     assert g['lockstep_steps_per_s'] > 0
     for node in NODES:
         assert bench['memory'][node]['peak_rss_mib'] > 0, node
@@ -68,3 +77,4 @@ def test_bench_quick_writes_every_section(tmp_path: Path):
     assert rec['analyze']['errors'] == 0 and rec['analyze']['messages'] >= 4 * 10_000
     md = (tmp_path / 'bench.md').read_text()
     assert 'Floors of this run' in md and 'speed-up' in md and 'Sustained without a drop' in md
+    assert 'with live view' in md

@@ -190,10 +190,13 @@ def bag_tracking_rms_nm(bag, settling: float) -> float:
 
 def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
                  controller: str = 'adaptive', record: bool | None = None,
-                 rate_hz: float = 1000.0, composed: bool = False, stage: str = 'sim') -> dict:
+                 rate_hz: float = 1000.0, composed: bool = False, stage: str = 'sim',
+                 live: bool = False) -> dict:
     """The graph in realtime mode at ``rate_hz`` for ``duration`` s: the plant's final timing
     figures, each process's peak RSS and CPU time per period (``composed``: the four nodes
-    in one ``composed_graph`` process; ``stage`` 'emulator': gcs_emulator + gcs_bridge)."""
+    in one ``composed_graph`` process; ``stage`` 'emulator': gcs_emulator + gcs_bridge;
+    ``live``: with ``live_view`` as one more process, and a Foxglove protocol client in this
+    process subscribed to every channel it serves, as the Foxglove app would be)."""
     from piezo_controllers.parameters import graph_values
     from piezo_msgs_py import topics as tp
     from piezo_stage_sim.model import stage_profile
@@ -219,9 +222,19 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
             '/' + t.name for t in (tp.STATE, tp.REFERENCE, tp.APPLIED_COMMAND,
                                    tp.DITHER_AMPLITUDE, tp.FEEDBACK_COMMAND, tp.COMMAND)]}
     values = with_stage(values, stage)
+    viewer = None
+    if live:
+        from .graph import free_port, with_live_view
+        port = free_port()
+        error = with_live_view(values, port)
+        if error:
+            raise RuntimeError(error)
+        viewer = LiveLoad(f'ws://127.0.0.1:{port}')
     collector = Collector(n, plant.command_period, domain_id, series=False,
                           stage_node=BRIDGE if stage == 'emulator' else 'dahl_plant')
     graph = Graph(values, ros_env(domain_id), workdir=workdir, composed=composed).start()
+    if viewer is not None:
+        viewer.start()
     procs = {}
     cpu0: dict[str, float] | None = None
     k0 = 0
@@ -239,6 +252,8 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
             time.sleep(0.05)
         procs = {p.name: _proc_status(p.popen.pid) for p in graph.procs}
     finally:
+        if viewer is not None:
+            viewer.stop()
         graph.stop()
         collector.close()
     d = collector.plant_diag
@@ -275,7 +290,61 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
         rms_error_nm=rms_nm,
         memory={k: v.get('peak_rss_mib', float('nan')) for k, v in procs.items()},
         cpu_us_per_period=cpu,
-        cpu_us_per_period_total=sum(cpu.values()))
+        cpu_us_per_period_total=sum(cpu.values()),
+        **({} if viewer is None else {'live_view': viewer.figures()}))
+
+
+class LiveLoad:
+    """A Foxglove protocol client on a thread, subscribed to every channel of a live view
+    (what the Foxglove app asks for with the shipped layout open), counting what it gets."""
+
+    def __init__(self, url: str) -> None:
+        import threading
+        self.url = url
+        self.stop_event = threading.Event()
+        self.thread = threading.Thread(target=self._run, name='live_load', daemon=True)
+        self.messages = 0
+        self.by_topic: dict[str, int] = {}
+        self.first = self.last = None
+        self.error = ''
+
+    def start(self) -> None:
+        self.thread.start()
+
+    def _run(self) -> None:
+        from .live_client import LiveClient
+        client = None
+        while client is None and not self.stop_event.is_set():
+            try:
+                client = LiveClient(self.url, timeout=2.0)
+            except (OSError, TimeoutError):
+                time.sleep(0.2)
+        if client is None:
+            return
+        try:
+            client.subscribe(*client.channels)
+            while not self.stop_event.is_set():
+                for topic, _, _ in client.receive(0.5):
+                    now = time.monotonic()
+                    self.first = self.first or now
+                    self.last = now
+                    self.messages += 1
+                    self.by_topic[topic] = self.by_topic.get(topic, 0) + 1
+        except Exception as exc:  # the bench reports it instead of failing the run
+            self.error = f'{type(exc).__name__}: {exc}'
+        finally:
+            client.close()
+
+    def stop(self) -> None:
+        self.stop_event.set()
+        self.thread.join(5.0)
+
+    def figures(self) -> dict:
+        """Messages the client received, per second while they came, and per channel."""
+        span = (self.last - self.first) if self.first and self.last else 0.0
+        return dict(messages_received=self.messages,
+                    messages_per_s=self.messages / span if span > 0 else 0.0,
+                    by_topic=dict(sorted(self.by_topic.items())), client_error=self.error)
 
 
 def targets(platform: dict, run: dict) -> dict[str, bool]:
@@ -311,10 +380,12 @@ def bench_graph(quick: bool, domain_id: int | None = None) -> tuple[dict, dict]:
         'feedback'), duration)
     lock_rms = tracking_metrics(lock_run, exp.axes, DEFAULT_SETTLING_S)['rms_error_nm']
     runs = {}
-    for key, composed, dom in (('realtime_separate', False, domain_id),
-                               ('realtime_composed', True, domain_id + 5)):
+    # the live view's run right after the run without it: the same machine, minutes apart
+    for key, composed, live, dom in (('realtime_separate', False, False, domain_id),
+                                     ('realtime_separate_live', False, True, domain_id + 3),
+                                     ('realtime_composed', True, False, domain_id + 5)):
         run = realtime_run(duration, dom, profile='lab', controller='feedback',
-                           composed=composed)
+                           composed=composed, live=live)
         run['lockstep_rms_error_nm'] = lock_rms
         run['targets_met'] = targets(platform_floor, run)
         runs[key] = run
@@ -327,6 +398,9 @@ def bench_graph(quick: bool, domain_id: int | None = None) -> tuple[dict, dict]:
                                  composed=True)
     memory = runs['realtime_separate'].pop('memory')
     runs['realtime_composed'].pop('memory')
+    live_memory = runs['realtime_separate_live'].pop('memory')
+    runs['realtime_separate_live']['live_view']['peak_rss_mib'] = live_memory.get(
+        'live_view', float('nan'))
     return platform_floor, dict(
         executor=os.environ.get(EXECUTOR_ENV, 'events'), **runs,
         lockstep_steps_per_s=lock.counters['steps_per_s'],
@@ -550,6 +624,8 @@ def markdown(result: dict) -> str:
                  for n, m in result['memory'].items()]
         rows += ['', 'Composed run, CPU per period [us]: ' + ', '.join(
             f'{n} {v:.0f}' for n, v in com['cpu_us_per_period'].items()) + '.']
+        if 'realtime_separate_live' in g:
+            rows += live_rows(sep, g['realtime_separate_live'], pf)
     if result.get('gcs'):
         from .bench_gcs import markdown as gcs_rows
         rows += gcs_rows(result['gcs'])
@@ -576,6 +652,35 @@ def markdown(result: dict) -> str:
                  f'reading its messages raw with mcap: {a["raw_mcap_read_s"]:.2f} s '
                  f'(ratio {a["ratio_vs_raw_read"]:.0f}).']
     return '\n'.join(rows) + '\n'
+
+
+def live_rows(sep: dict, live: dict, pf: dict) -> list[str]:
+    """The markdown rows comparing the separate-process run without and with the live view."""
+    lv = live['live_view']
+
+    def pct(v):
+        return f'{100 * v:.2f} %'
+    rows = ['', 'The same graph with `live_view` as one more process and a Foxglove protocol '
+            'client subscribed to all its channels (run right after the one without):', '',
+            '| figure | without live view | with live view | target |', '|---|---|---|---|']
+    for label, key, fmt, target in (
+            ('deadline misses', 'deadline_miss_fraction', pct,
+             f'<= max(2 x {pct(pf["late_half_period_fraction"])}, 0.5 %)'),
+            ('watchdog trips', 'watchdog_trips', str, '0'),
+            ('period jitter p99 [us]', 'period_jitter_p99_us', lambda v: f'{v:.0f}',
+             f'<= 1.5 x {pf["lateness_p99_us"]:.0f}'),
+            ('RMS tracking error [nm]', 'rms_error_nm', lambda v: f'{v:.2f}', ''),
+            ('CPU per period, all processes [us]', 'cpu_us_per_period_total',
+             lambda v: f'{v:.0f}', ''),
+            ('input misses', 'input_misses', str, ''),
+            ('late periods (> Ts/2)', 'late_periods', str, '')):
+        rows.append(f'| {label} | {fmt(sep[key])} | {fmt(live[key])} | {target} |')
+    rows += ['', f'live_view itself: {live["cpu_us_per_period"].get("live_view", 0):.0f} us '
+             f'of CPU per period, {lv.get("peak_rss_mib", float("nan")):.0f} MiB peak RSS; its '
+             f'client received {lv["messages_received"]} messages '
+             f'({lv["messages_per_s"]:.0f} per s)'
+             + (f'; client error: {lv["client_error"]}' if lv['client_error'] else '') + '.']
+    return rows
 
 
 def run_bench(quick: bool, graph: bool = True) -> dict:
