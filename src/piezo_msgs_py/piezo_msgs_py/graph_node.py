@@ -148,12 +148,13 @@ class GraphNode(_node_base()):
 
     def polled_sub(self, topic: tp.Topic, callback: Callable, period: float | None = None,
                    skip: Callable[[int, int], bool] | None = None,
-                   receive_time: bool = False) -> 'PolledSubscription':
+                   receive_time: bool = False, qos=None) -> 'PolledSubscription':
         """A subscription to a JointState/JointTrajectory contract topic that no executor
         wakes for: :meth:`PolledSubscription.poll` takes every waiting message and calls
         ``callback`` on each as :meth:`topic_sub` does (``receive_time``: also the
         middleware's receive time [ns, system clock]). ``period`` [s]: a steady timer polls it;
-        None: the node polls it itself (the plant, at its period boundary).
+        None: the node polls it itself (the plant, at its period boundary). ``qos``: a QoS
+        profile instead of the contract's (a viewer reads the newest sample, best effort).
 
         The subscription lives on a hidden reader node (``_<name>_reader``, no global
         arguments) under the topic name this node resolves, remappings included. One wake-up
@@ -169,7 +170,7 @@ class GraphNode(_node_base()):
                 start_parameter_services=False, enable_rosout=False)
         sub = self._reader.create_subscription(
             tp.message_type(topic), self.resolve_topic_name(topic.name), _never_called,
-            tp.qos_profile(topic), raw=True)
+            tp.qos_profile(topic) if qos is None else qos, raw=True)
         polled = PolledSubscription(sub, self._raw_handler(parse, callback, skip, receive_time))
         if period is not None:
             self.create_timer(period, polled.poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
