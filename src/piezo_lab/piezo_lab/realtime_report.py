@@ -33,6 +33,10 @@ def realtime_rows(out: Path, duration: float | None, record, say, attempts: int 
                 try:
                     m, runs = run_experiment(name, 'lab', 'feedback', runner, engine,
                                              progress=say, on_run=record, duration=duration)
+                    trips = runs['feedback'].counters.get('watchdog_trips', 0)
+                    if trips:  # its error is the safe state's, not the controller's
+                        raise GraphFailed(f'{trips} watchdog trip(s): commands missed '
+                                          'their periods; not a valid run')
                     break
                 except GraphFailed as exc:
                     failures.append(f'{engine} {name} (attempt {attempt}): {exc}')
@@ -77,7 +81,7 @@ def realtime_markdown(section: dict) -> list[str]:
                      f'{r["lost_periods"]} |')
     for name, ratio in section['ratios'].items():
         verdict = 'met' if ratio <= section['target_ratio'] else 'NOT met'
-        lines.append(f'\n{name}: bridge / simulated stage = {ratio:.2f} (target <= '
+        lines.append(f'\n{name}: bridge / simulated stage = {ratio:.3g} (target <= '
                      f'{section["target_ratio"]:g}: {verdict}).')
     if section['failures']:
         lines += ['', 'Runs that failed (and were tried again):']
