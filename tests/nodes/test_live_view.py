@@ -95,8 +95,19 @@ def test_error_is_the_graphs_reference_minus_state_of_the_same_period(graph):
                 '/live_view/stage_timing'} <= set(c.channels)
         assert c.channels[ERR]['encoding'] == 'json'
         c.subscribe(ERR, '/state', '/reference', '/diagnostics', '/live_view/stage_timing')
-        msgs = c.receive(20.0, until=lambda out: len(_errors(out)) >= 40 and any(
-            t == '/live_view/stage_timing' for t, _, _ in out))
+        # every node reports once a second: wait for the stage's own report too (a window
+        # of 40 samples, under a second, may end before it: seen in a fresh-clone run)
+        seen = {'n': 0, 'errors': 0, 'timing': False, 'stage': False}
+
+        def enough(out):  # looks at the messages not seen yet only
+            for t, _, m in out[seen['n']:]:
+                seen['errors'] += t == ERR
+                seen['timing'] |= t == '/live_view/stage_timing'
+                seen['stage'] |= t == '/diagnostics' and any(
+                    st['name'] == 'piezo/dahl_plant' for st in m['status'])
+            seen['n'] = len(out)
+            return seen['errors'] >= 40 and seen['timing'] and seen['stage']
+        msgs = c.receive(20.0, until=enough)
     errors = _errors(msgs)
     assert len(errors) >= 40, (len(msgs), g.log_tail(LIVE_VIEW))
     # sampled: the newest period at each tick, about EVERY periods apart (the tick's timer

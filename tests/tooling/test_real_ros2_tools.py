@@ -68,7 +68,8 @@ NODE_EXECUTABLES = {'dahl_plant': 'piezo_stage_sim',
                     'adaptive_dither_pid': 'piezo_controllers',
                     'inverse_dahl_feedforward': 'piezo_controllers',
                     'bag_recorder': 'piezo_msgs_py',
-                    'gcs_bridge': 'piezo_gcs'}
+                    'gcs_bridge': 'piezo_gcs',
+                    'live_view': 'piezo_lab'}
 """Executables that are one node each (named as the executable), with their package."""
 GRAPH = ('/dahl_plant', '/trajectory_generator', '/adaptive_dither_pid',
          '/inverse_dahl_feedforward')
