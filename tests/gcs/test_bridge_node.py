@@ -52,8 +52,10 @@ def _streams_again(client, timeout: float = 30.0) -> None:
     assert wait_for(fresh, timeout), _bridge(client)
 
 
-def _tracking_rms(client, periods: int = 1000) -> float:
-    """RMS of reference - state over the last ``periods`` periods with both [m]."""
+def _tracking_error(client, periods: int = 1000) -> float:
+    """Median |reference - state| over the last ``periods`` periods with both [m] (a
+    median: a write that reached a loaded controller late holds its output for a few periods,
+    a transient the bridge counts in device_underruns, which an RMS would be all about)."""
     with client.lock:
         y = {PERIODS.index(m.header.stamp): m.position[0] for m in client.messages['state']}
         r = {}
@@ -62,7 +64,7 @@ def _tracking_rms(client, periods: int = 1000) -> float:
             for j in range(0, len(m.points) - 1, 2):
                 r[k + j // 2] = m.points[j].positions[0]
     ks = sorted(set(y) & set(r))[-periods:]
-    return float(np.sqrt(np.mean([(y[k] - r[k]) ** 2 for k in ks])))
+    return float(np.median([abs(y[k] - r[k]) for k in ks]))
 
 
 @pytest.fixture(scope='module')
@@ -105,7 +107,8 @@ def test_controller_absent_at_start_is_retried_then_the_stage_streams(lab):
     d = _bridge(client)
     assert d['connected'] == 'True'
     assert d['guard_limits'].startswith('[-100, 100] V'), d['guard_limits']  # VMI?/VMA?
-    assert _tracking_rms(client) < 50e-9  # lab plant, feedforward + the controller's servo
+    # lab plant, feedforward + the controller's servo (seen: a few nm; pfc alone is um off)
+    assert _tracking_error(client) < 20e-9
     assert int(d['input_misses']) < 0.01 * int(d['periods'])
 
 

@@ -59,6 +59,9 @@ from .stream import ControllerStream
 FAULTS = (OSError, ConnectionError, GcsTimeout, ProtocolError, GcsError)
 """What drops the connection (and is counted)."""
 GATE_PERIOD = 0.01
+UNDERRUN = 210
+"""The controller's code for a wave point output before the host's write reached it (the
+bridge wrote it in time by its own count: the write came late to the controller)."""
 
 
 class GcsBridgeNode(GraphNode):
@@ -77,7 +80,8 @@ class GcsBridgeNode(GraphNode):
         self.counters.update(input_misses=0, lost_periods=0, watchdog_trips=0,
                              guard_voltage_clips=0, guard_slew_clips=0, target_clips=0,
                              connect_failures=0, connection_faults=0, reconnects=0,
-                             streams=0, device_errors=0, stale_commands=0)
+                             streams=0, device_errors=0, stale_commands=0,
+                             device_underruns=0)
         self._state_pub = self.topic_pub(tp.STATE)
         self._applied_pub = self.topic_pub(tp.APPLIED_COMMAND)
         self._fb_pub = self.topic_pub(tp.FEEDBACK_COMMAND)
@@ -484,6 +488,9 @@ class GcsBridgeNode(GraphNode):
 
     def _device_error(self, code: int) -> None:
         self.counters['device_errors'] += 1
+        if code == UNDERRUN:  # points reached it after their output time: held meanwhile
+            self.counters['device_underruns'] += 1
+            self.counters['deadline_misses'] += 1
         self.last_device_error = error_text(code)
         self.get_logger().warning(f'controller error {self.last_device_error}')
 

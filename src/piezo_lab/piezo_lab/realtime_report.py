@@ -33,10 +33,12 @@ def realtime_rows(out: Path, duration: float | None, record, say, attempts: int 
                 try:
                     m, runs = run_experiment(name, 'lab', 'feedback', runner, engine,
                                              progress=say, on_run=record, duration=duration)
-                    trips = runs['feedback'].counters.get('watchdog_trips', 0)
-                    if trips:  # its error is the safe state's, not the controller's
-                        raise GraphFailed(f'{trips} watchdog trip(s): commands missed '
-                                          'their periods; not a valid run')
+                    c = runs['feedback'].counters
+                    bad = {k: c.get(k, 0) for k in ('watchdog_trips', 'lost_periods',
+                                                    'device_underruns') if c.get(k, 0)}
+                    if bad:  # periods the stage did not do as commanded: not the
+                        # controller's error, and not a valid run
+                        raise GraphFailed(f'stage faults {bad}; not a valid run')
                     break
                 except GraphFailed as exc:
                     failures.append(f'{engine} {name} (attempt {attempt}): {exc}')

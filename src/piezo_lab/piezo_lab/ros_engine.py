@@ -274,7 +274,8 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
                     recorded=bool(record), teardown_hangs=hung, mode=mode, stage=stage,
                     **{k: int(diag[k]) for k in ('deadline_misses', 'input_misses',
                                                  'watchdog_trips', 'lost_periods',
-                                                 'connection_faults') if k in diag})
+                                                 'connection_faults', 'device_underruns')
+                       if k in diag})
     if counters['lockstep_faults'] and not allow_lockstep_faults:
         raise GraphFailed(f'{counters["lockstep_faults"]} lockstep fault(s): a command missed '
                           'its period and the plant held the last one; not a valid run')
