@@ -291,17 +291,13 @@ def cmd_identify(args) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CliError(f'cannot create output directory {out}: {exc.strerror}') from exc
-    if args.workers < 1:
-        raise CliError(f'--workers must be >= 1, got {args.workers}')
-    if args.scheduler and args.workers != 1:
-        raise CliError('--workers sizes a local cluster; with --scheduler the cluster is '
-                       'the one running')
-    from .sweep import point_map
+    from .cli import _point_map
     # the global search's populations go through the sweeps' map (issue 16): a local Dask
     # cluster of --workers processes, or a running one; serial stays in this process
+    if args.workers is None and not args.scheduler:
+        args.workers = 1
     parallel = bool(args.scheduler) or args.workers > 1
-    with point_map(workers=None if args.scheduler else args.workers,
-                   scheduler=args.scheduler) as pmap:
+    with _point_map(args) as pmap:
         summary, fit = identify_bags(args.bags, out, lambda m: print(m, file=sys.stderr),
                                      search_factor=args.search_factor, popsize=args.popsize,
                                      maxiter=args.maxiter, seed=args.seed,
@@ -336,9 +332,9 @@ def add_identify_parser(sub) -> None:
     i.add_argument('--maxiter', type=int, default=20,
                    help='differential_evolution generations at most')
     i.add_argument('--seed', type=int, default=1, help='differential_evolution seed')
-    i.add_argument('--workers', type=int, default=1,
+    i.add_argument('--workers', type=int, default=None,
                    help='worker processes of a local Dask cluster for the global search '
-                        '(1: serial, in this process)')
+                        '(default 1: serial, in this process)')
     i.add_argument('--scheduler', default=None,
                    help='address of a running Dask scheduler (e.g. tcp://host:8786) for the '
                         'global search')
