@@ -64,4 +64,5 @@ def test_the_recorder_marks_every_restart(summary):
                                   'restart_bag_recorder'])
 def test_fault_survived(summary, kind):
     by_kind, _ = summary
-    assert by_kind[kind]['passed'], by_kind[kind]
+    # the whole record as text: pytest would shorten a dict, and a failure needs its figures
+    assert by_kind[kind]['passed'], json.dumps(by_kind[kind], indent=1, default=str)

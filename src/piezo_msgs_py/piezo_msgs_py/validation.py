@@ -216,7 +216,17 @@ class StampWindow:
         self.resync_after = int(resync_after)
         self.latest: int | None = None
         self.resyncs = 0
+        self.joined: tuple[int, ...] = ()
+        """The consistent out-of-window indices that started the last new time line, the
+        index that started it last: a node that held their messages (see ``candidates``) can
+        use them now instead of losing their periods."""
         self._candidates: list[int] = []
+
+    @property
+    def candidates(self) -> tuple[int, ...]:
+        """Out-of-window clock indices now counting toward a new time line (refused so far;
+        a node may hold their messages until it knows whether they start one)."""
+        return tuple(self._candidates)
 
     @classmethod
     def for_period(cls, period: float, ahead_s: float = STAMP_AHEAD_S,
@@ -268,6 +278,7 @@ class StampWindow:
                 and (k > self.latest or c[0] <= self.ahead)):
             self.latest = k
             self.resyncs += 1
+            self.joined = tuple(c)
             c.clear()
             return True, None, True
         return False, self._outside(k), False

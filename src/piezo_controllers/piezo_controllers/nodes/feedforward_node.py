@@ -16,6 +16,12 @@ per-period critical path is plant -> adaptive_dither_pid -> plant.
 Realtime: the inputs are polled every ``POLL_PERIODS`` periods (one wake-up for all that
 came, a stale duplicate dropped unparsed); lockstep: every message wakes the node.
 
+New time line (a restarted trajectory generator or plant): the references that count toward
+it (``StampWindow``, ``RESYNC_AFTER`` messages) are refused at first but held, and used once the
+new line is followed. They cover the whole ``lookahead``; dropped, the stage would get no
+command for that long after a restart and stay in its safe state (0.4-0.7 s at 200 Hz, the
+restart faults measured).
+
 Late inputs (realtime): when the amplitude of a later period arrives while period k still
 waits for A_eff,k-d, k is computed with the latest amplitude received (counted in
 ``late_inputs``); a reference that never came is skipped (counted too), so the inverse model's
@@ -69,6 +75,7 @@ class FeedforwardNode(GraphNode):
         self._latest_amp = np.zeros(2)
         self._latest_amp_k = -1
         self.window = StampWindow.for_period(self.cfg.period)
+        self._held: dict[int, list] = {}  # refused references that may start a new time line
         self._pub = self.topic_pub(tp.COMMAND)
         # numba loads the inverse model's kernels now (~0.4 s), not on the first reference
         z = np.zeros((3, 2))
@@ -102,18 +109,29 @@ class FeedforwardNode(GraphNode):
 
     # inputs --------------------------------------------------------------------------
 
-    def _stamp_ok(self, topic: str, k: int) -> bool:
+    def _stamp_ok(self, topic: str, k: int, rows: list | None = None) -> bool:
+        """Judge a message's stamp period k; ``rows``: a reference's (period offset, rows),
+        held while its stamp counts toward a new time line."""
         ok, reason, resync = self.window.check(k, clock=topic == 'reference')
         if not ok:
             self.refuse(topic, reason)
+            if rows is not None:
+                pending = self.window.candidates
+                self._held = {j: v for j, v in self._held.items() if j in pending}
+                if k in pending:
+                    self._held[k] = rows
             return False
-        if resync:  # a restarted plant: follow its new time line
+        if resync:  # a restarted plant or trajectory: follow its new time line
             self.log_time_line(k)
             for store in (self._ref, self._amp):
                 store.clear()
             self.last_k = self._latest_amp_k = -1
             # a new stage starts at rest: so do the inverse model and the dither (as at start)
             self.stack = ControlStack(self.cfg.controller, self.cfg.period)
+            held, self._held = self._held, {}
+            for j in self.window.joined:  # what started the line: its periods are not lost
+                for m, r in held.get(j, ()):
+                    self._ref[j + m] = r
         return True
 
     def _already_used(self, stamp_ns: int, periods: int) -> bool:
@@ -126,11 +144,12 @@ class FeedforwardNode(GraphNode):
             self.refuse('reference', reason)
             return
         k = self.periods.index(msg.header.stamp)
-        if not self._stamp_ok('reference', k):  # the message's stamp (its first period)
+        rows = list(reference_rows(arrays))
+        if not self._stamp_ok('reference', k, rows):  # the message's stamp (its first period)
             return
-        for m, rows in reference_rows(arrays):
+        for m, r in rows:
             if k + m > self.last_k:
-                self._ref[k + m] = rows
+                self._ref[k + m] = r
         self._next()
         if len(self._ref) > self.window.span:  # waiting for amplitudes that do not come
             self.counters['late_inputs'] += prune_periods((self._ref,),
