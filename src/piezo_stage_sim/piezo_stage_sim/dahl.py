@@ -15,7 +15,7 @@ import math
 import numba
 import numpy as np
 
-_jit = numba.njit(cache=True, fastmath=False, nogil=True)
+_jit = numba.njit(cache=True, fastmath=False)
 
 
 @_jit

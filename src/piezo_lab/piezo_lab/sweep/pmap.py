@@ -48,9 +48,13 @@ class PointMap:
             if self.scheduler:
                 self._client = Client(self.scheduler, timeout='10s')
             else:
-                cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
-                                       processes=True, dashboard_address=None,
-                                       silence_logs=logging.ERROR)
+                # no dashboard, so nobody reads the workers' statistical profiler: off (it
+                # samples the task's stack every 10 ms, a few per cent of each point here)
+                import dask
+                with dask.config.set({'distributed.worker.profile.enabled': False}):
+                    cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
+                                           processes=True, dashboard_address=None,
+                                           silence_logs=logging.ERROR)
                 self._own.append(cluster)
                 self._client = Client(cluster)
             self._own.insert(0, self._client)
