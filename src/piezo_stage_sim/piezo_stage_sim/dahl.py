@@ -16,6 +16,9 @@ import numba
 import numpy as np
 
 _jit = numba.njit(cache=True, fastmath=False)
+"""The kernels keep the GIL: each runs for about a microsecond, and releasing it on every call
+let a process's other threads (a Dask worker's event loop, an rclpy executor beside the stage's
+fast loop) take it each time: a sweep point cost 1.3-1.5x more in a Dask worker that way."""
 
 
 @_jit
