@@ -13,6 +13,13 @@ keeps its other bytes). A line longer than ``device.MAX_LINE`` is dropped (error
 that disconnects, even mid-line, changes nothing on the device (its partial line is
 discarded).
 
+Priority: a controller's firmware has its own processor; the emulator shares the host's. Its
+cycle loop and client handlers run on SCHED_FIFO (``--priority``, above the bridge's block
+loop; 0: normal scheduling), with the garbage collector frozen after start-up, so the host's
+processes on the same cores cannot hold back the controller: a write the bridge sent in time
+is taken in time. The cycle loop sleeps between its blocks (it uses about 40 % of one core at
+5 kHz), so it does not starve the others.
+
 Real time: a cycle run more than ``LATE_S`` after its due time is counted late (``XCN?``
 ``late_cycles``, ``late_blocks`` per block with any); a backlog beyond ``MAX_BACKLOG_S`` (the
 process was stopped or starved) is dropped rather than run faster than real time
@@ -30,6 +37,8 @@ import sys
 import threading
 import time
 
+from piezo_msgs_py.realtime import fifo_priority, realtime_setup
+
 from .device import EmulatedController, MAX_LINE
 from .protocol import DEFAULT_PORT, STOP_BYTE
 
@@ -37,6 +46,8 @@ BLOCK_S = 1e-3
 """The cycle loop wakes every this many seconds [s]."""
 LATE_S = 5e-3
 """A cycle run more than this after its due time is late [s]."""
+DEFAULT_PRIORITY = 20
+"""SCHED_FIFO priority of the cycle loop and client handlers (the bridge's block loop: 10)."""
 MAX_BACKLOG_S = 0.2
 """A backlog of cycles beyond this is dropped, not run faster than real time [s]."""
 
@@ -45,12 +56,16 @@ class CycleLoop(threading.Thread):
     """Runs ``device``'s cycles in real time in blocks of about :data:`BLOCK_S` until
     ``stop`` is set."""
 
-    def __init__(self, device: EmulatedController, stop: threading.Event) -> None:
+    def __init__(self, device: EmulatedController, stop: threading.Event,
+                 priority: int = 0) -> None:
         super().__init__(name='gcs-cycles', daemon=True)
         self.device = device
         self.stop = stop
+        self.priority = priority
+        self.setup = ''
 
     def run(self) -> None:
+        self.setup = realtime_setup(self.priority, -1)
         dev, hz = self.device, self.device.cycle_hz
         per_block = max(1, round(hz * BLOCK_S))
         max_backlog = max(per_block, int(hz * MAX_BACKLOG_S))
@@ -85,6 +100,8 @@ class ClientHandler(socketserver.BaseRequestHandler):
         dev: EmulatedController = self.server.device
         sock: socket.socket = self.request
         cid = next(self._ids)
+        if self.server.priority > 0:
+            fifo_priority(self.server.priority)
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         dev.connect(cid)
         self._buf = b''
@@ -137,8 +154,10 @@ class EmulatorServer(socketserver.ThreadingTCPServer):
     daemon_threads = True
     block_on_close = False
 
-    def __init__(self, address: tuple[str, int], device: EmulatedController) -> None:
+    def __init__(self, address: tuple[str, int], device: EmulatedController,
+                 priority: int = 0) -> None:
         self.device = device
+        self.priority = priority        # SCHED_FIFO of each client's handler (0: normal)
         super().__init__(address, ClientHandler)
 
 
@@ -158,6 +177,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--recorder-points', type=int, default=100000,
                    help='points each record table keeps (ring)')
     p.add_argument('--seed', type=int, default=1, help='sensor-noise seed')
+    p.add_argument('--priority', type=int, default=DEFAULT_PRIORITY,
+                   help='SCHED_FIFO priority of the cycle loop and the client handlers '
+                        '(1..99, where the process may; 0: normal scheduling)')
     return p
 
 
@@ -167,6 +189,10 @@ def main(argv: list[str] | None = None) -> int:
     if '--ros-args' in argv:  # started as a launch_ros Node: not a ROS node, none apply
         argv = argv[:argv.index('--ros-args')]
     args = build_parser().parse_args(argv)
+    if not 0 <= args.priority <= 99:
+        print(f'gcs_emulator: --priority must be in 0..99, got {args.priority}',
+              file=sys.stderr, flush=True)
+        return 2
     try:
         device = EmulatedController(args.profile, args.cycle_hz, args.host_timeout,
                                     args.ramp_slew, args.recorder_points, args.seed)
@@ -176,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f'gcs_emulator: {exc}', file=sys.stderr, flush=True)
         return 2
     try:
-        server = EmulatorServer((args.host, args.port), device)
+        server = EmulatorServer((args.host, args.port), device, args.priority)
     except OSError as exc:
         reason = ('address already in use' if exc.errno == errno.EADDRINUSE
                   else exc.strerror or str(exc))
@@ -191,14 +217,14 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     sys.setswitchinterval(1e-3)        # a client thread yields the GIL to the cycles sooner
-    loop = CycleLoop(device, stop)
+    loop = CycleLoop(device, stop, args.priority)
     loop.start()
     accept = threading.Thread(target=server.serve_forever, kwargs={'poll_interval': 0.2},
                               name='gcs-accept', daemon=True)
     accept.start()
     host, port = server.server_address[:2]
     print(f'gcs_emulator listening on {host}:{port} (profile {args.profile}, cycle '
-          f'{args.cycle_hz:g} Hz)', flush=True)
+          f'{args.cycle_hz:g} Hz, priority {args.priority or "normal"})', flush=True)
     try:
         while not stop.wait(0.5):
             pass

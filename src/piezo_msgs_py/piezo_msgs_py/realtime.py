@@ -129,6 +129,16 @@ def wait_until(due: float, spin_tail: float, max_sleep: float = 1.0) -> bool:
     return True
 
 
+def fifo_priority(priority: int) -> str:
+    """Put the calling thread on SCHED_FIFO at ``priority`` (1..99); return what was done in
+    a few words (a process that may not is said, not raised)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+        return f'SCHED_FIFO priority {priority}'
+    except (OSError, AttributeError, ValueError) as exc:
+        return f'SCHED_FIFO refused ({exc}), normal scheduling'
+
+
 def realtime_setup(priority: int, cpu: int) -> str:
     """Prepare the calling thread for its fast loop; return one line saying what was done.
 
@@ -141,11 +151,7 @@ def realtime_setup(priority: int, cpu: int) -> str:
     gc.freeze()
     done = ['gc frozen']
     if priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
-            done.append(f'SCHED_FIFO priority {priority}')
-        except (OSError, AttributeError, ValueError) as exc:
-            done.append(f'SCHED_FIFO refused ({exc}), normal scheduling')
+        done.append(fifo_priority(priority))
     if cpu == -2:
         try:
             cpu = max(os.sched_getaffinity(0))
