@@ -20,6 +20,21 @@ from typing import Callable, Iterable, Iterator
 Done = tuple  # (index, result or None, exception or None)
 
 
+LOCAL_CLUSTER_CONFIG = {
+    'distributed.worker.profile.enabled': False,
+    'distributed.admin.tick.interval': '1s',
+    'distributed.admin.system-monitor.interval': '5s',
+    'distributed.worker.memory.monitor-interval': '1s',
+}
+"""Dask settings of the local clusters this module starts. They have no dashboard, so nobody
+reads the workers' statistical profiler (it samples the task's stack every 10 ms) nor the
+system monitor's series (every 0.5 s); the event loop's blocked-loop check (every 20 ms) and
+the memory monitor (every 0.1 s) run less often. Each of those wakes the worker's event loop,
+which takes the GIL from the point being computed: a point cost 1.30-1.40x its serial time in
+one of 2 workers with Dask's defaults, 1.20-1.23x with these (docs/measurements.md). A cluster
+given by address keeps its own settings."""
+
+
 class PointMap:
     """Map ``fn`` over items in this process (``kind == 'serial'``) or on Dask workers.
 
@@ -48,10 +63,8 @@ class PointMap:
             if self.scheduler:
                 self._client = Client(self.scheduler, timeout='10s')
             else:
-                # no dashboard, so nobody reads the workers' statistical profiler: off (it
-                # samples the task's stack every 10 ms, a few per cent of each point here)
                 import dask
-                with dask.config.set({'distributed.worker.profile.enabled': False}):
+                with dask.config.set(LOCAL_CLUSTER_CONFIG):
                     cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
                                            processes=True, dashboard_address=None,
                                            silence_logs=logging.ERROR)
