@@ -113,6 +113,10 @@ class GcsBridgeNode(GraphNode):
         self.device = None  # DeviceInfo once connected
         self.write_lead = Histogram(limit=10.0, resolution=1e-3)  # s written ahead, per block
         self.block_time = Histogram(limit=1.0, resolution=1e-5)  # wall time of a block [s]
+        # from one streaming block's start to the next [s]: over write_ahead - block_periods
+        # periods, the controller outputs points before they are written (an underrun)
+        self.block_gap = Histogram(limit=1.0, resolution=1e-5)
+        self._block_t0: float | None = None
         self._block_s = cfg.block_periods * cfg.period
         self._next = time.monotonic()
         self.fast_loop = self
@@ -244,6 +248,11 @@ class GcsBridgeNode(GraphNode):
         finally:
             if self.client.connected and self.streaming:
                 self.block_time.add(time.monotonic() - t0)
+                if self._block_t0 is not None:
+                    self.block_gap.add(t0 - self._block_t0)
+                self._block_t0 = t0
+            else:
+                self._block_t0 = None
 
     def _connect(self) -> None:
         """Open and configure the controller; on failure wait and try again (backoff)."""
@@ -516,6 +525,7 @@ class GcsBridgeNode(GraphNode):
             extra['last_device_error'] = self.last_device_error
         extra.update(self.write_lead.summary('write_lead'))
         extra.update(self.block_time.summary('block_time'))
+        extra.update(self.block_gap.summary('block_gap'))
         if not self.client.connected:
             return 2, 'controller not connected', extra
         if self.watchdog_active:

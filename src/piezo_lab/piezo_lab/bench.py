@@ -287,6 +287,10 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
         command_lead_p50_us=f('command_lead_p50_us'),
         command_lead_p99_us=f('command_lead_p99_us'),
         realtime_setup=d.get('realtime_setup', ''),
+        # the GCS bridge's block timing (its /diagnostics; absent for dahl_plant) [us]
+        block_timing={k: float(v) for k, v in d.items()
+                      if k.startswith(('block_time_', 'block_gap_', 'write_lead_'))
+                      and not k.endswith('_samples')},
         rms_error_nm=rms_nm,
         memory={k: v.get('peak_rss_mib', float('nan')) for k, v in procs.items()},
         cpu_us_per_period=cpu,

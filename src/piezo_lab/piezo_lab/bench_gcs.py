@@ -202,4 +202,13 @@ def markdown(g: dict) -> list[str]:
              + (f'; the bridge and emulator together cost '
                 f'{g["bridge_adds_cpu_us_per_period"]:+.0f} us per period against dahl_plant'
                 if 'bridge_adds_cpu_us_per_period' in g else '') + '.']
+    t = r.get('block_timing') or {}
+    if 'block_gap_max_us' in t:
+        rows += ['', f'The bridge\'s blocks: from one block\'s start to the next p50 '
+                 f'{t["block_gap_p50_us"]:.0f} / p99 {t["block_gap_p99_us"]:.0f} / max '
+                 f'{t["block_gap_max_us"]:.0f} us; a block (its round trips) p50 '
+                 f'{t.get("block_time_p50_us", float("nan")):.0f} / max '
+                 f'{t.get("block_time_max_us", float("nan")):.0f} us; written ahead p50 '
+                 f'{t.get("write_lead_p50_us", float("nan")) / 1e3:.1f} ms (a gap beyond the '
+                 'write-ahead less one block lets the controller output unwritten points).']
     return rows
