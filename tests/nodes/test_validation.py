@@ -132,11 +132,12 @@ def test_stamp_window_refuses_past_and_future_and_follows_a_restart():
     assert not ok and 'past' in reason
     assert w.check(1002)[0] and w.latest == 1002   # the window is unchanged by refusals
     # a restarted plant: 0, 1, 2, ... is followed after 5 consistent stamps
-    results = [w.check(k) for k in range(5)]
+    results = [w.check(k, payload=f'message {k}') for k in range(5)]
     assert [r[0] for r in results] == [False] * 4 + [True] and results[-1][2]
     assert w.latest == 4 and w.check(5)[0]
-    # the refused stamps that started it are named, so a node that held them can use them
-    assert w.joined == (0, 1, 2, 3, 4) and w.candidates == ()
+    # the refused stamps that started it come back with their payloads, so a node can use
+    # what their messages carried
+    assert w.joined == tuple((k, f'message {k}') for k in range(5))
 
 
 def test_stamp_window_never_goes_back_to_a_stale_backlog():
@@ -155,11 +156,11 @@ def test_stamp_window_moves_forward_after_an_outage():
     # 5 consistent ones: the node is not stuck on its backlog
     w = v.StampWindow(ahead=100, behind=100, resync_after=5)
     assert w.check(3000)[0]
-    assert w.check(5000)[0] is False and w.candidates == (5000,)
-    assert w.check(9000)[0] is False and w.candidates == (9000,)  # inconsistent: a new run
+    assert w.check(5000)[0] is False
+    assert w.check(9000)[0] is False  # inconsistent with 5000: the run starts again
     results = [w.check(5000 + 5 * i) for i in range(5)]
     assert [ok for ok, _, _ in results] == [False] * 4 + [True] and results[-1][2]
-    assert w.joined == (5000, 5005, 5010, 5015, 5020)
+    assert [k for k, _ in w.joined] == [5000, 5005, 5010, 5015, 5020]
     assert w.latest == 5020 and w.check(5025)[0] and not w.check(3001)[0]
 
 

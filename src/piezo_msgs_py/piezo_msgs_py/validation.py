@@ -216,17 +216,11 @@ class StampWindow:
         self.resync_after = int(resync_after)
         self.latest: int | None = None
         self.resyncs = 0
-        self.joined: tuple[int, ...] = ()
-        """The consistent out-of-window indices that started the last new time line, the
-        index that started it last: a node that held their messages (see ``candidates``) can
-        use them now instead of losing their periods."""
-        self._candidates: list[int] = []
-
-    @property
-    def candidates(self) -> tuple[int, ...]:
-        """Out-of-window clock indices now counting toward a new time line (refused so far;
-        a node may hold their messages until it knows whether they start one)."""
-        return tuple(self._candidates)
+        self.joined: tuple[tuple[int, Any], ...] = ()
+        """(index, payload) of the consistent out-of-window stamps that started the last new
+        time line, the one that started it last: refused until then, their messages' payloads
+        (``check(payload=...)``) can be used now instead of losing their periods."""
+        self._candidates: list[tuple[int, Any]] = []
 
     @classmethod
     def for_period(cls, period: float, ahead_s: float = STAMP_AHEAD_S,
@@ -248,9 +242,11 @@ class StampWindow:
         return (self.latest is not None
                 and self.latest - self.behind <= k and k + periods - 1 <= last_used)
 
-    def check(self, k: int, clock: bool = True) -> tuple[bool, str | None, bool]:
+    def check(self, k: int, clock: bool = True,
+              payload: Any = None) -> tuple[bool, str | None, bool]:
         """Judge period index ``k``: (accepted, reason if refused, True if this started a
-        new time line).
+        new time line). ``payload``: what the message carried, kept while ``k`` counts
+        toward a new time line (see ``joined``).
 
         ``clock``: ``k`` is of the node's clock input (``state``; the feedforward, which has
         no state, follows ``reference``), which alone may start a new time line. Other
@@ -268,14 +264,14 @@ class StampWindow:
         if not clock:
             return False, self._outside(k), False
         c = self._candidates
-        if c and not (c[-1] < k <= c[-1] + self.ahead):
+        if c and not (c[-1][0] < k <= c[-1][0] + self.ahead):
             c.clear()
-        c.append(k)
+        c.append((k, payload))
         del c[:-max(1, self.resync_after)]  # only the last few count
         # a new time line ahead (inputs back after an outage), or one that starts again
         # near period 0 (a restarted plant); never back to an old one (a stale backlog)
         if (self.resync_after and len(c) >= self.resync_after
-                and (k > self.latest or c[0] <= self.ahead)):
+                and (k > self.latest or c[0][0] <= self.ahead)):
             self.latest = k
             self.resyncs += 1
             self.joined = tuple(c)

@@ -75,7 +75,6 @@ class FeedforwardNode(GraphNode):
         self._latest_amp = np.zeros(2)
         self._latest_amp_k = -1
         self.window = StampWindow.for_period(self.cfg.period)
-        self._held: dict[int, list] = {}  # refused references that may start a new time line
         self._pub = self.topic_pub(tp.COMMAND)
         # numba loads the inverse model's kernels now (~0.4 s), not on the first reference
         z = np.zeros((3, 2))
@@ -109,17 +108,12 @@ class FeedforwardNode(GraphNode):
 
     # inputs --------------------------------------------------------------------------
 
-    def _stamp_ok(self, topic: str, k: int, rows: list | None = None) -> bool:
-        """Judge a message's stamp period k; ``rows``: a reference's (period offset, rows),
-        held while its stamp counts toward a new time line."""
-        ok, reason, resync = self.window.check(k, clock=topic == 'reference')
+    def _stamp_ok(self, topic: str, k: int, arrays=None) -> bool:
+        """Judge a message's stamp period k; ``arrays``: a reference's, held by the window
+        while its stamp counts toward a new time line."""
+        ok, reason, resync = self.window.check(k, clock=topic == 'reference', payload=arrays)
         if not ok:
             self.refuse(topic, reason)
-            if rows is not None:
-                pending = self.window.candidates
-                self._held = {j: v for j, v in self._held.items() if j in pending}
-                if k in pending:
-                    self._held[k] = rows
             return False
         if resync:  # a restarted plant or trajectory: follow its new time line
             self.log_time_line(k)
@@ -128,10 +122,9 @@ class FeedforwardNode(GraphNode):
             self.last_k = self._latest_amp_k = -1
             # a new stage starts at rest: so do the inverse model and the dither (as at start)
             self.stack = ControlStack(self.cfg.controller, self.cfg.period)
-            held, self._held = self._held, {}
-            for j in self.window.joined:  # what started the line: its periods are not lost
-                for m, r in held.get(j, ()):
-                    self._ref[j + m] = r
+            for j, held in self.window.joined[:-1]:  # what started the line (this message
+                for m, rows in reference_rows(held):  # aside): its periods are not lost
+                    self._ref[j + m] = rows
         return True
 
     def _already_used(self, stamp_ns: int, periods: int) -> bool:
@@ -144,12 +137,11 @@ class FeedforwardNode(GraphNode):
             self.refuse('reference', reason)
             return
         k = self.periods.index(msg.header.stamp)
-        rows = list(reference_rows(arrays))
-        if not self._stamp_ok('reference', k, rows):  # the message's stamp (its first period)
+        if not self._stamp_ok('reference', k, arrays):  # the message's stamp (its first period)
             return
-        for m, r in rows:
+        for m, rows in reference_rows(arrays):
             if k + m > self.last_k:
-                self._ref[k + m] = r
+                self._ref[k + m] = rows
         self._next()
         if len(self._ref) > self.window.span:  # waiting for amplitudes that do not come
             self.counters['late_inputs'] += prune_periods((self._ref,),
