@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from .cluster_args import add_cluster_arguments, point_map_of
 from .outputs import bag_recorder, CliError, write_json
 
 CONTROLLER_HELP = ('pfc = inverse-Dahl feedforward only; dither = feedforward with the best '
@@ -84,17 +85,6 @@ def experiment_figures(name: str, metrics: dict, runs: dict, out: Path) -> list[
     return [f.name for f in figs]
 
 
-def _point_map(args):
-    """The point map of ``--workers``/``--scheduler`` (see piezo_lab.sweep.point_map)."""
-    from .sweep import point_map
-    if args.workers is not None and args.workers < 1:
-        raise CliError(f'--workers must be >= 1, got {args.workers}')
-    if args.scheduler and args.workers is not None:
-        raise CliError('--workers sizes a local cluster; with --scheduler the cluster is '
-                       'the one at that address')
-    return point_map(workers=args.workers, scheduler=args.scheduler)
-
-
 def cmd_experiment(args) -> int:
     from .experiments import run_experiment
     if args.experiment == 'excitation':
@@ -111,7 +101,7 @@ def cmd_experiment(args) -> int:
         from .identification import load_model
         model = load_model(Path(args.model))
     record = None if args.no_bag else bag_recorder(out / 'bags')
-    with _point_map(args) as pmap:
+    with point_map_of(args) as pmap:
         metrics, runs = run_experiment(args.experiment, args.profile, args.controller,
                                        _runner(args.engine), args.engine,
                                        args.dither_amplitude, args.settling, args.cycles,
@@ -239,7 +229,7 @@ def cmd_sweep(args) -> int:
     from .sweep.study import run_study
     spec = load_spec(Path(args.spec))
     out = _out_dir(args.out)
-    with _point_map(args) as pmap:
+    with point_map_of(args) as pmap:
         _say(f'sweep {spec.name}: {len(spec.points)} points, run {pmap.describe()}')
         summary, result = run_study(spec, out, pmap)
     for line in summary['failures'][:5]:
@@ -301,12 +291,11 @@ def build_parser() -> argparse.ArgumentParser:
                         'hysteresis --cycles s; not for sr-sweep)')
     e.add_argument('--no-bag', action='store_true',
                    help='do not record the runs as bags under OUT/bags')
-    e.add_argument('--workers', type=int, default=None,
-                   help='sr-sweep points (also the sweep of dither without '
+    add_cluster_arguments(
+        e, workers_help='sr-sweep points (also the sweep of dither without '
                         '--dither-amplitude) on a local Dask cluster of this many worker '
-                        'processes (default 1: in this process; batch engine only)')
-    e.add_argument('--scheduler', default=None,
-                   help='run those points on the Dask cluster at this address instead')
+                        'processes (default 1: in this process; batch engine only)',
+        scheduler_help='run those points on the Dask cluster at this address instead')
     common(e)
     e.set_defaults(func=cmd_experiment)
 
@@ -321,12 +310,11 @@ def build_parser() -> argparse.ArgumentParser:
                                    'resume a killed sweep or to add points.')
     w.add_argument('spec', help='the sweep spec (YAML)')
     w.add_argument('--out', required=True, help='output directory (and the store)')
-    w.add_argument('--workers', type=int, default=None,
-                   help='worker processes of the local Dask cluster (default: one per CPU; '
-                        '1 runs every point in this process)')
-    w.add_argument('--scheduler', default=None,
-                   help='address of a running Dask scheduler (e.g. tcp://host:8786) to run '
-                        'the points on instead of a local cluster')
+    add_cluster_arguments(
+        w, workers_help='worker processes of the local Dask cluster (default: one per CPU; '
+                        '1 runs every point in this process)',
+        scheduler_help='address of a running Dask scheduler (e.g. tcp://host:8786) to run '
+                       'the points on instead of a local cluster')
     w.set_defaults(func=cmd_sweep)
 
     a = sub.add_parser('analyze', help='metrics, figures and Table II from recorded bags',

@@ -24,6 +24,7 @@ from piezo_msgs_py.bag_reader import bag_info, BagError, read_joint_states
 from piezo_stage_sim.identify import fit_summary, IdentificationError, identify, Record
 from piezo_stage_sim.model import AxisParams, stage_profile
 
+from .cluster_args import add_cluster_arguments, point_map_of
 from .outputs import CliError, write_json
 from .recording import align_periods, RUN_KEY
 
@@ -291,13 +292,12 @@ def cmd_identify(args) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CliError(f'cannot create output directory {out}: {exc.strerror}') from exc
-    from .cli import _point_map
     # the global search's populations go through the sweeps' map (issue 16): a local Dask
     # cluster of --workers processes, or a running one; serial stays in this process
     if args.workers is None and not args.scheduler:
         args.workers = 1
     parallel = bool(args.scheduler) or args.workers > 1
-    with _point_map(args) as pmap:
+    with point_map_of(args) as pmap:
         summary, fit = identify_bags(args.bags, out, lambda m: print(m, file=sys.stderr),
                                      search_factor=args.search_factor, popsize=args.popsize,
                                      maxiter=args.maxiter, seed=args.seed,
@@ -332,10 +332,9 @@ def add_identify_parser(sub) -> None:
     i.add_argument('--maxiter', type=int, default=20,
                    help='differential_evolution generations at most')
     i.add_argument('--seed', type=int, default=1, help='differential_evolution seed')
-    i.add_argument('--workers', type=int, default=None,
-                   help='worker processes of a local Dask cluster for the global search '
-                        '(default 1: serial, in this process)')
-    i.add_argument('--scheduler', default=None,
-                   help='address of a running Dask scheduler (e.g. tcp://host:8786) for the '
-                        'global search')
+    add_cluster_arguments(
+        i, workers_help='worker processes of a local Dask cluster for the global search '
+                        '(default 1: serial, in this process)',
+        scheduler_help='address of a running Dask scheduler (e.g. tcp://host:8786) for the '
+                       'global search')
     i.set_defaults(func=cmd_identify)
