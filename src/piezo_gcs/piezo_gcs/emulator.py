@@ -62,10 +62,10 @@ class CycleLoop(threading.Thread):
         self.device = device
         self.stop = stop
         self.priority = priority
-        self.setup = ''
 
     def run(self) -> None:
-        self.setup = realtime_setup(self.priority, -1)
+        # what it could do, in one line (a process that may not use SCHED_FIFO falls back)
+        print(f'gcs_emulator: cycle loop: {realtime_setup(self.priority, -1)}', flush=True)
         dev, hz = self.device, self.device.cycle_hz
         per_block = max(1, round(hz * BLOCK_S))
         max_backlog = max(per_block, int(hz * MAX_BACKLOG_S))
