@@ -113,7 +113,8 @@ def test_controller_absent_at_start_is_retried_then_the_stage_streams(lab):
     # the block timing it reports: blocks of 5 periods (5 ms), their gaps about that
     block_s = 5 * PERIODS.period
     assert 0.5 * block_s < float(d['block_gap_p50_us']) * 1e-6 < 2.0 * block_s, d
-    assert float(d['block_gap_max_us']) >= float(d['block_gap_p99_us']) > 0, d
+    # percentiles are bin centres (bins of 10 us), the maximum is exact: within half a bin
+    assert float(d['block_gap_max_us']) >= float(d['block_gap_p99_us']) - 5.0 > 0, d
 
 
 def test_controller_error_code_is_reported_with_its_meaning(lab):
