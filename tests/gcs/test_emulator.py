@@ -356,6 +356,12 @@ def _counters(port: int) -> dict[str, int]:
         return {k: int(v) for k, v in c.items('XCN?').items()}
 
 
+def _others(port: int) -> int:
+    """Clients the emulator counts besides the asking one. Its count lags a close (the
+    handler sees the end of its stream later), so tests wait for the count they know."""
+    return _counters(port)['clients'] - 1
+
+
 def test_every_query_answers_in_gcs_format(emu):
     with Raw(emu.port) as c:
         idn = c.query('*IDN?')
@@ -468,7 +474,7 @@ def test_several_commands_per_packet_and_one_across_packets(emu):
 
 
 def test_several_clients_at_once(emu):
-    n0 = _counters(emu.port)['clients']
+    assert wait_for(lambda: _others(emu.port) == 0, 10)    # earlier tests' clients released
     barrier = threading.Barrier(6)
     failures = []
 
@@ -488,17 +494,18 @@ def test_several_clients_at_once(emu):
     for t in threads:
         t.start()
     barrier.wait(20)
-    assert wait_for(lambda: _counters(emu.port)['clients'] == n0 + 5, 10)
+    assert wait_for(lambda: _others(emu.port) == 5, 10)
     barrier.wait(60)
     for t in threads:
         t.join(30)
     assert not failures, failures
-    assert wait_for(lambda: _counters(emu.port)['clients'] == n0, 10)
+    assert wait_for(lambda: _others(emu.port) == 0, 10)
 
 
 def test_a_client_disconnecting_mid_command_affects_nobody(emu):
     with Raw(emu.port) as a:
         a.ok('SVO 2 1', 'MOV 2 1.5')
+        assert wait_for(lambda: _others(emu.port) == 1, 10)  # a alone
         before = _counters(emu.port)
         with Raw(emu.port) as b:
             b.raw(b'MOV 2 -')                       # half a command, then gone
@@ -508,7 +515,7 @@ def test_a_client_disconnecting_mid_command_affects_nobody(emu):
         with Raw(emu.port) as b:
             b.raw(f'DRR? 1 {n} 1 2 3 4 5 6 7 8\n'.encode())  # gone before its reply
         assert a.err() == 0 and a.num('MOV? 2') == {'2': 1.5}
-        assert wait_for(lambda: _counters(emu.port)['clients'] == before['clients'], 10)
+        assert wait_for(lambda: _others(emu.port) == 1, 10)
         after = _counters(emu.port)
         assert after['internal_errors'] == 0 and after['cycles'] > before['cycles']
         assert a.query('*IDN?').startswith('piezo_gcs')
