@@ -31,7 +31,8 @@ class RateMeter:
 class Histogram:
     """Durations in bins of ``resolution`` [s] up to ``limit`` [s] (beyond: one overflow
     bin), O(1) per sample: percentiles of a whole run without keeping the samples (the
-    plant's period jitter and command lead, reported in /diagnostics at 1 Hz)."""
+    plant's period jitter and command lead, reported in /diagnostics at 1 Hz). One thread
+    may :meth:`add` while another reads the percentiles (each from one pass over the bins)."""
 
     def __init__(self, limit: float = 0.05, resolution: float = 1e-6) -> None:
         self.resolution_us = resolution * 1e6
@@ -51,10 +52,11 @@ class Histogram:
 
     def percentiles(self, qs: Sequence[float]) -> list[float]:
         """The q-th percentiles [us] (bin centres; nan if empty), one pass over the bins."""
-        if self.count == 0:
-            return [float('nan')] * len(qs)
         c = np.cumsum(self.bins)
-        return [float((np.searchsorted(c, q / 100.0 * self.count) + 0.5) * self.resolution_us)
+        total = int(c[-1])  # not self.count: another thread may add while this sums the bins
+        if total == 0:
+            return [float('nan')] * len(qs)
+        return [float((np.searchsorted(c, q / 100.0 * total) + 0.5) * self.resolution_us)
                 for q in qs]
 
     def percentile(self, q: float) -> float:
