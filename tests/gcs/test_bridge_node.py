@@ -115,6 +115,9 @@ def test_controller_absent_at_start_is_retried_then_the_stage_streams(lab):
     assert 0.5 * block_s < float(d['block_gap_p50_us']) * 1e-6 < 2.0 * block_s, d
     # percentiles are bin centres (bins of 10 us), the maximum is exact: within half a bin
     assert float(d['block_gap_max_us']) >= float(d['block_gap_p99_us']) - 5.0 > 0, d
+    # each block asks the controller (status, then the exchange): their reply times
+    assert int(d['reply_time_samples']) >= int(d['block_gap_samples']), d
+    assert float(d['reply_time_max_us']) >= float(d['reply_time_p99_us']) - 5.0 > 0, repr(d)
 
 
 def test_controller_error_code_is_reported_with_its_meaning(lab):

@@ -368,7 +368,7 @@ def test_every_query_answers_in_gcs_format(emu):
         assert idn.count('\n') == 1 and 'gcs_emulator' in idn and not idn.endswith(' \n')
         expected = {'SVO?': 2, 'SVA?': 2, 'VOL?': 2, 'VMI?': 2, 'VMA?': 2, 'TMN?': 2,
                     'TMX?': 2, 'MOV?': 2, 'POS?': 2, 'ONT?': 2, 'SPA?': 14, 'WSL?': 4,
-                    'WTR?': 4, 'WGO?': 4, 'WGI?': 4, 'DRC?': 8, 'DRL?': 8, 'XCN?': 11}
+                    'WTR?': 4, 'WGO?': 4, 'WGI?': 4, 'DRC?': 8, 'DRL?': 8, 'XCN?': 13}
         for query, n in expected.items():
             text = c.query(query)
             lines = text.split('\n')[:-1]
@@ -500,6 +500,19 @@ def test_several_clients_at_once(emu):
         t.join(30)
     assert not failures, failures
     assert wait_for(lambda: _others(emu.port) == 0, 10)
+
+
+def test_reply_times_are_counted_without_an_injected_delay(emu):
+    """``XCN?`` ``max_reply_us`` / ``slow_replies``: from a line read to its reply sent."""
+    with Raw(emu.port) as a, Raw(emu.port) as b:
+        a.ok('XFI DELAY 1 0.3')                     # the next reply to another client: b
+        assert a.query('*IDN?').startswith('piezo_gcs')
+        t0 = time.monotonic()
+        assert b.query('*IDN?').startswith('piezo_gcs')
+        assert time.monotonic() - t0 >= 0.3         # b waited for the delay ...
+        n = a.items('XCN?')
+        assert 0 < int(n['max_reply_us']) < 300_000  # ... which is not the emulator's time
+        assert 0 <= int(n['slow_replies']) < int(n['commands'])
 
 
 def test_a_client_disconnecting_mid_command_affects_nobody(emu):

@@ -526,6 +526,7 @@ class GcsBridgeNode(GraphNode):
         extra.update(self.write_lead.summary('write_lead'))
         extra.update(self.block_time.summary('block_time'))
         extra.update(self.block_gap.summary('block_gap'))
+        extra.update(self.client.reply_time.summary('reply_time'))
         if not self.client.connected:
             return 2, 'controller not connected', extra
         if self.watchdog_active:

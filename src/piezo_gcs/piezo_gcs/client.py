@@ -14,6 +14,8 @@ from __future__ import annotations
 import socket
 import time
 
+from piezo_msgs_py.stats import Histogram
+
 from .protocol import (
     DEFAULT_PORT,
     GcsError,
@@ -48,6 +50,8 @@ class GcsClient:
         self.sock: socket.socket | None = None
         self._buf = b''
         self.round_trips = 0
+        self.reply_time = Histogram(limit=1.0, resolution=1e-5)
+        """Send to complete reply of each query (or batch of ``queries``) [s]."""
 
     # connection ---------------------------------------------------------------------------
 
@@ -89,17 +93,23 @@ class GcsClient:
 
     def query(self, line: str, timeout: float | None = None) -> str:
         """Send a query and return its whole reply (every line, LF-terminated)."""
+        t0 = time.monotonic()
         self.send(line)
-        return self._read_reply(line, self.timeout if timeout is None else timeout)
+        reply = self._read_reply(line, self.timeout if timeout is None else timeout)
+        self.reply_time.add(time.monotonic() - t0)
+        return reply
 
     def queries(self, lines: list[str], timeout: float | None = None) -> list[str]:
         """Send several queries at once and return their replies in order (one round trip
         instead of one each: the controller answers in the order it was asked)."""
         if not lines:
             return []
+        t0 = time.monotonic()
         self._send(''.join(line + '\n' for line in lines).encode('ascii'))
         t = self.timeout if timeout is None else timeout
-        return [self._read_reply(line, t) for line in lines]
+        replies = [self._read_reply(line, t) for line in lines]
+        self.reply_time.add(time.monotonic() - t0)
+        return replies
 
     def error(self) -> int:
         """``ERR?``: the last error code (the controller resets it to 0)."""

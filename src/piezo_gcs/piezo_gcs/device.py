@@ -49,6 +49,8 @@ MAX_LINE = 65536
 """Longest command line [characters] (error 3 beyond; the server drops the line)."""
 MAX_FAULT_DELAY = 60.0
 """Longest ``XFI DELAY`` [s]."""
+SLOW_REPLY_S = 1e-3
+"""A reply sent later than this after its line was read is slow (``XCN?`` ``slow_replies``)."""
 ON_TARGET_UM = 0.02
 """``ONT?`` window [um]."""
 DEFAULT_TRAVEL_UM = 150.0
@@ -292,7 +294,8 @@ class EmulatedController:
         self._lock = threading.Lock()
         self.counters = dict(out_of_limit_voltages=0, underrun_points=0, safe_states=0,
                              clients=0, commands=0, late_cycles=0, late_blocks=0,
-                             slipped_cycles=0, cycles=0, connections=0, internal_errors=0)
+                             slipped_cycles=0, cycles=0, connections=0, internal_errors=0,
+                             slow_replies=0, max_reply_us=0)
         self.error = 0
         self._fault: tuple[str, int, float, object] | None = None
         # axes
@@ -391,6 +394,14 @@ class EmulatedController:
         with ``XFI`` stays armed for the other clients)."""
         with self._lock:
             self.counters['clients'] -= 1
+
+    def note_reply(self, seconds: float) -> None:
+        """A reply went out ``seconds`` after its line was read (``XCN?`` ``max_reply_us``;
+        ``slow_replies``: over :data:`SLOW_REPLY_S`); an injected delay not included."""
+        with self._lock:
+            self.counters['max_reply_us'] = max(self.counters['max_reply_us'],
+                                                int(seconds * 1e6))
+            self.counters['slow_replies'] += int(seconds > SLOW_REPLY_S)
 
     def note_timing(self, late_cycles: int = 0, late_blocks: int = 0,
                     slipped_cycles: int = 0) -> None:

@@ -111,12 +111,13 @@ class ClientHandler(socketserver.BaseRequestHandler):
                 data = sock.recv(65536)
                 if not data:
                     return
+                t_in = time.monotonic()
                 segments = data.split(STOP_BYTE)
                 for i, segment in enumerate(segments):
                     if i:
                         dev.stop(cid)
                     if segment:
-                        self._feed(dev, sock, cid, segment)
+                        self._feed(dev, sock, cid, segment, t_in)
         except OSError:
             return                      # reset, broken pipe: this client only
         except Exception as exc:  # noqa: BLE001 - one client's failure must not end the server
@@ -126,7 +127,7 @@ class ClientHandler(socketserver.BaseRequestHandler):
             dev.disconnect(cid)
 
     def _feed(self, dev: EmulatedController, sock: socket.socket, cid: int,
-              data: bytes) -> None:
+              data: bytes, t_in: float) -> None:
         if self._skipping:
             i = data.find(b'\n')
             if i < 0:
@@ -141,6 +142,7 @@ class ClientHandler(socketserver.BaseRequestHandler):
                 if delay > 0.0:
                     time.sleep(delay)
                 sock.sendall(reply.encode('ascii', 'replace'))
+                dev.note_reply(time.monotonic() - t_in - delay)
         if len(self._buf) > MAX_LINE:
             self._buf = b''
             self._skipping = True

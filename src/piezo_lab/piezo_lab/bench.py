@@ -188,6 +188,16 @@ def bag_tracking_rms_nm(bag, settling: float) -> float:
     return tracking_metrics(run, experiment('tracking').axes, settling)['rms_error_nm']
 
 
+def _emulator_counters(port: int) -> dict[str, int]:
+    """``gcs_emulator``'s ``XCN?`` counters (empty if it does not answer)."""
+    from piezo_gcs.client import GcsClient, GcsError, ProtocolError
+    try:
+        with GcsClient('127.0.0.1', port, 2.0).connect() as c:
+            return {k: int(v) for k, v in c.items('XCN?').items()}
+    except (OSError, ProtocolError, GcsError):  # a timeout or lost connection: OSError
+        return {}
+
+
 def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
                  controller: str = 'adaptive', record: bool | None = None,
                  rate_hz: float = 1000.0, composed: bool = False, stage: str = 'sim',
@@ -202,7 +212,7 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
     from piezo_stage_sim.model import stage_profile
 
     from .experiments import controller_config, experiment
-    from .graph import BRIDGE, Graph, RECORDER, recorder_available, ros_env, with_stage
+    from .graph import BRIDGE, EMULATOR, Graph, RECORDER, recorder_available, ros_env, with_stage
     from .ros_engine import Collector
     plant = stage_profile(profile, command_period=1.0 / rate_hz)
     n = int(round(duration / plant.command_period))
@@ -236,6 +246,7 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
     if viewer is not None:
         viewer.start()
     procs = {}
+    device: dict[str, int] = {}  # the emulator's own counters (XCN?) at the end
     cpu0: dict[str, float] | None = None
     k0 = 0
     try:
@@ -251,6 +262,8 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
                 raise RuntimeError(f'realtime run incomplete; plant: {collector.plant_diag}')
             time.sleep(0.05)
         procs = {p.name: _proc_status(p.popen.pid) for p in graph.procs}
+        if stage == 'emulator':
+            device = _emulator_counters(values[EMULATOR]['port'])
     finally:
         if viewer is not None:
             viewer.stop()
@@ -287,10 +300,11 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
         command_lead_p50_us=f('command_lead_p50_us'),
         command_lead_p99_us=f('command_lead_p99_us'),
         realtime_setup=d.get('realtime_setup', ''),
-        # the GCS bridge's block timing (its /diagnostics; absent for dahl_plant) [us]
+        # the GCS bridge's block and reply timing (its /diagnostics; absent for dahl_plant) [us]
         block_timing={k: float(v) for k, v in d.items()
-                      if k.startswith(('block_time_', 'block_gap_', 'write_lead_'))
-                      and not k.endswith('_samples')},
+                      if k.startswith(('block_time_', 'block_gap_', 'write_lead_',
+                                       'reply_time_')) and not k.endswith('_samples')},
+        emulator_counters=device,
         rms_error_nm=rms_nm,
         memory={k: v.get('peak_rss_mib', float('nan')) for k, v in procs.items()},
         cpu_us_per_period=cpu,

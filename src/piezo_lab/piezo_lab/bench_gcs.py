@@ -211,4 +211,12 @@ def markdown(g: dict) -> list[str]:
                  f'{t.get("block_time_max_us", float("nan")):.0f} us; written ahead p50 '
                  f'{t.get("write_lead_p50_us", float("nan")) / 1e3:.1f} ms (a gap beyond the '
                  'write-ahead less one block lets the controller output unwritten points).']
+    if 'reply_time_max_us' in t:
+        e = r.get('emulator_counters') or {}
+        rows[-1] += (f' A reply, sent to received by the bridge: p50 '
+                     f'{t["reply_time_p50_us"]:.0f} / p99 {t["reply_time_p99_us"]:.0f} / max '
+                     f'{t["reply_time_max_us"]:.0f} us'
+                     + (f'; in the emulator, line read to reply sent: max '
+                        f'{e["max_reply_us"]} us, {e["slow_replies"]} of {e["commands"]} '
+                        'commands over 1 ms' if 'max_reply_us' in e else '') + '.')
     return rows
