@@ -125,8 +125,9 @@ def test_controller_error_code_is_reported_with_its_meaning(lab):
     streams = _n(client, 'streams')
     with emu.client() as c:
         c.send('XFI ERROR 17')
-    assert wait_for(lambda: _bridge(client).get('last_device_error', '').startswith(
-        '17: parameter out of range'), 10), _bridge(client)
+    # by its code and meaning, however many underruns (210, the newest code) come after it
+    assert wait_for(lambda: '17: parameter out of range (x1)' in _bridge(client).get(
+        'device_error_codes', ''), 10), _bridge(client)
     _streams_again(client)
     assert _n(client, 'streams') == streams  # an error code alone does not stop a stream
 

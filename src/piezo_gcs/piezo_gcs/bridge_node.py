@@ -28,7 +28,8 @@ Faults: a controller that does not answer at start is tried again with a doublin
 connection (counted, the reason in ``last_fault``) and the bridge connects again. If the
 controller still streams (back within the write-ahead), the stream goes on; otherwise (it
 went to its safe state after the host went silent, or it restarted) the bridge reports its
-error code (``last_device_error``: number and meaning) and starts a new stream at the current
+error code (``last_device_error``: number and meaning; ``device_error_codes``: every code
+so far, with its count) and starts a new stream at the current
 period. Periods the controller did not output as commanded are ``lost_periods`` (and
 deadline misses). A change of ``servo.enabled`` restarts the stream at the next block (the
 wave points change their unit); gains go to the controller (``SPA``) at the next block.
@@ -110,6 +111,7 @@ class GcsBridgeNode(GraphNode):
         self._restream = False
         self.last_fault = ''
         self.last_device_error = ''
+        self.device_codes: dict[int, int] = {}  # every error code the controller gave: count
         self.device = None  # DeviceInfo once connected
         self.write_lead = Histogram(limit=10.0, resolution=1e-3)  # s written ahead, per block
         self.block_time = Histogram(limit=1.0, resolution=1e-5)  # wall time of a block [s]
@@ -501,6 +503,7 @@ class GcsBridgeNode(GraphNode):
             self.counters['device_underruns'] += 1
             self.counters['deadline_misses'] += 1
         self.last_device_error = error_text(code)
+        self.device_codes[code] = self.device_codes.get(code, 0) + 1
         self.get_logger().warning(f'controller error {self.last_device_error}')
 
     def health(self):
@@ -523,6 +526,9 @@ class GcsBridgeNode(GraphNode):
             extra['last_fault'] = self.last_fault
         if self.last_device_error:
             extra['last_device_error'] = self.last_device_error
+            # a later code (an underrun's 210) must not hide an earlier one
+            extra['device_error_codes'] = '; '.join(
+                f'{error_text(c)} (x{n})' for c, n in sorted(self.device_codes.items()))
         extra.update(self.write_lead.summary('write_lead'))
         extra.update(self.block_time.summary('block_time'))
         extra.update(self.block_gap.summary('block_gap'))
