@@ -696,6 +696,10 @@ def test_a_stream_written_ahead_is_followed_then_a_silent_host_is_the_safe_state
             assert c.items('SVO?') == {'1': '0', '2': '0'}
             assert c.items('WGO? 1 2 3 4') == {'1': '0', '2': '0', '3': '0', '4': '0'}
             assert wait_for(lambda: max(map(abs, c.num('VOL?').values())) < 2 * LSB, 20)
+            # the record must reach past the ramp checked below: the outputs can be near 0 V
+            # already when the safe state begins, and then VOL? is there before the record
+            safe = written + 1 + int(0.2 * 1000) + 5              # underrun + host_timeout
+            assert wait_for(lambda: int(c.items('DRL? 1')['1']) > safe + 50, 20)
             n = int(c.items('DRL? 1')['1'])
             rec = np.array(parse_array(c.query(f'DRR? 1 {n} 1 2 3 4 5 6'), 6)[1])
     finally:
@@ -708,7 +712,6 @@ def test_a_stream_written_ahead_is_followed_then_a_silent_host_is_the_safe_state
     err = fresh[200:, 0] - fresh[200:, 1]
     assert np.sqrt(np.mean(err ** 2)) < 0.3, 'x does not follow its targets'
     assert_allclose(fresh[:, 4], fresh[:, 5] + fresh[:, 2], atol=LSB)  # u = servo + ff
-    safe = written + 1 + int(0.2 * 1000) + 5                      # underrun + host_timeout
     ramp = rec[safe:, [4, 3]]
     assert np.all(np.abs(np.diff(ramp, axis=0)) <= 100.0 * RATE / 5000 + 2 * LSB)
     assert np.all(np.abs(ramp[-1]) < 2 * LSB)
