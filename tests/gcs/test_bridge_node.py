@@ -109,7 +109,7 @@ def test_controller_absent_at_start_is_retried_then_the_stage_streams(lab):
     assert d['guard_limits'].startswith('[-100, 100] V'), d['guard_limits']  # VMI?/VMA?
     # lab plant, feedforward + the controller's servo (seen: a few nm; pfc alone is um off)
     assert _tracking_error(client) < 20e-9
-    assert int(d['input_misses']) < 0.01 * int(d['periods'])
+    assert int(d['input_misses']) < 0.01 * int(d['periods']), (d, g.log_tail(BRIDGE, 30))
     # the block timing it reports: blocks of 5 periods (5 ms), their gaps about that
     block_s = 5 * PERIODS.period
     assert 0.5 * block_s < float(d['block_gap_p50_us']) * 1e-6 < 2.0 * block_s, d

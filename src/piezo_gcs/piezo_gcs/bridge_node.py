@@ -431,6 +431,13 @@ class GcsBridgeNode(GraphNode):
             self._missing += 1
             self.counters['input_misses'] += 1
             self.counters['deadline_misses'] += 1
+            # as the plant says it: which input, and how far the queues reach (late inputs
+            # or none at all)
+            self.get_logger().warning(
+                f'period {k}: {"command" if k not in self._ff else "reference"} not there '
+                f'when written (the controller at {self.k}; queued: {len(self._ff)} commands, '
+                f'{len(self._ref)} references, up to {max(self._ff, default=None)} / '
+                f'{max(self._ref, default=None)})', throttle_duration_sec=1.0)
         if k in self._ref:
             self._r_last = self._ref[k]
         self._ff.pop(k, None)
