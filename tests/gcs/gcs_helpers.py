@@ -8,6 +8,7 @@ import tempfile
 import time
 
 from piezo_gcs.client import GcsClient
+from piezo_gcs.emulator import read_counters
 from piezo_lab.graph import free_port
 
 
@@ -40,8 +41,7 @@ class Emulator:
 
     def counters(self) -> dict[str, int]:
         """The emulator's own counters (``XCN?``, an emulator-only query)."""
-        with self.client() as c:
-            return {k: int(float(v)) for k, v in c.items('XCN?').items()}
+        return read_counters(self.port)
 
     def output(self) -> str:
         return self.log.read_text(errors='replace')

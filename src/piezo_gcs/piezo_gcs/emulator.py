@@ -149,6 +149,14 @@ class ClientHandler(socketserver.BaseRequestHandler):
             dev.refuse(3)
 
 
+def read_counters(port: int, host: str = '127.0.0.1', timeout: float = 2.0) -> dict[str, int]:
+    """A running emulator's own counters (``XCN?``, an emulator-only query); raises what
+    ``GcsClient`` raises (OSError for a refused or lost connection or a timeout)."""
+    from .client import GcsClient
+    with GcsClient(host, port, timeout).connect() as c:
+        return {k: int(float(v)) for k, v in c.items('XCN?').items()}
+
+
 class EmulatorServer(socketserver.ThreadingTCPServer):
     """The accept loop; one daemon thread per client."""
 

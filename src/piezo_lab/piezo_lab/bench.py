@@ -190,10 +190,10 @@ def bag_tracking_rms_nm(bag, settling: float) -> float:
 
 def _emulator_counters(port: int) -> dict[str, int]:
     """``gcs_emulator``'s ``XCN?`` counters (empty if it does not answer)."""
-    from piezo_gcs.client import GcsClient, GcsError, ProtocolError
+    from piezo_gcs.client import GcsError, ProtocolError
+    from piezo_gcs.emulator import read_counters
     try:
-        with GcsClient('127.0.0.1', port, 2.0).connect() as c:
-            return {k: int(v) for k, v in c.items('XCN?').items()}
+        return read_counters(port)
     except (OSError, ProtocolError, GcsError):  # a timeout or lost connection: OSError
         return {}
 
