@@ -36,8 +36,28 @@ def _bridge(client) -> dict[str, str]:
     return {}
 
 
+def _why(client, g=None) -> str:
+    """The bridge's last report in full (and its log's tail), for an assertion message."""
+    text = '\n'.join(f'{k}={v}' for k, v in _bridge(client).items())
+    return text + ('\n' + g.log_tail(BRIDGE, 30) if g is not None else '')
+
+
 def _n(client, key: str) -> int:
     return int(_bridge(client).get(key, 0))
+
+
+def _fresh(client, timeout: float = 5.0) -> dict[str, str]:
+    """The bridge's next report (1 per s), not the one already here: a baseline read from
+    a report up to 1 s old can miss a stream that started meanwhile."""
+    with client.lock:
+        seen = len(client.messages['/diagnostics'])
+
+    def newer():
+        with client.lock:
+            return any(st.name == f'piezo/{BRIDGE}'
+                       for m in client.messages['/diagnostics'][seen:] for st in m.status)
+    assert wait_for(newer, timeout), 'no bridge report'
+    return _bridge(client)
 
 
 def _streams_again(client, timeout: float = 30.0) -> None:
@@ -49,7 +69,14 @@ def _streams_again(client, timeout: float = 30.0) -> None:
         with client.lock:
             ks = [PERIODS.index(m.header.stamp) for m in client.messages['state'][start:]]
         return len(ks) > 520 and ks[-500:] == list(range(ks[-500], ks[-500] + 500))
-    assert wait_for(fresh, timeout), _bridge(client)
+    assert wait_for(fresh, timeout), _why(client)
+
+
+def _recovered(client, emu) -> None:
+    """State every period again, and no voltage beyond the controller's range ever reached
+    the wire (the emulator's own count, since its start)."""
+    _streams_again(client)
+    assert emu.counters()['out_of_limit_voltages'] == 0, emu.counters()
 
 
 def _tracking_error(client, periods: int = 1000) -> float:
@@ -93,7 +120,7 @@ def lab():
 
 def test_controller_absent_at_start_is_retried_then_the_stage_streams(lab):
     g, emu, client = lab
-    assert wait_for(lambda: _n(client, 'connect_failures') >= 3, 30), _bridge(client)
+    assert wait_for(lambda: _n(client, 'connect_failures') >= 3, 30), _why(client)
     d = _bridge(client)
     assert d['connected'] == 'False' and 'connect' in d['last_fault']
     t0 = time.monotonic()
@@ -103,43 +130,50 @@ def test_controller_absent_at_start_is_retried_then_the_stage_streams(lab):
     assert time.monotonic() - t0 < 10
     emu.start()
     _streams_again(client, 60)
+    assert emu.counters()['out_of_limit_voltages'] == 0, emu.counters()
     assert wait_for(lambda: _bridge(client).get('streaming') == 'True', 5)  # 1 report / s
     d = _bridge(client)
     assert d['connected'] == 'True'
     assert d['guard_limits'].startswith('[-100, 100] V'), d['guard_limits']  # VMI?/VMA?
     # lab plant, feedforward + the controller's servo (seen: a few nm; pfc alone is um off)
     assert _tracking_error(client) < 20e-9
-    assert int(d['input_misses']) < 0.01 * int(d['periods']), (d, g.log_tail(BRIDGE, 30))
+    assert int(d['input_misses']) < 0.01 * int(d['periods']), _why(client, g)
     # the block timing it reports: blocks of 5 periods (5 ms), their gaps about that
     block_s = 5 * PERIODS.period
-    assert 0.5 * block_s < float(d['block_gap_p50_us']) * 1e-6 < 2.0 * block_s, d
+    assert 0.5 * block_s < float(d['block_gap_p50_us']) * 1e-6 < 2.0 * block_s, _why(client)
     # percentiles are bin centres (bins of 10 us), the maximum is exact: within half a bin
-    assert float(d['block_gap_max_us']) >= float(d['block_gap_p99_us']) - 5.0 > 0, d
+    assert float(d['block_gap_max_us']) >= float(d['block_gap_p99_us']) - 5.0 > 0, \
+        _why(client)
     # each block asks the controller (status, then the exchange): their reply times
-    assert int(d['reply_time_samples']) >= int(d['block_gap_samples']), d
-    assert float(d['reply_time_max_us']) >= float(d['reply_time_p99_us']) - 5.0 > 0, repr(d)
+    assert int(d['reply_time_samples']) >= int(d['block_gap_samples']), _why(client)
+    assert float(d['reply_time_max_us']) >= float(d['reply_time_p99_us']) - 5.0 > 0, \
+        _why(client)
 
 
 def test_controller_error_code_is_reported_with_its_meaning(lab):
     _, emu, client = lab
-    streams = _n(client, 'streams')
+    streams = int(_fresh(client)['streams'])
+    safe_states = emu.counters()['safe_states']
     with emu.client() as c:
         c.send('XFI ERROR 17')
     # by its code and meaning, however many underruns (210, the newest code) come after it
     assert wait_for(lambda: '17: parameter out of range (x1)' in _bridge(client).get(
-        'device_error_codes', ''), 10), _bridge(client)
-    _streams_again(client)
-    assert _n(client, 'streams') == streams  # an error code alone does not stop a stream
+        'device_error_codes', ''), 10), _why(client)
+    _recovered(client, emu)
+    # an error code alone does not stop a stream: a new one only where the controller went
+    # to its safe state by itself (an underrun on a loaded machine)
+    restarts = _n(client, 'streams') - streams
+    assert restarts <= emu.counters()['safe_states'] - safe_states, _why(client)
 
 
 def test_garbled_reply_drops_the_connection_and_the_stream_goes_on(lab):
     _, emu, client = lab
-    faults = _n(client, 'connection_faults')
+    faults = int(_fresh(client)['connection_faults'])
     with emu.client() as c:
         c.send('XFI GARBLE 1')
-    assert wait_for(lambda: _n(client, 'connection_faults') > faults, 10), _bridge(client)
+    assert wait_for(lambda: _n(client, 'connection_faults') > faults, 10), _why(client)
     assert 'ProtocolError' in _bridge(client)['last_fault']
-    _streams_again(client)
+    _recovered(client, emu)
 
 
 @pytest.mark.parametrize('fault, name', [('TRUNCATE 1', 'GcsTimeout'),
@@ -150,28 +184,35 @@ def test_silent_host_puts_the_controller_in_its_safe_state_and_the_bridge_resume
     waiting longer than its write-ahead: the controller runs out of points, goes to its safe
     state (error 73 or the underrun 210), the bridge reports it and starts a new stream."""
     _, emu, client = lab
-    faults, streams = _n(client, 'connection_faults'), _n(client, 'streams')
+    d = _fresh(client)
+    assert d['connected'] == d['streaming'] == 'True', d  # the fault hits the stream
+    faults, streams = int(d['connection_faults']), int(d['streams'])
     before = emu.counters()
     with emu.client() as c:
         c.send(f'XFI {fault}')
-    assert wait_for(lambda: _n(client, 'streams') > streams, 20), _bridge(client)
+    # the fault's own signature first: a stream can also restart after an underrun of a
+    # loaded machine (its code 210), which does not drop the connection
+    assert wait_for(lambda: _n(client, 'connection_faults') > faults, 20), _why(client)
+    assert name in _bridge(client)['last_fault'], _why(client)
+    assert wait_for(lambda: _n(client, 'streams') > streams, 20), _why(client)
     d = _bridge(client)
-    assert int(d['connection_faults']) > faults and name in d['last_fault'], d
     assert d['last_device_error'].split(':')[0] in ('73', '210'), d['last_device_error']
     after = emu.counters()
     assert after['safe_states'] > before['safe_states'], (before, after)
     assert int(d['lost_periods']) > 0
-    _streams_again(client)
+    _recovered(client, emu)
 
 
 def test_controller_killed_and_started_again(lab):
     _, emu, client = lab
     streams = _n(client, 'streams')
+    # the count is the emulator process's own: read it before the kill
+    assert emu.counters()['out_of_limit_voltages'] == 0, emu.counters()
     emu.kill()
     assert wait_for(lambda: _bridge(client).get('connected') == 'False', 10)
     emu.start()
-    assert wait_for(lambda: _n(client, 'streams') > streams, 30), _bridge(client)
-    _streams_again(client)
+    assert wait_for(lambda: _n(client, 'streams') > streams, 30), _why(client)
+    _recovered(client, emu)
 
 
 def test_a_command_beyond_the_output_range_never_reaches_the_wire(lab):
@@ -182,19 +223,19 @@ def test_a_command_beyond_the_output_range_never_reaches_the_wire(lab):
     pub = client.node.create_publisher(tp.message_type(tp.COMMAND), tp.COMMAND.name,
                                        tp.qos_profile(tp.COMMAND))
     assert wait_for(lambda: pub.get_subscription_count() >= 1, 10)
-    # for periods the feedforward has sent already (it runs ahead of the write) and the
-    # bridge has not written yet (state comes back a block or two late): repeated, so some
-    # land in that window whatever the delays
-    for _ in range(40):
+    # for periods the feedforward has sent already (it runs up to 100 periods ahead of the
+    # stage) and the bridge has not written yet (30 ahead): 60-140 periods after the last
+    # state this process heard, repeated, so some land in that window even if it hears
+    # state up to ~110 ms late (a loaded machine)
+    for _ in range(35):
         with client.lock:
             k = PERIODS.index(client.messages['state'][-1].header.stamp)
-        for j in range(k + 75, k + 95):
+        for j in range(k + 60, k + 140):
             pub.publish(joint_state(PERIODS.stamp(j), effort=[500.0, -500.0]))
-        time.sleep(0.025)
-    assert wait_for(lambda: _n(client, 'guard_voltage_clips') > clips, 10), _bridge(client)
-    assert emu.counters()['out_of_limit_voltages'] == 0
+        time.sleep(0.03)
+    assert wait_for(lambda: _n(client, 'guard_voltage_clips') > clips, 10), _why(client)
     client.node.destroy_publisher(pub)
-    _streams_again(client)
+    _recovered(client, emu)
 
 
 def test_piezo_lab_up_stage_emulator_streams_and_stops_cleanly(tmp_path):
