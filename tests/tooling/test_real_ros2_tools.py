@@ -460,6 +460,36 @@ def test_ros2_launch_lab_starts_the_graph_and_ctrl_c_stops_it(jazzy, case):
             f.unlink()
 
 
+def test_ros2_launch_stage_emulator_streams_through_the_bridge(jazzy):
+    """``stage:=emulator``: gcs_emulator and gcs_bridge in place of dahl_plant (lab, realtime,
+    recording); the bridge connects, its stream starts, and Ctrl-C stops all six processes
+    cleanly, the bag written."""
+    from piezo_lab.graph import free_port
+    domain, = jazzy.domains(1)
+    cwd = jazzy.tmp / 'launch-stage-emulator'
+    args = dict(profile='lab', mode='realtime', record='true', stage='emulator',
+                port=str(free_port()))
+    proc = jazzy.start(['launch', 'piezo_controllers', 'lab.launch.py',
+                        *(f'{k}:={v}' for k, v in args.items())], domain, 'stage-emulator', cwd)
+    jazzy.wait_nodes(domain, {'/gcs_bridge', '/bag_recorder', *GRAPH[1:]}, [proc])
+    t0 = time.monotonic()
+    while not re.search(r'stream 1 starts', proc.output()) and \
+            time.monotonic() - t0 < APPEAR_LIMIT_S:
+        assert proc.alive(), proc.output()[-4000:]
+        time.sleep(0.5)
+    out = proc.output()
+    assert 'stream 1 starts' in out, 'the bridge never streamed:\n' + out[-4000:]
+    assert 'connected: ' in out and '[dahl_plant' not in out, out[-4000:]
+    out = _clean_exit(proc, f'ros2 launch {args}')
+    started = len(re.findall(r'process started with pid', out))
+    cleanly = len(re.findall(r'process has finished cleanly', out))
+    assert started == cleanly == 6, out[-4000:]  # emulator, bridge, 3 controllers, recorder
+    bags = list((cwd / 'bags').glob('*/metadata.yaml'))
+    assert len(bags) == 1 and list(bags[0].parent.glob('*.mcap')), out[-3000:]
+    for f in bags[0].parent.iterdir():
+        f.unlink()
+
+
 # ros2 run ------------------------------------------------------------------------------------
 
 def test_every_installed_executable_is_tested_here(jazzy):
