@@ -23,14 +23,14 @@ from piezo_msgs_py.params import ParamSpec, Value
 from piezo_msgs_py.validation import DITHER_MAX_M, TRAVEL_M
 from piezo_stage_sim.model import AxisParams, DAHL_FORMS
 from piezo_stage_sim.parameters import AXIS_DOC, MODES
+from piezo_stage_sim.servo import PidGains
 
 from .adaptive_dither import AdaptiveDitherParams
 from .closed_loop import ControllerConfig
 from .dither import DitherParams, WAVEFORMS
 from .excitation import Excitation
 from .feedforward import EVALUATIONS
-from piezo_stage_sim.servo import PidGains
-from .trajectories import make_trajectory, MultiSine, Sine, SHAPES
+from .trajectories import make_trajectory, MultiSine, SHAPES, Sine
 
 BIG = 1e15
 RATE_RULE = 'below half the command rate, command_rate_hz / 2'

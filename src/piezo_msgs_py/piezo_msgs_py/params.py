@@ -174,8 +174,12 @@ class ParamSpec:
 
     def descriptor(self):
         """Return the rcl_interfaces ParameterDescriptor (imports rcl_interfaces)."""
-        from rcl_interfaces.msg import (FloatingPointRange, IntegerRange,
-                                        ParameterDescriptor, ParameterType)
+        from rcl_interfaces.msg import (
+            FloatingPointRange,
+            IntegerRange,
+            ParameterDescriptor,
+            ParameterType,
+        )
         types = dict(bool=ParameterType.PARAMETER_BOOL, integer=ParameterType.PARAMETER_INTEGER,
                      double=ParameterType.PARAMETER_DOUBLE, string=ParameterType.PARAMETER_STRING)
         d = ParameterDescriptor(name=self.name, type=types[self.kind],

@@ -17,9 +17,10 @@ queue_limit : messages waiting for the writer thread before new ones are counted
 Every message is written as the exact CDR bytes rclpy received from a raw subscription, with
 log_time = receive time and publish_time = source time of the sample. Each topic's QoS
 follows its publishers (reliable unless a publisher is best effort, transient local only if
-all publishers are), depth ``SUBSCRIPTION_DEPTH``. Each wake-up of a subscription takes every message waiting
-on it (up to ``DRAIN_MAX``), not one per executor cycle: measured with ``piezo-lab bench``,
-no drop up to 30000 msg/s where one message per cycle dropped from about 6000-10000 msg/s.
+all publishers are), depth ``SUBSCRIPTION_DEPTH``. Each wake-up of a subscription takes
+every message waiting on it (up to ``DRAIN_MAX``), not one per executor cycle: measured with
+``piezo-lab bench``, no drop up to 30000 msg/s where one message per cycle dropped from
+about 6000-10000 msg/s.
 Drops are counted, never silent: writer-queue overflow; gaps in the publication sequence
 numbers of topics with a single publisher (exact: a reader that falls behind loses samples
 from the publisher's KEEP_LAST history without any event); the middleware's "message lost"
@@ -30,12 +31,12 @@ events on topics with several publishers; in metadata custom_data ``piezo.droppe
 
 Gap markers: per recorded data stream (every topic but /rosout, /parameter_events and
 /diagnostics), a silence much longer than its usual message interval (at least 0.1 s and 20
-times the running mean interval) is written to the bag, kind 'publisher restarted' if the publication sequence
-numbers started again across it (a node killed and started again), else 'gap', as
-a ``diagnostic_msgs/msg/DiagnosticStatus`` on ``/bag_recorder/gaps`` (name = the topic,
-message = 'gap' or 'publisher restarted', values from_ns/to_ns/silence_s), logged, counted
-(``gaps_marked`` in /diagnostics, custom_data ``piezo.gaps_marked``); read them with
-``bag_reader.read_gap_markers``.
+times the running mean interval) is written to the bag, kind 'publisher restarted' if the
+publication sequence numbers started again across it (a node killed and started again),
+else 'gap', as a ``diagnostic_msgs/msg/DiagnosticStatus`` on ``/bag_recorder/gaps``
+(name = the topic, message = 'gap' or 'publisher restarted', values from_ns/to_ns/silence_s),
+logged, counted (``gaps_marked`` in /diagnostics, custom_data ``piezo.gaps_marked``); read
+them with ``bag_reader.read_gap_markers``.
 
 Parameter snapshots: when a node first appears, its ``list_parameters`` / ``get_parameters``
 services are called and the result is written as a ``rcl_interfaces/msg/ParameterEvent`` on
@@ -53,21 +54,26 @@ import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import (Parameter, ParameterDescriptor, ParameterEvent, ParameterType,
-                                ParameterValue)
+from rcl_interfaces.msg import (
+    Parameter,
+    ParameterDescriptor,
+    ParameterEvent,
+    ParameterType,
+    ParameterValue,
+)
 from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.expand_topic_name import expand_topic_name
 from rclpy.exceptions import InvalidHandle
+from rclpy.expand_topic_name import expand_topic_name
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 
 from .bag import BagWriter
 from .params import ParameterSet, ParamSpec
-from .runner import run_node
 from .ros_util import message_class, qos_to_dict
+from .runner import run_node
 from .topics import DIAGNOSTICS, GAPS_TOPIC, qos_profile
 
 PARAMETER_EVENTS = '/parameter_events'

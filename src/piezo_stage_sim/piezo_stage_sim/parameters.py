@@ -7,9 +7,9 @@ core's ``StageParams`` (ValueError with a reason on any invalid combination).
 
 The plant's physics and timing are read-only while it runs (a simulated plant does not
 change its mass mid-run; change them with ``--params-file`` or ``-p`` at start-up). Live:
-``lockstep_timeout``, the position servo (``servo.*``), the command guard (``safety.u_min``, ``safety.u_max``,
-``safety.max_slew``: their ranges are the profile's hardware limits, so a live change can
-narrow them, never widen them) and the watchdog (``watchdog.*``).
+``lockstep_timeout``, the position servo (``servo.*``), the command guard (``safety.u_min``,
+``safety.u_max``, ``safety.max_slew``: their ranges are the profile's hardware limits, so a
+live change can narrow them, never widen them) and the watchdog (``watchdog.*``).
 """
 from __future__ import annotations
 
@@ -17,8 +17,16 @@ from dataclasses import dataclass, fields
 
 from piezo_msgs_py.params import ParamSpec, Value
 
-from .model import (AxisParams, DacParams, DAHL_FORMS, Disturbance, PROFILES, SensorParams,
-                    StageParams, stage_profile)
+from .model import (
+    AxisParams,
+    DacParams,
+    DAHL_FORMS,
+    Disturbance,
+    PROFILES,
+    SensorParams,
+    stage_profile,
+    StageParams,
+)
 from .safety import GuardLimits, hardware_limits
 from .servo import gains_for_rate, PidGains
 
