@@ -10,8 +10,8 @@ import pickle
 import numpy as np
 import pytest
 
-from piezo_controllers.closed_loop import run_closed_loop
-from piezo_controllers.excitation import Excitation, open_loop_controller
+from piezo_controllers.closed_loop import open_loop_controller, run_closed_loop
+from piezo_controllers.excitation import Excitation
 from piezo_stage_sim.identify import (
     axis_cost,
     axis_from_combos,

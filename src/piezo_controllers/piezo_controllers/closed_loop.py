@@ -34,6 +34,7 @@ from piezo_stage_sim.stage import DahlStage
 
 from .adaptive_dither import AdaptiveDither, AdaptiveDitherParams
 from .dither import DitherGenerator, DitherParams
+from .excitation import PASS_THROUGH
 from .feedforward import InverseDahlFeedforward
 from .trajectories import period_sample_times
 
@@ -166,6 +167,13 @@ class RunResult:
     e_t: np.ndarray
     counters: dict
     bag: Path | None = None
+
+
+def open_loop_controller() -> ControllerConfig:
+    """Feedforward only, through :data:`~piezo_controllers.excitation.PASS_THROUGH`: the
+    stage gets the reference as a voltage, with no model, no dither and no position servo
+    (the identification's excitation)."""
+    return ControllerConfig(name='pfc', model_x=PASS_THROUGH, model_y=PASS_THROUGH)
 
 
 def run_closed_loop(stage_params: StageParams, trajectory, controller: ControllerConfig,

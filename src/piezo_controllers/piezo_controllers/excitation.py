@@ -14,8 +14,8 @@ so each axis's response and the sensor's cross-coupling are seen apart):
 Each cycle starts and ends at 0 V, so the voltage never jumps (the command guard's slew limit
 is far above the signal's 250 Hz x 2 pi x peak). The graph has no voltage input, so the signal
 travels as a reference through a pass-through feedforward model (u = K r / T with M, D and the
-hysteresis off: :data:`PASS_THROUGH`, :func:`open_loop_controller`), which commands exactly
-the Simpson mean of the voltage over each period; the bag's ``applied_command`` is what the
+hysteresis off: :data:`PASS_THROUGH`, ``closed_loop.open_loop_controller``), which commands
+exactly the Simpson mean of the voltage over each period; the bag's ``applied_command`` is what the
 stage received, whatever the path.
 """
 from __future__ import annotations
@@ -26,8 +26,6 @@ import math
 import numpy as np
 
 from piezo_stage_sim.model import AxisParams
-
-from .closed_loop import ControllerConfig
 
 VOLTS_PER_METRE = 1e6
 """Gain of the pass-through model: a reference of 1 um commands 1 V."""
@@ -119,9 +117,3 @@ class Excitation:
     def peak_voltage(self) -> float:
         """Largest commanded voltage when used as a pass-through reference [V]."""
         return abs(self.amplitude) * VOLTS_PER_METRE
-
-
-def open_loop_controller() -> ControllerConfig:
-    """Feedforward only, through :data:`PASS_THROUGH`: the stage gets the reference as a
-    voltage, with no model, no dither and no position servo."""
-    return ControllerConfig(name='pfc', model_x=PASS_THROUGH, model_y=PASS_THROUGH)

@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 
+from .excitation import Excitation
+
 TWO_PI = 2.0 * math.pi
 
 
@@ -235,6 +237,5 @@ def make_trajectory(shape: str, amplitude: float = 110e-6, frequency: float = 1.
     if shape == 'step':
         return SmoothStep(amplitude, offset=offset)
     if shape == 'excitation':  # the identification signal (for the pass-through model)
-        from .excitation import Excitation
         return Excitation(amplitude, frequency)
     raise ValueError(f'unknown trajectory shape {shape!r}; choose one of {SHAPES}')

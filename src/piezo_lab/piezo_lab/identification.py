@@ -18,7 +18,8 @@ from typing import Callable
 
 import numpy as np
 
-from piezo_controllers.excitation import Excitation, open_loop_controller
+from piezo_controllers.closed_loop import open_loop_controller
+from piezo_controllers.excitation import Excitation
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.bag_reader import bag_info, BagError, read_joint_states
 from piezo_stage_sim.identify import fit_summary, IdentificationError, identify, Record
