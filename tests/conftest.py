@@ -4,6 +4,7 @@
   parameter specs) and the check that it runs with rclpy unimportable
 - ``nodes/``: the node processes over DDS, message packing and input validation
 - ``recording/``: the bag writer and reader, ``bag_recorder``
+- ``gcs/``: the GCS controller emulator, its protocol client and ``gcs_bridge`` against it
 - ``tooling/``: ``piezo-lab`` (CLI, analysis, ros engine bags, bench, faults, docs, lint)
 
 pytest puts this directory on ``sys.path`` (rootdir-relative ``prepend`` imports), so every

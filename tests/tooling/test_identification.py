@@ -53,6 +53,32 @@ def test_identify_writes_a_params_file_fit_json_and_figures(identified):
     assert combos(mx)[2] == pytest.approx(combos(lab.x)[2], rel=1e-3)
 
 
+@pytest.mark.ros
+def test_the_feedforward_node_runs_on_identified_yaml_as_its_params_file(identified, ros_env,
+                                                                         ros_domain):
+    """What a lab does with a live graph: ``inverse_dahl_feedforward --ros-args --params-file
+    identified.yaml``; the node holds every identified model parameter (get_parameters)."""
+    from ros_helpers import NodeProc, RosClient, wait_for
+    path = identified / 'fit' / 'identified.yaml'
+    model = yaml.safe_load(path.read_text())['inverse_dahl_feedforward']['ros__parameters'][
+        'model']
+    node = NodeProc('inverse_dahl_feedforward', ['--ros-args', '--params-file', str(path)],
+                    ros_env)
+    client = RosClient(ros_domain)
+    try:
+        assert wait_for(lambda: client.node.count_subscribers('reference') > 0, 30), \
+            node.output()
+        names = [f'model.{axis}.{k}' for axis in 'xy' for k in model[axis]]
+        assert len(names) >= 2 * 6
+        got = dict(zip(names, client.get_param_values('inverse_dahl_feedforward', names)))
+        for name in names:
+            axis, k = name.split('.')[1:]
+            assert got[name].double_value == pytest.approx(model[axis][k], rel=1e-12), name
+    finally:
+        client.close()
+        assert node.stop() == 0, node.output()
+
+
 def test_the_identified_model_beats_the_nominal_one(identified, tmp_path):
     model = str(identified / 'fit' / 'identified.yaml')
     out = {}
