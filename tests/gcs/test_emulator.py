@@ -19,8 +19,9 @@ from numpy.testing import assert_allclose
 import pytest
 
 from piezo_gcs import emulator
-from piezo_gcs.device import AxisServo, EmulatedController, MAX_LINE
+from piezo_gcs.device import EmulatedController, MAX_LINE
 from piezo_gcs.protocol import parse_array, parse_items, ProtocolError, reply_complete
+from piezo_gcs.servo_cycle import AxisServo
 from piezo_stage_sim.model import stage_profile
 from piezo_stage_sim.servo import gains_for_rate, PidGains, PositionPid
 from piezo_stage_sim.stage import DahlStage, quantize
