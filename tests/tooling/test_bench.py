@@ -1,6 +1,7 @@
 """``piezo-lab bench --quick`` writes bench.json with every section and key (no speed asserted:
 the figures depend on the machine and its load)."""
 import json
+import math
 import os
 from pathlib import Path
 import subprocess
@@ -26,7 +27,16 @@ def test_bench_quick_writes_every_section(tmp_path: Path):
     assert res.returncode == 0, res.stderr[-2000:]
     bench = json.loads((tmp_path / 'bench.json').read_text())
     assert {'machine', 'quick', 'batch', 'platform', 'graph', 'recorder', 'memory',
-            'gcs'} <= set(bench)
+            'gcs', 'identification'} <= set(bench)
+    ident = bench['identification']  # a 6 s excitation bag of lab, through identify's path
+    assert ident['bag_duration_s'] == pytest.approx(6.0) and ident['bag_periods'] == 6000
+    assert ident['wall_time_s'] > 0 and ident['fit_wall_time_s'] > 0
+    assert ident['evaluations']['de_x'] > 0 and ident['model_evaluations'] > 0
+    assert ident['status'] == 'ok' and ident['error'] == '', ident
+    # what test_identification demands of a 6 s bag: each combination within 2 % of lab's
+    err = ident['max_combination_error_pct']
+    assert math.isfinite(err) and err < 2.0, ident['combination_error_pct']
+    assert ident['targets_met'] == {'max_combination_error_pct': True}  # no wall target: 6 s
     gcs = bench['gcs']  # the link's round trips beside a bare TCP one, and the bridge's run
     for key in ('device_cycle', 'tcp_floor', 'query_idle', 'query_streaming'):
         assert gcs[key]['n'] > 0 and gcs[key]['p50_us'] > 0, key
@@ -78,3 +88,4 @@ def test_bench_quick_writes_every_section(tmp_path: Path):
     md = (tmp_path / 'bench.md').read_text()
     assert 'Floors of this run' in md and 'speed-up' in md and 'Sustained without a drop' in md
     assert 'with live view' in md
+    assert 'identification wall time' in md

@@ -22,6 +22,8 @@ import time
 
 import numpy as np
 
+from .bench_realtime import realtime_run
+
 ECHO = r'''
 import socket, sys
 s = socket.socket(); s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -157,7 +159,6 @@ def link(seconds: float) -> dict:
 def bench_gcs(quick: bool, domain_id: int, sim_run: dict | None) -> dict:
     """The ``gcs`` section; ``sim_run``: the graph section's realtime run of the simulated
     stage (the same experiment), for the bridge's figures beside it."""
-    from .bench import realtime_run
     out = link(2.0 if quick else 5.0)
     run = realtime_run(10.0 if quick else 60.0, domain_id, profile='lab',
                        controller='feedback', stage='emulator')
