@@ -22,6 +22,7 @@ from piezo_lab.graph import BRIDGE, Graph, with_stage
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.packing import joint_state
 from piezo_msgs_py.periods import Periods
+from piezo_msgs_py.realtime import StealMeter
 
 pytestmark = pytest.mark.ros
 PERIODS = Periods(1e-3)
@@ -36,9 +37,16 @@ def _bridge(client) -> dict[str, str]:
     return {}
 
 
+STEAL = StealMeter()
+"""CPU time the VM's host took since the graph started (restarted by the fixture)."""
+
+
 def _why(client, g=None) -> str:
-    """The bridge's last report in full (and its log's tail), for an assertion message."""
+    """The bridge's last report in full (and its log's tail), for an assertion message, with
+    the CPU steal since the graph started: a real-time graph cannot keep its periods while
+    the machine is not there."""
     text = '\n'.join(f'{k}={v}' for k, v in _bridge(client).items())
+    text += f'\nCPU steal since the graph started: {100 * STEAL.fraction():.1f} %'
     return text + ('\n' + g.log_tail(BRIDGE, 30) if g is not None else '')
 
 
@@ -108,6 +116,7 @@ def lab():
     client = RosClient(domain)
     for topic in (tp.DIAGNOSTICS, tp.STATE, tp.REFERENCE):
         client.listen(topic)
+    STEAL.start()
     g = Graph(values, env_for(domain)).start()
     try:
         yield g, emu, client

@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from piezo_msgs_py.realtime import DeadlineClock, lateness_floor, realtime_setup
+from piezo_msgs_py.realtime import DeadlineClock, lateness_floor, realtime_setup, StealMeter
 
 
 def test_deadlines_are_absolute_a_late_period_does_not_shift_the_next():
@@ -72,3 +72,23 @@ def test_realtime_setup_says_what_it_did_and_never_raises():
         os.sched_setscheduler(0, before[0], os.sched_param(0))
         os.sched_setaffinity(0, before[1])
         gc.unfreeze()
+
+
+def test_steal_is_the_cpu_lines_eighth_number_in_clock_ticks(tmp_path):
+    stat = tmp_path / 'stat'
+    stat.write_text('cpu  4506608 243209 635519 3815278 13860 0 24046 28750 0 0\n'
+                    'cpu0 1 2 3 4 5 6 7 8 0 0\n')
+    assert StealMeter.read(str(stat)) == pytest.approx(28750 / os.sysconf('SC_CLK_TCK'))
+    assert StealMeter.read(str(tmp_path / 'absent')) is None
+    stat.write_text('cpu 1 2\n')  # a kernel without the column
+    assert StealMeter.read(str(stat)) is None
+
+
+def test_steal_fraction_of_a_run_is_a_fraction_where_the_kernel_reports_it():
+    meter = StealMeter()
+    time.sleep(0.2)
+    f = meter.fraction()
+    if StealMeter.read() is None:
+        assert f != f  # NaN: not reported (not Linux)
+    else:
+        assert 0.0 <= f <= 1.0

@@ -13,9 +13,10 @@ pytestmark = pytest.mark.ros
 
 RUN_KEYS = ('deadline_miss_fraction', 'watchdog_trips', 'period_jitter_p99_us', 'rms_error_nm',
             'lockstep_rms_error_nm', 'cpu_us_per_period', 'cpu_us_per_period_total',
-            'targets_met', 'realtime_factor_run', 'input_misses', 'late_periods')
+            'targets_met', 'realtime_factor_run', 'input_misses', 'late_periods',
+            'cpu_steal_fraction')
 PLATFORM_KEYS = ('lateness_p50_us', 'lateness_p99_us', 'lateness_p999_us',
-                 'late_half_period_fraction', 'rclpy_timer_cpu_us_per_tick')
+                 'late_half_period_fraction', 'rclpy_timer_cpu_us_per_tick', 'cpu_steal_fraction')
 NODES = ('dahl_plant', 'trajectory_generator', 'adaptive_dither_pid', 'inverse_dahl_feedforward')
 
 
@@ -43,6 +44,7 @@ def test_bench_quick_writes_every_section(tmp_path: Path):
     assert gcs['stream_points_per_s'] > 0 and gcs['recorder_blocks_per_s'] > 0
     b = gcs['bridge']  # every period published, or counted lost (a new stream after a fault)
     assert b['periods'] + b['lost_periods'] >= 10_000 and b['rms_error_nm'] > 0, b
+    assert 0.0 <= b['cpu_steal_fraction'] <= 1.0, b
     assert {'gcs_bridge', 'gcs_emulator'} <= set(gcs['bridge']['cpu_us_per_period'])
     assert gcs['rms_ratio_vs_sim'] > 0
     assert 'axis_steps_per_s' in bench['batch']

@@ -193,7 +193,8 @@ def markdown(g: dict) -> list[str]:
     r = g['bridge']
     rows += ['', 'The realtime graph through gcs_bridge + gcs_emulator (lab, feedback, tracking, '
              f'{r["duration_s"]:g} s): deadline misses {100 * r["deadline_miss_fraction"]:.2f} %'
-             f', lost periods {r.get("lost_periods", 0)}, RMS tracking error '
+             f', lost periods {r.get("lost_periods", 0)}, CPU steal '
+             f'{100 * r.get("cpu_steal_fraction", float("nan")):.2f} %, RMS tracking error '
              f'{r["rms_error_nm"]:.2f} nm'
              + (f' ({g["rms_ratio_vs_sim"]:.2f} x the simulated stage\'s '
                 f'{g["sim"]["rms_error_nm"]:.2f} nm in the same bench; target <= 1.5 x)'

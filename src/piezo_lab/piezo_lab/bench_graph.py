@@ -124,7 +124,8 @@ def markdown_rows(g: dict, pf: dict, memory: dict) -> list[str]:
     rows = ['', 'Floors of this run: a bare Python loop to absolute 1 kHz deadlines was late '
             f'by p50 {pf["lateness_p50_us"]:.0f} / p99 {pf["lateness_p99_us"]:.0f} / '
             f'p99.9 {pf["lateness_p999_us"]:.0f} us, '
-            f'{100 * pf["late_half_period_fraction"]:.2f} % of its wake-ups more than Ts/2; '
+            f'{100 * pf["late_half_period_fraction"]:.2f} % of its wake-ups more than Ts/2 '
+            f'(CPU steal meanwhile {100 * pf.get("cpu_steal_fraction", float("nan")):.2f} %); '
             'a bare rclpy 1 kHz timer publishing one '
             f'JointState per tick used {pf["rclpy_timer_cpu_us_per_tick"]:.0f} us of CPU per '
             'tick.', '',
@@ -155,6 +156,7 @@ def markdown_rows(g: dict, pf: dict, memory: dict) -> list[str]:
     row('late periods (> Ts/2)', 'late_periods', str, '')
     row('real-time factor (run)', 'realtime_factor_run', lambda v: f'{v:.4f}', '1')
     row('command lead p50 [us]', 'command_lead_p50_us', lambda v: f'{v:.0f}', '')
+    row('CPU steal (the VM host took the CPU)', 'cpu_steal_fraction', pct, '')
     rows += [f'| lockstep periods per second | {g["lockstep_steps_per_s"]:.0f} | '
              f'{g.get("lockstep_composed_steps_per_s", float("nan")):.0f} | |']
     rows += ['', '| process | peak RSS [MiB] | CPU per period [us] |', '|---|---|---|']

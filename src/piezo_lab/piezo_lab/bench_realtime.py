@@ -99,10 +99,13 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
         viewer = LiveLoad(f'ws://127.0.0.1:{port}')
     collector = Collector(n, plant.command_period, domain_id, series=False,
                           stage_node=BRIDGE if stage == 'emulator' else 'dahl_plant')
+    from piezo_msgs_py.realtime import StealMeter
+    steal = StealMeter()
     graph = Graph(values, ros_env(domain_id), workdir=workdir, composed=composed).start()
     if viewer is not None:
         viewer.start()
     procs = {}
+    steal_fraction = float('nan')
     device: dict[str, int] = {}  # the emulator's own counters (XCN?) at the end
     cpu0: dict[str, float] | None = None
     k0 = 0
@@ -119,6 +122,7 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
                 raise RuntimeError(f'realtime run incomplete; plant: {collector.plant_diag}')
             time.sleep(0.05)
         procs = {p.name: _proc_status(p.popen.pid) for p in graph.procs}
+        steal_fraction = steal.fraction()
         if stage == 'emulator':
             device = _emulator_counters(values[EMULATOR]['port'])
     finally:
@@ -162,6 +166,8 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
                       if k.startswith(('block_time_', 'block_gap_', 'write_lead_',
                                        'reply_time_')) and not k.endswith('_samples')},
         emulator_counters=device,
+        # CPU time the VM's host took meanwhile (the machine not there: see StealMeter)
+        cpu_steal_fraction=steal_fraction,
         rms_error_nm=rms_nm,
         memory={k: v.get('peak_rss_mib', float('nan')) for k, v in procs.items()},
         cpu_us_per_period=cpu,

@@ -22,6 +22,8 @@ TARGET_RATIO = 1.5
 def realtime_rows(out: Path, duration: float | None, record, say, attempts: int = 2) -> dict:
     """Run the four runs (each graph run tried up to ``attempts`` times); return rows and
     the bridge-to-simulation ratios."""
+    from piezo_msgs_py.realtime import StealMeter
+
     from .graph import default_domain_id
     from .ros_engine import GraphFailed, run_closed_loop_ros
     rows, failures = [], []
@@ -30,6 +32,7 @@ def realtime_rows(out: Path, duration: float | None, record, say, attempts: int 
                          domain_id=default_domain_id() + 20 + i)
         for name in EXPERIMENTS:
             for attempt in range(1, attempts + 1):
+                steal = StealMeter()  # the VM's host taking the CPU: the machine not there
                 try:
                     m, runs = run_experiment(name, 'lab', 'feedback', runner, engine,
                                              progress=say, on_run=record, duration=duration)
@@ -41,7 +44,8 @@ def realtime_rows(out: Path, duration: float | None, record, say, attempts: int 
                         raise GraphFailed(f'stage faults {bad}; not a valid run')
                     break
                 except GraphFailed as exc:
-                    failures.append(f'{engine} {name} (attempt {attempt}): {exc}')
+                    failures.append(f'{engine} {name} (attempt {attempt}): {exc} (CPU steal '
+                                    f'{100 * steal.fraction():.1f} %)')
                     say(f'realtime {engine} {name}: failed ({exc}); '
                         + ('again' if attempt < attempts else 'giving up'))
             else:
@@ -53,7 +57,8 @@ def realtime_rows(out: Path, duration: float | None, record, say, attempts: int 
                              contour_rms_nm=m.get('rms_contour_error_nm'),
                              deadline_misses=c.get('deadline_misses', 0),
                              input_misses=c.get('input_misses', 0),
-                             lost_periods=c.get('lost_periods', 0)))
+                             lost_periods=c.get('lost_periods', 0),
+                             cpu_steal_pct=100 * steal.fraction()))
     by = {(r['experiment'], r['engine']): r for r in rows}
     ratios = {}
     for name in EXPERIMENTS:
@@ -71,16 +76,16 @@ def realtime_markdown(section: dict) -> list[str]:
              'GCS controller running the same plant and servo at its own 5 kHz cycle (engine '
              '`bridge`). Both recorded as bags.', '',
              '| experiment | stage | RMS error (nm) | max error (nm) | contour RMS (nm) | '
-             'deadline misses | lost periods |', '|---|---|---|---|---|---|---|']
+             'deadline misses | lost periods | CPU steal |', '|---|---|---|---|---|---|---|---|']
     for r in section['rows']:
         if 'error' in r:
             lines.append(f'| {r["experiment"]} | {r["engine"]} | failed: {r["error"][:80]} '
-                         '| | | | |')
+                         '| | | | | |')
             continue
         contour = '' if r['contour_rms_nm'] is None else f'{r["contour_rms_nm"]:.3f}'
         lines.append(f'| {r["experiment"]} | {r["engine"]} | {r["rms_error_nm"]:.3f} | '
                      f'{r["max_error_nm"]:.3f} | {contour} | {r["deadline_misses"]} | '
-                     f'{r["lost_periods"]} |')
+                     f'{r["lost_periods"]} | {r.get("cpu_steal_pct", float("nan")):.1f} % |')
     for name, ratio in section['ratios'].items():
         verdict = 'met' if ratio <= section['target_ratio'] else 'NOT met'
         lines.append(f'\n{name}: bridge / simulated stage = {ratio:.3g} (target <= '

@@ -17,6 +17,12 @@ may (one line saying what was applied or why not).
 
 :func:`lateness_floor` is the same-run floor the benchmarks compare with: a bare Python loop
 sleeping to absolute deadlines, no ROS.
+
+:class:`StealMeter`: on a virtual machine the host can run other guests on our CPUs ("steal":
+the guest is runnable but does not run), in bursts of tens of ms that no scheduling setting
+inside the guest avoids. The benchmarks and the timing tests report the steal of their run,
+so a deadline missed because the machine was not there is told apart from one the code
+missed.
 """
 from __future__ import annotations
 
@@ -168,15 +174,48 @@ def realtime_setup(priority: int, cpu: int) -> str:
     return ', '.join(done)
 
 
+class StealMeter:
+    """CPU time the hypervisor took from this machine since :meth:`start` (``/proc/stat``'s
+    steal column, every CPU): :meth:`fraction` of the CPU time that passed. Where the
+    kernel does not report it (not Linux), the fraction is NaN."""
+
+    def __init__(self) -> None:
+        self.start()
+
+    @staticmethod
+    def read(path: str = '/proc/stat') -> float | None:
+        """Steal of all CPUs since boot [s] (the 8th number of the ``cpu`` line, in clock
+        ticks), or None."""
+        try:
+            with open(path) as f:
+                fields = f.readline().split()
+            return int(fields[8]) / os.sysconf('SC_CLK_TCK')
+        except (OSError, IndexError, ValueError):
+            return None
+
+    def start(self) -> None:
+        """Count from now."""
+        self._t0, self._s0 = time.monotonic(), self.read()
+
+    def fraction(self) -> float:
+        """Steal since :meth:`start` over the CPU time of all CPUs meanwhile (0..1)."""
+        s1, elapsed = self.read(), time.monotonic() - self._t0
+        if s1 is None or self._s0 is None or elapsed <= 0.0:
+            return float('nan')
+        return (s1 - self._s0) / (elapsed * (os.cpu_count() or 1))
+
+
 def lateness_floor(period: float = 1e-3, seconds: float = 5.0,
                    spin_tail: float = SPIN_TAIL_S) -> dict[str, float]:
     """A bare Python loop waking at absolute deadlines (sleep, then the spin tail), no ROS:
     how late each wake-up is. The floor this machine sets for any Python loop at ``period``.
 
     Returns ``lateness_p50_us``, ``lateness_p99_us``, ``lateness_p999_us``,
-    ``late_half_period_fraction`` (late by more than Ts/2) and ``samples``.
+    ``late_half_period_fraction`` (late by more than Ts/2), ``cpu_steal_fraction`` (see
+    :class:`StealMeter`) and ``samples``.
     """
     clock = DeadlineClock(period, spin_tail, max_lag=10**9)
+    steal = StealMeter()
     n = int(seconds / period)
     late = np.empty(n)
     clock.start(time.monotonic() + period)
@@ -190,4 +229,4 @@ def lateness_floor(period: float = 1e-3, seconds: float = 5.0,
                 lateness_p99_us=float(np.percentile(us, 99)),
                 lateness_p999_us=float(np.percentile(us, 99.9)),
                 late_half_period_fraction=float(np.mean(late > 0.5 * period)),
-                samples=n)
+                cpu_steal_fraction=steal.fraction(), samples=n)
