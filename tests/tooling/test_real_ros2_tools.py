@@ -731,8 +731,13 @@ def described(jazzy, standalone):
             if names:
                 break
         assert names, listed
-        res = jazzy.cli(domain, [['param', 'describe', f'/{exe}', *names, *DAEMON]])[0]
-        desc = parse_descriptions(res['stdout'])
+        for _ in range(3):  # 'Wait for service timed out' although list just answered: the
+            # describe service's endpoints not matched yet (DDS discovery, seen once in a
+            # loaded fresh-clone run; its node was up and serving), so ask again
+            res = jazzy.cli(domain, [['param', 'describe', f'/{exe}', *names, *DAEMON]])[0]
+            desc = parse_descriptions(res['stdout'])
+            if sorted(desc) == sorted(names) or 'Wait for service' not in str(res):
+                break
         assert sorted(desc) == sorted(names), res
         values = _dump(jazzy, domain, exe)
         assert sorted(values) == sorted(names), values  # dump shows every parameter
