@@ -239,6 +239,11 @@ def main(argv: list[str] | None = None) -> int:
         while not stop.wait(0.5):
             pass
     finally:
+        # stopping already: a second SIGINT (Ctrl-C in a terminal reaches the whole process
+        # group, and `ros2 launch` sends its own) must not kill the process while it exits;
+        # Python's finalization puts the default handler back, which would end it as -2
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         server.shutdown()
         server.server_close()
         loop.join(2.0)
