@@ -10,6 +10,7 @@ from __future__ import annotations
 import itertools
 import os
 from pathlib import Path
+import resource
 import signal
 import subprocess
 import tempfile
@@ -109,3 +110,24 @@ def wait_for(predicate, timeout: float, interval: float = 0.02) -> bool:
             return True
         time.sleep(interval)
     return bool(predicate())
+
+
+def fifo_threads(pid: int) -> list[int]:
+    """SCHED_FIFO priorities of the process's threads on SCHED_FIFO (Python 3.11 does not
+    name its threads for the OS, so they are counted, not named)."""
+    out = []
+    for task in Path(f'/proc/{pid}/task').iterdir():
+        try:
+            tid = int(task.name)
+            if os.sched_getscheduler(tid) == os.SCHED_FIFO:
+                out.append(os.sched_getparam(tid).sched_priority)
+        except OSError:
+            continue  # a thread that ended meanwhile
+    return out
+
+
+def may_use_fifo() -> bool:
+    try:
+        return os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] > 0
+    except (OSError, AttributeError):
+        return False

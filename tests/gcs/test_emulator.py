@@ -1,10 +1,8 @@
 """The emulated GCS controller: the device without sockets, then ``gcs_emulator`` processes
 over real TCP (docs/gcs.md). Timing is judged by the device's own counters, never by tight
 wall-clock bounds; waits are generous (a loaded 2-core machine)."""
-import os
 from pathlib import Path
 import random
-import resource
 import select
 import signal
 import socket
@@ -17,6 +15,7 @@ from gcs_helpers import Emulator
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
+from ros_helpers import fifo_threads, may_use_fifo
 
 from piezo_gcs import emulator
 from piezo_gcs.device import EmulatedController, MAX_LINE
@@ -588,35 +587,14 @@ def test_port_in_use_is_one_clear_line_and_exit_2(emu):
     assert len(lines) == 1 and 'address already in use' in lines[0] and str(emu.port) in lines[0]
 
 
-def _fifo_threads(pid: int) -> list[int]:
-    """SCHED_FIFO priorities of the process's threads on SCHED_FIFO (Python 3.11 does not
-    name its threads for the OS, so they are counted, not named)."""
-    out = []
-    for task in Path(f'/proc/{pid}/task').iterdir():
-        try:
-            tid = int(task.name)
-            if os.sched_getscheduler(tid) == os.SCHED_FIFO:
-                out.append(os.sched_getparam(tid).sched_priority)
-        except OSError:
-            continue  # a thread that ended meanwhile
-    return out
-
-
-def _may_use_fifo() -> bool:
-    try:
-        return os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] > 0
-    except (OSError, AttributeError):
-        return False
-
-
 def test_the_cycle_loop_and_each_client_handler_run_on_sched_fifo(emu):
     """The controller's own processor, on a shared machine: the cycle loop and the handler of
     a connected client are SCHED_FIFO at --priority (default 20) where the process may."""
     with emu.client() as c:
         c.query('*IDN?')
-        fifo = _fifo_threads(emu.proc.pid)
+        fifo = fifo_threads(emu.proc.pid)
     assert f'priority {emulator.DEFAULT_PRIORITY}' in emu.output()
-    if not _may_use_fifo():
+    if not may_use_fifo():
         pytest.skip('this process may not use SCHED_FIFO: the emulator falls back')
     # the cycle loop and this client's handler (another test's may still be ending), at
     # --priority; not the main thread nor the accept loop

@@ -11,7 +11,7 @@ import signal
 import time
 
 import pytest
-from ros_helpers import env_for, next_domain, RosClient, wait_for
+from ros_helpers import env_for, fifo_threads, may_use_fifo, next_domain, RosClient, wait_for
 
 from piezo_controllers.parameters import graph_values
 from piezo_lab.graph import Graph
@@ -61,8 +61,16 @@ def test_stage_keeps_wall_time_and_counts_a_stall_it_could_not_step():
         assert d0['servo_enabled'] == 'True'
         assert float(d0['command_lead_p50_us']) > 1e6 * 10 / RATE, d0  # > 10 periods ahead
         assert d0['realtime_setup'].startswith('gc frozen'), d0
+        assert 'executor thread' in d0['realtime_setup'], d0
         plant = next(p for p in g.procs if p.name == 'dahl_plant')
         pid = plant.popen.pid
+        if may_use_fifo():
+            # the fast loop at realtime.priority, the executor serving its inputs (the
+            # process's main thread) one below it: no priority inversion through the GIL
+            loop_priority = values['dahl_plant'].get('realtime.priority', 10)
+            assert loop_priority in fifo_threads(pid), (fifo_threads(pid), d0)
+            assert os.sched_getscheduler(pid) == os.SCHED_FIFO, d0
+            assert os.sched_getparam(pid).sched_priority == loop_priority - 1, d0
         os.kill(pid, signal.SIGSTOP)
         time.sleep(1.5)
         os.kill(pid, signal.SIGCONT)

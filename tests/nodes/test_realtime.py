@@ -6,7 +6,13 @@ import time
 
 import pytest
 
-from piezo_msgs_py.realtime import DeadlineClock, lateness_floor, realtime_setup, StealMeter
+from piezo_msgs_py.realtime import (
+    DeadlineClock,
+    executor_setup,
+    lateness_floor,
+    realtime_setup,
+    StealMeter,
+)
 
 
 def test_deadlines_are_absolute_a_late_period_does_not_shift_the_next():
@@ -59,6 +65,22 @@ def test_lateness_floor_reports_its_distribution():
     assert 0.0 <= f['late_half_period_fraction'] <= 1.0
 
 
+def test_executor_setup_puts_the_thread_one_below_the_loop_and_never_raises():
+    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        assert executor_setup(0) == 'executor thread normal scheduling'
+        assert os.sched_getscheduler(0) == before[0]
+        line = executor_setup(10)
+        assert line.startswith('executor thread SCHED_FIFO')
+        if 'refused' not in line:  # a process that may: one below the loop's priority
+            assert line == 'executor thread SCHED_FIFO priority 9'
+            assert os.sched_getscheduler(0) == os.SCHED_FIFO
+            assert os.sched_getparam(0).sched_priority == 9
+            assert executor_setup(1) == 'executor thread SCHED_FIFO priority 1'
+    finally:
+        os.sched_setscheduler(0, before[0], before[1])
+
+
 def test_realtime_setup_says_what_it_did_and_never_raises():
     before = os.sched_getscheduler(0), os.sched_getaffinity(0)
     try:
@@ -92,3 +114,15 @@ def test_steal_fraction_of_a_run_is_a_fraction_where_the_kernel_reports_it():
         assert f != f  # NaN: not reported (not Linux)
     else:
         assert 0.0 <= f <= 1.0
+
+
+def test_steal_max_burst_is_the_largest_steal_between_two_samples():
+    meter = StealMeter()
+    readings = iter([10.0, 10.01, 10.07, 10.08, None, 10.09])
+    meter.read = lambda: next(readings)  # /proc/stat's steal [s], one per call
+    meter.start()  # 10.0
+    assert meter.max_burst_s == 0.0
+    for _ in range(5):
+        meter.sample()
+    # 10 ms, then one burst of 60 ms, 10 ms; a failed read changes nothing, 10 ms after it
+    assert meter.max_burst_s == pytest.approx(0.06)

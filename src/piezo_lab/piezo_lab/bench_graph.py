@@ -157,6 +157,8 @@ def markdown_rows(g: dict, pf: dict, memory: dict) -> list[str]:
     row('real-time factor (run)', 'realtime_factor_run', lambda v: f'{v:.4f}', '1')
     row('command lead p50 [us]', 'command_lead_p50_us', lambda v: f'{v:.0f}', '')
     row('CPU steal (the VM host took the CPU)', 'cpu_steal_fraction', pct, '')
+    row('largest steal within 50 ms [ms, all CPUs]', 'cpu_steal_max_ms_per_50ms',
+        lambda v: f'{v:.0f}', '')
     rows += [f'| lockstep periods per second | {g["lockstep_steps_per_s"]:.0f} | '
              f'{g.get("lockstep_composed_steps_per_s", float("nan")):.0f} | |']
     rows += ['', '| process | peak RSS [MiB] | CPU per period [us] |', '|---|---|---|']

@@ -15,6 +15,9 @@ from __future__ import annotations
 import os
 import time
 
+KEEP_ENV = 'PIEZO_BENCH_KEEP'
+"""Set (to anything): every run keeps its working folder (node logs, graph.yaml, the bag)
+in the system's temporary folder; otherwise only a run that failed keeps it."""
 GRAPH_DOMAIN_ID = 118
 """Default ROS_DOMAIN_ID of the graph section ($PIEZO_BENCH_DOMAIN_ID overrides)."""
 
@@ -121,6 +124,7 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
             if time.monotonic() > deadline:
                 raise RuntimeError(f'realtime run incomplete; plant: {collector.plant_diag}')
             time.sleep(0.05)
+            steal.sample()
         procs = {p.name: _proc_status(p.popen.pid) for p in graph.procs}
         steal_fraction = steal.fraction()
         if stage == 'emulator':
@@ -136,6 +140,9 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
     if record and (workdir / 'bag').exists():
         from piezo_controllers.metrics import DEFAULT_SETTLING_S
         rms_nm = bag_tracking_rms_nm(workdir / 'bag', DEFAULT_SETTLING_S)
+    if not os.environ.get(KEEP_ENV):  # a run that raised keeps its logs and bag
+        import shutil
+        shutil.rmtree(workdir, ignore_errors=True)
     cpu0 = cpu0 or {}
     run_periods = max(periods - k0, 1)
     misses = int(d.get('deadline_misses', 0))
@@ -168,6 +175,8 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
         emulator_counters=device,
         # CPU time the VM's host took meanwhile (the machine not there: see StealMeter)
         cpu_steal_fraction=steal_fraction,
+        # the most CPU time [ms, all CPUs] it took within one 50 ms sample: one stall
+        cpu_steal_max_ms_per_50ms=1e3 * steal.max_burst_s,
         rms_error_nm=rms_nm,
         memory={k: v.get('peak_rss_mib', float('nan')) for k, v in procs.items()},
         cpu_us_per_period=cpu,

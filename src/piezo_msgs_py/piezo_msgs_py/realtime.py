@@ -145,6 +145,19 @@ def fifo_priority(priority: int) -> str:
         return f'SCHED_FIFO refused ({exc}), normal scheduling'
 
 
+def executor_setup(loop_priority: int) -> str:
+    """Put the calling thread (the executor serving a fast loop's inputs, in the loop's
+    process) on SCHED_FIFO one priority below the loop; return what was done in a few words.
+
+    The loop and the executor take the GIL in turn. On normal scheduling, another process
+    preempts the executor while it holds the GIL, and the loop, though on SCHED_FIFO, waits
+    for it: priority inversion through the GIL. One below the loop: the loop wins the CPU it
+    is pinned to whenever both are ready. ``loop_priority`` <= 0: nothing done."""
+    if loop_priority <= 0:
+        return 'executor thread normal scheduling'
+    return 'executor thread ' + fifo_priority(max(int(loop_priority) - 1, 1))
+
+
 def realtime_setup(priority: int, cpu: int) -> str:
     """Prepare the calling thread for its fast loop; return one line saying what was done.
 
@@ -177,7 +190,8 @@ def realtime_setup(priority: int, cpu: int) -> str:
 class StealMeter:
     """CPU time the hypervisor took from this machine since :meth:`start` (``/proc/stat``'s
     steal column, every CPU): :meth:`fraction` of the CPU time that passed. Where the
-    kernel does not report it (not Linux), the fraction is NaN."""
+    kernel does not report it (not Linux), the fraction is NaN. Steal comes in bursts: with
+    :meth:`sample` called now and then, ``max_burst_s`` is the largest between two calls."""
 
     def __init__(self) -> None:
         self.start()
@@ -196,6 +210,18 @@ class StealMeter:
     def start(self) -> None:
         """Count from now."""
         self._t0, self._s0 = time.monotonic(), self.read()
+        self._last = self._s0
+        self.max_burst_s = 0.0
+
+    def sample(self) -> None:
+        """Note the steal since the last sample (or :meth:`start`): ``max_burst_s`` is the
+        most CPU time [s, all CPUs] taken between two samples. Called every ~50 ms, it tells
+        one burst that stalled the machine (the fraction spreads it over the run)."""
+        now = self.read()
+        if now is None or self._last is None:
+            return
+        self.max_burst_s = max(self.max_burst_s, now - self._last)
+        self._last = now
 
     def fraction(self) -> float:
         """Steal since :meth:`start` over the CPU time of all CPUs meanwhile (0..1)."""

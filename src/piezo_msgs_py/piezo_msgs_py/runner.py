@@ -124,6 +124,9 @@ def spin(nodes, poll: float = 0.1, executor: Callable[[Any], Any] | None = None)
         fast = threading.Thread(target=run_fast_loop, args=(loops[0], stop),
                                 name='fast_loop', daemon=True)
         fast.start()
+        setup = getattr(loops[0], 'prepare_executor', None)
+        if setup is not None:
+            setup()  # on this thread, the executor's (``realtime.executor_setup``)
     if loop is not None:
         loop.prepare()
     try:
@@ -163,8 +166,9 @@ def run_fast_loop(loop: Any, stop: list) -> None:
     """The stage's fast loop, on its own thread until ``stop`` is non-empty: ``loop.due()``
     is the monotonic time its next period is due (None: not started, or finished),
     ``loop.prepare()`` runs once on this thread first (scheduling, see
-    ``realtime.realtime_setup``), ``loop.step()`` runs each period. It sleeps until
-    ``loop.spin_tail`` before each deadline, then busy-waits to it."""
+    ``realtime.realtime_setup``; ``loop.prepare_executor()``, if the loop has it, once on the
+    executor's thread: ``realtime.executor_setup``), ``loop.step()`` runs each period. It
+    sleeps until ``loop.spin_tail`` before each deadline, then busy-waits to it."""
     from .realtime import wait_until
     loop.prepare()
     while not stop:

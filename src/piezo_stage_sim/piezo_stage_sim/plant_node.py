@@ -59,7 +59,7 @@ from piezo_msgs_py.graph_node import GraphNode
 from piezo_msgs_py.packing import joint_state_bytes
 from piezo_msgs_py.params import ParameterSet, ParamSpec
 from piezo_msgs_py.periods import Periods
-from piezo_msgs_py.realtime import DeadlineClock, realtime_setup
+from piezo_msgs_py.realtime import DeadlineClock, executor_setup, realtime_setup
 from piezo_msgs_py.runner import run_node
 from piezo_msgs_py.stats import Histogram
 from piezo_msgs_py.validation import check_command, check_reference, reference_rows, STAMP_AHEAD_S
@@ -141,6 +141,7 @@ class DahlPlantNode(GraphNode):
         self.clock = DeadlineClock(cfg.stage.command_period)
         self._start_queue = 10  # realtime: periods of commands queued before period 0
         self.realtime_setup = ''
+        self.executor_setup = ''
         self.fast_loop = None if self.lockstep else self  # runner.spin keeps its pace
         self.spin_tail = self.clock.spin_tail
         self._timer = self.create_timer(GATE_PERIOD, self._on_timer,
@@ -415,6 +416,12 @@ class DahlPlantNode(GraphNode):
         self.realtime_setup = realtime_setup(self.cfg.rt_priority, self.cfg.rt_cpu)
         self.get_logger().info(f'fast loop: {self.realtime_setup}')
 
+    def prepare_executor(self) -> None:
+        """Runs once on the executor's thread (``runner.spin``): SCHED_FIFO below the loop
+        where the process may (``realtime.executor_setup``)."""
+        self.executor_setup = executor_setup(self.cfg.rt_priority)
+        self.get_logger().info(self.executor_setup)
+
     def _safe_command(self) -> np.ndarray:
         """Watchdog safe state: the last applied command, or it moved toward 0 V."""
         last = self.stage.last_command
@@ -445,7 +452,7 @@ class DahlPlantNode(GraphNode):
                 wall = self.clock.wall_periods(end)
                 extra['realtime_factor_run'] = (f'{self.stage.k / wall:.4f}' if wall > 0
                                                 else 'nan')
-                extra['realtime_setup'] = self.realtime_setup
+                extra['realtime_setup'] = f'{self.realtime_setup}; {self.executor_setup}'
                 extra['max_late_ms'] = f'{1e3 * self.clock.counters.max_late_s:.3f}'
         extra.update(self.lead.summary('command_lead'))
         extra.update(self.jitter.summary('period_jitter'))
