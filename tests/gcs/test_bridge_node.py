@@ -10,6 +10,8 @@ killed and started again; a hostile command far beyond the output range. After e
 the stage streams again (state every period) and no voltage beyond the controller's range
 ever reached the wire (the emulator's own count).
 """
+import os
+import signal
 import time
 
 from gcs_helpers import Emulator
@@ -168,6 +170,34 @@ def test_controller_absent_at_start_is_retried_then_the_stage_streams(lab):
     assert int(d['reply_time_samples']) >= int(d['block_gap_samples']), _why(client)
     assert float(d['reply_time_max_us']) >= float(d['reply_time_p99_us']) - 5.0 > 0, \
         _why(client)
+
+
+def test_the_controller_holds_what_the_graph_sent_ahead_through_a_stall_of_the_bridge(lab):
+    """The bridge writes each period as soon as its inputs are in (about the trajectory's
+    lookahead ahead), not only device.write_ahead (30) periods before its output: stopped
+    for 45 ms, longer than the write-ahead but shorter than the inputs' lead, the bridge
+    costs the controller no period (with a lead of 30 it underran for about 15)."""
+    g, emu, client = lab
+    _streams_again(client)
+    d0 = _fresh(client)
+    # the lead it keeps: well beyond the 30 periods a miss is judged at
+    assert float(d0['write_lead_p50_us']) > 60e3, _why(client, g)
+    under0 = emu.counters()['underrun_points']
+    pid = next(p for p in g.procs if p.name == BRIDGE).popen.pid
+    window = StealMeter()
+    os.kill(pid, signal.SIGSTOP)
+    t_stop = time.monotonic()
+    time.sleep(0.045)
+    os.kill(pid, signal.SIGCONT)
+    stopped = time.monotonic() - t_stop
+    _streams_again(client)
+    d1 = _fresh(client)
+    if stopped > 0.07 or window.fraction() >= 0.01:
+        pytest.skip(f'the machine was not there: stopped {1e3 * stopped:.0f} ms, CPU steal '
+                    f'{100 * window.fraction():.1f} %')
+    assert emu.counters()['underrun_points'] == under0, (emu.counters(), _why(client, g))
+    assert d1['lost_periods'] == d0['lost_periods'], _why(client, g)
+    assert d1['streams'] == d0['streams'], _why(client, g)
 
 
 def test_controller_error_code_is_reported_with_its_meaning(lab):

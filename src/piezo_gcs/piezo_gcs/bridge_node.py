@@ -9,18 +9,22 @@ bridge feeds it ahead and reads it back in blocks (``piezo_gcs.stream``)::
     every device.block_periods periods (its own thread):
         take the inputs that came (one poll)
         k = the period the controller outputs now (WGI?)
-        write periods up to k + device.write_ahead: servo on, the targets r and the
-            feedforward guard(u_ff); servo off, guard(u_ff)          (WAV, one ERR?)
+        write every period whose inputs are in (as far as they reach, at least up to
+            k + device.write_ahead): servo on, the targets r and the feedforward
+            guard(u_ff); servo off, guard(u_ff)                      (WAV, one ERR?)
         read the recorder's new points (DRR?): publish state, applied_command and
             feedback_command of each of their periods
 
 Voltage and slew limits are the bridge's own ``CommandGuard`` (``safety.*``) before the
-wire, never only the controller's. A period whose inputs are not queued when it is written
-is an input miss (its feedforward held, the last target kept); after
-``watchdog.timeout_periods`` of them the feedforward goes to its safe state (hold, or a
-ramp to 0 V; with the servo on the controller keeps the last target). State comes back a
+wire, never only the controller's. A period whose inputs are not queued when it must be
+written (``device.write_ahead`` periods before its output) is an input miss (its
+feedforward held, the last target kept); after ``watchdog.timeout_periods`` of them the
+feedforward goes to its safe state (hold, or a ramp to 0 V; with the servo on the
+controller keeps the last target). State comes back a
 block or two after its period, a controller's data recorder being read in blocks: the
-graph's consumers work ahead (reference, feedforward), so that delay costs nothing.
+graph's consumers work ahead (reference, feedforward), so that delay costs nothing. Written
+ahead as far as the inputs reach (about the trajectory's lookahead), the controller rides out
+a stall of the bridge process as long as that lead.
 
 Faults: a controller that does not answer at start is tried again with a doubling wait
 (``device.retry_min`` .. ``device.retry_max``); a lost connection, a reply slower than
@@ -46,7 +50,7 @@ from piezo_msgs_py.graph_node import GraphNode
 from piezo_msgs_py.packing import joint_state_bytes
 from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.periods import Periods
-from piezo_msgs_py.realtime import realtime_setup
+from piezo_msgs_py.realtime import executor_setup, realtime_setup
 from piezo_msgs_py.runner import run_node
 from piezo_msgs_py.stats import Histogram
 from piezo_msgs_py.validation import check_command, check_reference, reference_rows
@@ -124,11 +128,12 @@ class GcsBridgeNode(GraphNode):
         self.fast_loop = self
         self.spin_tail = 0.0
         self.realtime_setup = ''
+        self.executor_setup = ''
         self._timer = self.create_timer(GATE_PERIOD, self._on_timer,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f'GCS bridge to {cfg.host}:{cfg.port}, Ts = {cfg.period:g} s, servo '
-            f'{"on" if cfg.servo_enabled else "off"}, writing {cfg.stream.write_ahead} '
+            f'{"on" if cfg.servo_enabled else "off"}, writing at least {cfg.stream.write_ahead} '
             f'periods ahead in blocks of {cfg.block_periods}')
 
     # parameters ---------------------------------------------------------------------------
@@ -225,6 +230,12 @@ class GcsBridgeNode(GraphNode):
         write-ahead however busy the machine is."""
         self.realtime_setup = realtime_setup(self.cfg.rt_priority, self.cfg.rt_cpu)
         self.get_logger().info(f'block loop: {self.realtime_setup}')
+
+    def prepare_executor(self) -> None:
+        """Runs once on the executor's thread (``runner.spin``): SCHED_FIFO below the loop
+        where the process may (``realtime.executor_setup``)."""
+        self.executor_setup = executor_setup(self.cfg.rt_priority)
+        self.get_logger().info(self.executor_setup)
 
     def step(self) -> None:
         t0 = time.monotonic()
@@ -361,7 +372,7 @@ class GcsBridgeNode(GraphNode):
             self.counters['lost_periods'] += k - self.stream.written
             self.counters['deadline_misses'] += k - self.stream.written
             self.stream.written = k
-        k0, base, ff = self._rows_until(k + self.cfg.stream.write_ahead)
+        k0, base, ff = self._rows_until(self._write_target(k))
         code, k_rec, rows = self.stream.exchange(k0, base, ff, recorded)
         self._publish(k_rec, rows)
         if code:
@@ -377,6 +388,19 @@ class GcsBridgeNode(GraphNode):
             self.streaming = False
             self._take_inputs()
             self._start_stream(self._now_period() + 1)
+
+    def _write_target(self, k: int) -> int:
+        """The last period to write with the controller at k: every period whose inputs are
+        in, as far as they reach without a gap (at most half the table ahead), and at least
+        k + write_ahead, where a period still without its inputs is a miss. The controller
+        then holds what the graph sent ahead, as the simulated stage's queue does, and rides
+        out a stall of the bridge as long as the inputs' own lead; a miss is still judged
+        only write_ahead periods before its output."""
+        last = self.stream.written
+        limit = k + self.cfg.stream.table_points // 2 - 1
+        while last < limit and self._complete(last + 1):
+            last += 1
+        return max(last, k + self.cfg.stream.write_ahead)
 
     def _set_now(self, k: int) -> None:
         self.k, self._k_time = k, time.monotonic()
@@ -398,8 +422,11 @@ class GcsBridgeNode(GraphNode):
         if self.cfg.max_steps:
             k_last = min(k_last, self.cfg.max_steps + self.cfg.stream.write_ahead)
         n = max(0, k_last - k0 + 1)
-        for queue in (self._ff, self._ref):  # inputs of periods never written (an outage)
-            for old in [j for j in queue if j < k0]:
+        # inputs of periods output (or never written: an outage); the written ones not yet
+        # output stay, for a rewrite after a reconnect or a new stream
+        keep = min(k0, self.k + 1)
+        for queue in (self._ff, self._ref):
+            for old in [j for j in queue if j < keep]:
                 del queue[old]
         base, ff = np.zeros((n, 2)), np.zeros((n, 2))
         closed = self.stream.closed_loop
@@ -420,7 +447,8 @@ class GcsBridgeNode(GraphNode):
             self._on_device_code(code)
 
     def _period_inputs(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """(guarded u_ff [V], target [m]) of period k; drops its inputs."""
+        """(guarded u_ff [V], target [m]) of period k (its inputs stay queued until the
+        controller output it: ``_rows_until``)."""
         if self._complete(k):
             self._u_ff = self._ff[k]
             self._missing = 0
@@ -440,8 +468,6 @@ class GcsBridgeNode(GraphNode):
                 f'{max(self._ref, default=None)})', throttle_duration_sec=1.0)
         if k in self._ref:
             self._r_last = self._ref[k]
-        self._ff.pop(k, None)
-        self._ref.pop(k, None)
         u = self._u_ff
         if self._missing > self.cfg.watchdog_periods:
             if not self.watchdog_active:
@@ -525,7 +551,7 @@ class GcsBridgeNode(GraphNode):
                                    f'{self.guard.limits.max_slew:g} V/s'),
                      queued_commands=len(self._ff), queued_references=len(self._ref),
                      realtime_factor=f'{self.rate_hz * self.periods.period:.4f}',
-                     realtime_setup=self.realtime_setup)
+                     realtime_setup=f'{self.realtime_setup}; {self.executor_setup}')
         if self.device is not None:
             extra.update(device=self.device.idn,
                          device_cycle_hz=f'{1.0 / self.device.cycle_s:g}')

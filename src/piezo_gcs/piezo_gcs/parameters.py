@@ -94,8 +94,10 @@ def bridge_specs(u_min: float | None = None, u_max: float | None = None,
                   constraint='device.u_min < device.u_max'),
         ParamSpec('device.table_points', 2000, 'wave-table ring length [periods]', 100,
                   100000, read_only=ro, constraint='device.write_ahead < table_points / 2'),
-        ParamSpec('device.write_ahead', 30, 'periods a point is written before the '
-                  'controller outputs it (below the graph lookahead) [periods]', 1, 50000,
+        ParamSpec('device.write_ahead', 30, 'a period still without its inputs this many '
+                  'periods before its output is written as a miss (the bridge writes each '
+                  'period as soon as its inputs are in; below the graph lookahead) '
+                  '[periods]', 1, 50000,
                   read_only=ro, constraint='device.write_ahead < table_points / 2'),
         ParamSpec('device.block_periods', 5, 'the bridge writes, reads the recorder and '
                   'publishes once per this many periods [periods]', 1, 1000, read_only=ro),

@@ -48,7 +48,8 @@ class StreamConfig:
     ----------
     period : the command period Ts [s]; a whole number of the controller's servo cycles
     table_points : wave-table ring length [points = periods]
-    write_ahead : periods a point is written before the controller outputs it
+    write_ahead : periods before its output a point must be written (the bridge writes
+        earlier where its inputs are in)
     axes : GCS axis identifiers of x and y
     """
 
