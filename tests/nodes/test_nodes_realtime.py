@@ -62,6 +62,9 @@ def test_stage_keeps_wall_time_and_counts_a_stall_it_could_not_step():
         assert float(d0['command_lead_p50_us']) > 1e6 * 10 / RATE, d0  # > 10 periods ahead
         assert d0['realtime_setup'].startswith('gc frozen'), d0
         assert 'executor thread' in d0['realtime_setup'], d0
+        # what start-up loaded (rclpy, numba, the model) is frozen: out of every collection
+        assert int(d0['gc_frozen_objects']) > 10000, d0
+        assert float(d0['gc_pause_max_ms']) >= 0.0 and '/' in d0['gc_collections'], d0
         plant = next(p for p in g.procs if p.name == 'dahl_plant')
         pid = plant.popen.pid
         if may_use_fifo():

@@ -9,6 +9,8 @@ import pytest
 from piezo_msgs_py.realtime import (
     DeadlineClock,
     executor_setup,
+    freeze_startup,
+    GcPauses,
     lateness_floor,
     realtime_setup,
     StealMeter,
@@ -126,3 +128,36 @@ def test_steal_max_burst_is_the_largest_steal_between_two_samples():
         meter.sample()
     # 10 ms, then one burst of 60 ms, 10 ms; a failed read changes nothing, 10 ms after it
     assert meter.max_burst_s == pytest.approx(0.06)
+
+
+def test_gc_pauses_times_each_collection_by_generation():
+    pauses = GcPauses()
+    try:
+        before = list(pauses.collections)
+        junk = []
+        for _ in range(1000):
+            a: list = []
+            a.append(a)  # a cycle: only the collector frees it
+            junk.append(a)
+        del junk, a
+        gc.collect()
+        assert pauses.collections[2] == before[2] + 1
+        assert pauses.max_s > 0.0 and pauses.total_s >= pauses.max_s
+        v = pauses.values()
+        assert v['gc_collections'] == '/'.join(str(n) for n in pauses.collections)
+        assert float(v['gc_pause_max_ms']) == pytest.approx(1e3 * pauses.max_s, abs=0.01)
+        assert int(v['gc_frozen_objects']) == gc.get_freeze_count()
+    finally:
+        gc.callbacks.remove(pauses._on_gc)
+
+
+def test_freeze_startup_leaves_the_objects_alive_out_of_every_collection():
+    try:
+        gc.unfreeze()
+        alive = len(gc.get_objects())
+        freeze_startup()
+        # every object alive then is in the permanent generation, none left to traverse
+        assert gc.get_freeze_count() >= 0.9 * alive
+        assert len(gc.get_objects()) < 0.1 * alive
+    finally:
+        gc.unfreeze()

@@ -14,6 +14,7 @@ from typing import Any
 
 from . import topics as tp
 from .periods import raw_stamp_ns
+from .realtime import gc_pauses
 from .stats import RateMeter
 
 
@@ -45,6 +46,7 @@ class GraphNode(_node_base()):
         self.counters: dict[str, int] = {'refused_inputs': 0, 'deadline_misses': 0,
                                          'clipped_commands': 0}
         self.periods_done = RateMeter()
+        self._gc = gc_pauses()  # the garbage collector's pauses (the process's)
         self.rate_hz = 0.0  # periods per second in the last report window
         self.params = None
         self.refused_by_topic: dict[str, int] = {}
@@ -89,6 +91,7 @@ class GraphNode(_node_base()):
         values.update({f'refused.{t}': str(n) for t, n in self.refused_by_topic.items()})
         if self.last_refused_input:
             values['last_refused_input'] = self.last_refused_input
+        values.update(self._gc.values())
         values.update({k: str(v) for k, v in extra.items()})
         if level == 0 and any(int(values[k]) for k in ('deadline_misses', 'refused_inputs')):
             level, message = 1, 'late or refused inputs (see values)'

@@ -187,6 +187,63 @@ def realtime_setup(priority: int, cpu: int) -> str:
     return ', '.join(done)
 
 
+class GcPauses:
+    """How long the garbage collector held this process: each collection timed through
+    ``gc.callbacks`` (one per process, :func:`gc_pauses`). A full collection traverses every
+    object the process holds; a node that loaded rclpy, numba's kernels and the model holds
+    some 10^5 of them, and a collection of those held the GIL for 20 ms and more (see
+    :func:`freeze_startup`)."""
+
+    def __init__(self) -> None:
+        self.collections = [0, 0, 0]  # per generation
+        self.max_s = 0.0
+        self.total_s = 0.0
+        self._t0 = 0.0
+        gc.callbacks.append(self._on_gc)
+
+    def _on_gc(self, phase: str, info: dict) -> None:
+        if phase == 'start':
+            self._t0 = time.perf_counter()
+            return
+        dt = time.perf_counter() - self._t0
+        self.collections[min(int(info.get('generation', 0)), 2)] += 1
+        self.total_s += dt
+        if dt > self.max_s:
+            self.max_s = dt
+
+    def reset(self) -> None:
+        """Forget the pauses so far (start-up's, :func:`freeze_startup`'s own collection)."""
+        self.max_s = self.total_s = 0.0
+
+    def values(self) -> dict[str, str]:
+        """The diagnostics values: collections per generation, the longest pause [ms], the
+        objects frozen at start-up (:func:`freeze_startup`)."""
+        return {'gc_collections': '/'.join(str(n) for n in self.collections),
+                'gc_pause_max_ms': f'{1e3 * self.max_s:.2f}',
+                'gc_frozen_objects': str(gc.get_freeze_count())}
+
+
+_GC_PAUSES: GcPauses | None = None
+
+
+def gc_pauses() -> GcPauses:
+    """This process's :class:`GcPauses` (made on first call)."""
+    global _GC_PAUSES
+    if _GC_PAUSES is None:
+        _GC_PAUSES = GcPauses()
+    return _GC_PAUSES
+
+
+def freeze_startup() -> None:
+    """After a process built its nodes: collect once, then move every object alive into
+    the permanent generation (``gc.freeze``). What start-up loaded (rclpy, numba's kernels,
+    the model) is never traversed again, so a full collection walks only what was allocated
+    since: the pauses of :class:`GcPauses` fall from tens of ms to well under one."""
+    gc.collect()
+    gc.freeze()
+    gc_pauses().reset()  # the pauses of the running node, not of its start
+
+
 class StealMeter:
     """CPU time the hypervisor took from this machine since :meth:`start` (``/proc/stat``'s
     steal column, every CPU): :meth:`fraction` of the CPU time that passed. Where the

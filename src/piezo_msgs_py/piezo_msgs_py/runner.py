@@ -203,7 +203,8 @@ def run_node(node_name: str, make_node: Callable[[], Any], args=None,
 def run_nodes(nodes: Sequence[tuple[str, Callable[[], Any], Callable[[Any], None] | None]],
               args=None, executor: Callable[[Any], Any] | None = None) -> int:
     """Run one or more nodes in this process: init rclpy (without its signal handlers),
-    build each node (``(name, make_node, on_exit or None)``, in order), spin them all on one
+    build each node (``(name, make_node, on_exit or None)``, in order), freeze what start-up
+    loaded out of the garbage collector's reach (``realtime.freeze_startup``), spin them all on one
     executor (:func:`spin`; ``executor`` as there) until Ctrl-C or SIGTERM, call each
     ``on_exit(node)``, shut down cleanly (status 0).
 
@@ -223,6 +224,8 @@ def run_nodes(nodes: Sequence[tuple[str, Callable[[], Any], Callable[[Any], None
                 built.append((make_node(), on_exit))
             except ValueError as exc:
                 return startup_error(name, exc)
+        from .realtime import freeze_startup
+        freeze_startup()  # what start-up loaded is never traversed by a collection again
         spin([node for node, _ in built], executor=executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
