@@ -156,3 +156,24 @@ def test_sensor_noise_is_seeded():
     ya, yb, yc = ([s.measure() for _ in range(50)] for s in (a, b, c))
     assert_allclose(ya, yb, rtol=0, atol=0)
     assert not np.allclose(ya, yc, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize('profile', ['lab', 'paper'])
+def test_the_float_path_equals_the_array_path_bit_for_bit(profile):
+    """measure_xy / step_xy (the emulator's 5 kHz cycle) are measure / step on floats: the
+    same samples, voltages, state and counters, through noise, DAC and guard clips, slew
+    limits, refused commands and the step disturbance."""
+    params = stage_profile(profile, command_period=2e-4, seed=3)
+    a, b = DahlStage(params), DahlStage(params)
+    rng = np.random.default_rng(0)
+    for k in range(12000):   # 2.4 s: past the lab profile's disturbance at 2 s
+        assert np.array_equal(a.measure(), np.array(b.measure_xy()))
+        u = rng.normal(0.0, 60.0, 2)
+        if k % 997 == 0:
+            u[k % 2] = np.nan
+        assert np.array_equal(a.step(u), np.array(b.step_xy(float(u[0]), float(u[1]))))
+    assert np.array_equal(a.state, b.state)
+    assert a.counters == b.counters and vars(a.guard.counters) == vars(b.guard.counters)
+    assert a.counters.refused_commands > 0 and a.guard.counters.slew_clips > 0
+    if profile == 'lab':
+        assert a.counters.dac_clips > 0

@@ -125,7 +125,7 @@ class EmulatedController(AxisCommands, WaveGenerators, DataRecorder, FaultInject
         self.output = [0.0, 0.0]          # voltage output in the last cycle (after DAC) [V]
         self.servo_out = [0.0, 0.0]       # servo output of the last cycle [V]
         self.ramping = False
-        self._u = np.zeros(2)
+        self._u = [0.0, 0.0]  # the cycle's command [V], Python floats (DahlStage.step_xy)
         self.k = 0                        # cycles run
         # wave generators and tables
         self.tables = [WaveTable(t) for t in range(1, N_WAVE_TABLES + 1)]

@@ -90,7 +90,7 @@ class ServoCycle:
 
     def _cycle(self) -> None:
         stage = self.stage
-        y0, y1 = stage.measure().tolist()
+        y0, y1 = stage.measure_xy()
         self.position[0], self.position[1] = y0, y1
         if self._running:
             for g in tuple(self._running):
@@ -118,7 +118,7 @@ class ServoCycle:
             f = ff[a] = gf.value if gf is not None else ff[a]
             v = base + f
             u[a] = lo if v < lo else (hi if v > hi else v)
-        a0, a1 = stage.step(u).tolist()
+        a0, a1 = stage.step_xy(u[0], u[1])
         self.output[0], self.output[1] = a0, a1
         self.k += 1
         if self._rec_left > 1:

@@ -120,6 +120,27 @@ class CommandGuard:
         """Forget the previous command (the plant is back at rest with ``last`` applied)."""
         self.last = np.asarray(last, dtype=np.float64).copy()
 
+    def apply_xy(self, u0: float, u1: float, dt: float) -> tuple[float, float]:
+        """:meth:`apply` on two Python floats (the same limits, slew and counters), for a
+        caller stepping one short cycle at a time without numpy's overhead per call."""
+        self.counters.commands += 1
+        if not (math.isfinite(u0) and math.isfinite(u1)):
+            self.counters.refused += 1
+            l0, l1 = self.last.tolist()
+            return l0, l1
+        lim = self.limits
+        lo, hi = lim.u_min, lim.u_max
+        v0 = hi if u0 > hi else (lo if u0 < lo else u0)
+        v1 = hi if u1 > hi else (lo if u1 < lo else u1)
+        self.counters.voltage_clips += (v0 != u0) + (v1 != u1)
+        step = lim.max_slew * max(float(dt), 0.0)
+        l0, l1 = self.last.tolist()
+        w0 = min(max(v0, max(l0 - step, lo)), min(l0 + step, hi))
+        w1 = min(max(v1, max(l1 - step, lo)), min(l1 + step, hi))
+        self.counters.slew_clips += (w0 != v0) + (w1 != v1)
+        self.last = np.array([w0, w1])
+        return w0, w1
+
     def apply(self, u, dt: float) -> np.ndarray:
         """Return the command that may reach the plant for ``u`` [V], ``dt`` [s] after the
         previous one. Refused (non-finite, shape != (2,)): the previous command."""

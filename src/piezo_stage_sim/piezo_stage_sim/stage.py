@@ -13,6 +13,7 @@ outside the guard's limits reaches the model, in the batch engine and the node a
 from __future__ import annotations
 
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
@@ -42,6 +43,16 @@ def quantize(value: np.ndarray, lo: float, hi: float, bits: int) -> tuple[np.nda
         lsb = (hi - lo) / (2.0 ** bits - 1.0)
         clipped = lo + np.round((clipped - lo) / lsb) * lsb
     return clipped, n_clipped
+
+
+def quantize1(value: float, lo: float, hi: float, bits: int) -> tuple[float, int]:
+    """:func:`quantize` of one Python float: (the value, 1 if it was clipped else 0)."""
+    c = hi if value > hi else (lo if value < lo else value)
+    clipped = int(c != value)
+    if bits > 0:
+        lsb = (hi - lo) / (2.0 ** bits - 1.0)
+        c = lo + round((c - lo) / lsb) * lsb
+    return c, clipped
 
 
 class DahlStage:
@@ -111,6 +122,53 @@ class DahlStage:
             y, n = quantize(y, -sensor.range_m, sensor.range_m, sensor.bits)
             self.counters.adc_clips += n
         return y
+
+    def measure_xy(self) -> tuple[float, float]:
+        """:meth:`measure` on Python floats, for a caller stepping one short cycle at a time
+        (``gcs_emulator``, 5000 a second) without numpy's overhead per call: the same noise
+        draws, clips, rounding and counters (the coupling product may differ from the
+        matrix product's in the last bit)."""
+        s = self.state
+        x0, x1 = float(s[0, 0]), float(s[1, 0])
+        p = self.params
+        y0, y1 = x0 + p.e_xy * x1, p.e_yx * x0 + x1
+        sensor = p.sensor
+        if sensor is not None:
+            if sensor.noise_std > 0.0:
+                n0, n1 = self._rng.normal(0.0, sensor.noise_std, 2).tolist()
+                y0, y1 = y0 + n0, y1 + n1
+            lo, hi = -sensor.range_m, sensor.range_m
+            y0, c0 = quantize1(y0, lo, hi, sensor.bits)
+            y1, c1 = quantize1(y1, lo, hi, sensor.bits)
+            self.counters.adc_clips += c0 + c1
+        return y0, y1
+
+    def step_xy(self, u0: float, u1: float) -> tuple[float, float]:
+        """:meth:`step` on Python floats (see :meth:`measure_xy`): the same refusal, guard,
+        DAC, disturbance and counters; returns the voltage applied [V]."""
+        if not (math.isfinite(u0) and math.isfinite(u1)):
+            self.counters.refused_commands += 1
+            u0, u1 = self.last_command.tolist()
+        p = self.params
+        dac = p.dac
+        if dac is not None:
+            self.counters.dac_clips += ((u0 < dac.u_min or u0 > dac.u_max)
+                                        + (u1 < dac.u_min or u1 > dac.u_max))
+        w0, w1 = self.guard.apply_xy(u0, u1, p.command_period)
+        if dac is not None:
+            w0, c0 = quantize1(w0, dac.u_min, dac.u_max, dac.bits)
+            w1, c1 = quantize1(w1, dac.u_min, dac.u_max, dac.bits)
+            self.counters.dac_clips += c0 + c1
+        self.last_command = np.array([w0, w1])
+        f = np.zeros(2)
+        d = p.disturbance
+        if d is not None and d.force != 0.0 and self.time >= d.t_on - 1e-12:
+            f[d.axis] = d.force
+        rk4_stage(self.state, self.last_command, f, self._axis, self._literal, self._dt,
+                  self._n)
+        self.k += 1
+        self.counters.steps += 1
+        return w0, w1
 
     def apply_limits(self, u: np.ndarray) -> np.ndarray:
         """Return the voltage the amplifier actually outputs for command ``u`` [V]."""
