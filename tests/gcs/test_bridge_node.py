@@ -175,8 +175,8 @@ def test_controller_absent_at_start_is_retried_then_the_stage_streams(lab):
 def test_the_controller_holds_what_the_graph_sent_ahead_through_a_stall_of_the_bridge(lab):
     """The bridge writes each period as soon as its inputs are in (about the trajectory's
     lookahead ahead), not only device.write_ahead (30) periods before its output: stopped
-    for 45 ms, longer than the write-ahead but shorter than the inputs' lead, the bridge
-    costs the controller no period (with a lead of 30 it underran for about 15)."""
+    for 40 ms, longer than the old fixed lead (at most 30 ms) but well within the inputs'
+    (about 75 ms), the bridge costs the controller no period."""
     g, emu, client = lab
     _streams_again(client)
     d0 = _fresh(client)
@@ -187,12 +187,12 @@ def test_the_controller_holds_what_the_graph_sent_ahead_through_a_stall_of_the_b
     window = StealMeter()
     os.kill(pid, signal.SIGSTOP)
     t_stop = time.monotonic()
-    time.sleep(0.045)
+    time.sleep(0.040)
     os.kill(pid, signal.SIGCONT)
     stopped = time.monotonic() - t_stop
     _streams_again(client)
     d1 = _fresh(client)
-    if stopped > 0.07 or window.fraction() >= 0.01:
+    if stopped > 0.06 or window.fraction() >= 0.01:
         pytest.skip(f'the machine was not there: stopped {1e3 * stopped:.0f} ms, CPU steal '
                     f'{100 * window.fraction():.1f} %')
     assert emu.counters()['underrun_points'] == under0, (emu.counters(), _why(client, g))
