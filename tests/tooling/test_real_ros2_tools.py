@@ -42,6 +42,7 @@ seen on one) and localhost discovery. Skipped, with the reason, where
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
+import contextlib
 import decimal
 import json
 import os
@@ -54,6 +55,7 @@ import sys
 import sysconfig
 import threading
 import time
+import warnings
 
 import pytest
 import yaml
@@ -85,6 +87,9 @@ processes at a time: a call is mostly waiting for discovery (about 1-3 s wall, 0
 here), so they overlap well."""
 APPEAR_LIMIT_S = 120.0
 """Generous: a busy 2-core machine with other graphs running (polled, not slept)."""
+DAEMON_STOP_LIMIT_S = 30.0
+"""``ros2 daemon stop`` returns in about a second; one that has not after this long waits
+for a daemon hung in its teardown (:meth:`Jazzy.stop_daemon`)."""
 
 _DOMAINS = iter(range(200, 229))
 """Graphs' domains; 229 is for commands that start no node (--show-args, --help)."""
@@ -281,10 +286,29 @@ class Jazzy:
         return dict(self.env, ROS_DOMAIN_ID=str(domain))
 
     def ros2(self, args: list[str], domain: int, timeout: float = 120.0, cwd=None):
-        """The ``ros2`` executable, to completion."""
-        return subprocess.run([self.ros2_exe, *args], env=self.env_for(domain),
-                              cwd=cwd or self.tmp,
-                              capture_output=True, text=True, timeout=timeout)
+        """The ``ros2`` executable, to completion; Fast DDS's own log lines, which its C++
+        writes to the same stdout, moved to stderr (:func:`split_middleware_log`)."""
+        res = subprocess.run([self.ros2_exe, *args], env=self.env_for(domain),
+                             cwd=cwd or self.tmp,
+                             capture_output=True, text=True, timeout=timeout)
+        res.stdout, logged = split_middleware_log(res.stdout)
+        res.stderr = logged + res.stderr
+        return res
+
+    def stop_daemon(self, domain: int, limit: float = DAEMON_STOP_LIMIT_S) -> str:
+        """``ros2 daemon stop`` on ``domain``; '' when it stopped. A daemon is an rclpy node:
+        rarely its teardown never returns (the hang of ``runner.bounded_teardown``, inside
+        rclpy's C++ with the GIL held, so its XML-RPC server does not answer either), and
+        ``ros2 daemon stop`` then waits for it without end. After ``limit`` s that daemon (its
+        command line names the domain) is killed, and what happened is returned."""
+        try:
+            self.ros2(['daemon', 'stop'], domain, timeout=limit)
+            return ''
+        except subprocess.TimeoutExpired:
+            pass
+        killed = kill_daemons(domain)
+        return (f'domain {domain}: ros2 daemon stop had not returned after {limit:g} s; '
+                f'killed the daemon {killed}')
 
     def start(self, args: list[str], domain: int, name: str, cwd: Path | None = None) -> Proc:
         """``ros2 ARGS`` in the background (its own process group)."""
@@ -531,7 +555,9 @@ def standalone(jazzy):
         if proc.alive():
             proc.ctrl_c()
     with ThreadPoolExecutor(len(procs)) as pool:
-        list(pool.map(lambda e: jazzy.ros2(['daemon', 'stop'], procs[e][0]), procs))
+        hung = [h for h in pool.map(lambda e: jazzy.stop_daemon(procs[e][0]), procs) if h]
+    for text in hung:  # the tool's known hang, not this suite's: said, not failed
+        warnings.warn(text, stacklevel=2)
 
 
 @pytest.mark.parametrize('exe', sorted(NODE_EXECUTABLES))
@@ -580,6 +606,72 @@ def _flat(tree: dict, prefix: str = '') -> dict:
         else:
             out[f'{prefix}{key}'] = value
     return out
+
+
+_ANSI = re.compile(r'\x1b\[[0-9;]*m')
+_FASTDDS_LOG = re.compile(r'^\d{4}-\d{2}-\d{2} \d{2}:\d{2}:\d{2}\.\d{3} \[[A-Z_0-9 ]+ '
+                          r'(Error|Warning|Info)\]')
+
+
+def split_middleware_log(text: str) -> tuple[str, str]:
+    """(``text`` without Fast DDS's own log lines, those lines). Fast DDS's C++ logs to the
+    process's stdout, ahead of the CLI's output: under load a participant that waited more
+    than 2 s for a shared-memory port's lock says ``[RTPS_TRANSPORT_SHM Error] Failed
+    init_port ...: open_and_lock_file failed`` and takes another port (eProsima/Fast-DDS#6117);
+    the command's own output is unchanged."""
+    keep, logged = [], []
+    for line in text.splitlines(keepends=True):
+        (logged if _FASTDDS_LOG.match(_ANSI.sub('', line)) else keep).append(line)
+    return ''.join(keep), ''.join(logged)
+
+
+def kill_daemons(domain: int) -> list[int]:
+    """SIGKILL every ros2 daemon of ``domain`` (``_ros2_daemon ... --ros-domain-id N`` on
+    its command line); their PIDs."""
+    killed = []
+    for cmdline in Path('/proc').glob('[0-9]*/cmdline'):
+        try:
+            argv = cmdline.read_bytes().decode(errors='replace').split('\0')
+        except OSError:
+            continue
+        if any(a.endswith('_ros2_daemon') for a in argv) and \
+                ('--ros-domain-id', str(domain)) in zip(argv, argv[1:]):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(int(cmdline.parent.name), signal.SIGKILL)
+                killed.append(int(cmdline.parent.name))
+    return killed
+
+
+def test_a_hung_daemon_is_found_by_its_domain_and_killed():
+    sleeper = 'import time; time.sleep(120)'
+    mine = subprocess.Popen([sys.executable, '-c', sleeper, '/x/_ros2_daemon',
+                             '--ros-domain-id', '231'])
+    other = subprocess.Popen([sys.executable, '-c', sleeper, '/x/_ros2_daemon',
+                              '--ros-domain-id', '2310'])
+    try:
+        assert kill_daemons(231) == [mine.pid]
+        assert mine.wait(10) == -signal.SIGKILL
+        assert other.poll() is None  # another domain's daemon is left alone
+    finally:
+        for p in (mine, other):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+def test_fastdds_log_lines_are_told_apart_from_the_clis_output():
+    # as seen on stdout of `ros2 param get` on a loaded machine (2026-12-17)
+    logged = ('\x1b[37;1m2026-12-17 07:19:32.664 \x1b[31;1m[\x1b[37;1mRTPS_TRANSPORT_SHM'
+              '\x1b[31;1m Error] \x1b[37mFailed init_port fastrtps_port7011: '
+              'open_and_lock_file failed\x1b[34;1m -> Function \x1b[36mopen_port_internal'
+              '\x1b[m\n')
+    out, log = split_middleware_log(logged + 'Double value is: 5e-05\n')
+    assert out == 'Double value is: 5e-05\n' and log == logged
+    plain = '2026-12-17 07:19:32.664 [PARTICIPANT Warning] something\n'
+    assert split_middleware_log(plain) == ('', plain)
+    # the CLI's own lines stay, whatever they say
+    text = 'Set parameter successful\nString value is: [RTPS Error] 2026\n'
+    assert split_middleware_log(text) == (text, '')
 
 
 def parse_value(text: str):
