@@ -166,8 +166,7 @@ def realtime_setup(priority: int, cpu: int) -> str:
     the thread to that CPU, -2: to the last CPU the process may use, -1: no pinning. Each
     that the process may not do is said, not raised.
     """
-    gc.collect()
-    gc.freeze()
+    freeze_startup()
     done = ['gc frozen']
     if priority > 0:
         done.append(fifo_priority(priority))
@@ -197,7 +196,6 @@ class GcPauses:
     def __init__(self) -> None:
         self.collections = [0, 0, 0]  # per generation
         self.max_s = 0.0
-        self.total_s = 0.0
         self._t0 = 0.0
         gc.callbacks.append(self._on_gc)
 
@@ -207,13 +205,12 @@ class GcPauses:
             return
         dt = time.perf_counter() - self._t0
         self.collections[min(int(info.get('generation', 0)), 2)] += 1
-        self.total_s += dt
         if dt > self.max_s:
             self.max_s = dt
 
     def reset(self) -> None:
         """Forget the pauses so far (start-up's, :func:`freeze_startup`'s own collection)."""
-        self.max_s = self.total_s = 0.0
+        self.max_s = 0.0
 
     def values(self) -> dict[str, str]:
         """The diagnostics values: collections per generation, the longest pause [ms], the
