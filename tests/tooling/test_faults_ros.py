@@ -13,7 +13,7 @@ pytestmark = pytest.mark.ros
 @pytest.fixture(scope='module')
 def summary(tmp_path_factory):
     out = tmp_path_factory.mktemp('faults')
-    cfg = FaultConfig(bad_per_topic=60, param_calls=24, settle_s=1.5, flood_s=1.0,
+    cfg = FaultConfig(param_calls=24, settle_s=1.5, flood_s=1.0,
                       domain_id=161)
     s = run_faults(out, cfg)
     assert json.loads((out / 'faults.json').read_text())['injected'] == s['injected']

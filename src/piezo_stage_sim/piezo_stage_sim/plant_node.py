@@ -187,18 +187,22 @@ class DahlPlantNode(GraphNode):
         self._maybe_advance(k)
         return True
 
-    def _on_reference(self, msg, rx_ns: int | None = None) -> None:
+    def _on_reference(self, msg, rx_ns: int | None = None) -> bool:
+        """A reference block; False if it was not kept (refused or not admitted: a poll
+        does not count it against its per-period budget, so a flood of bad references is
+        taken in one period and the good ones behind it are not delayed)."""
         arrays, reason = check_reference(msg, period=self.periods.period)
         if reason:
             self.refuse('reference', reason)
-            return
+            return False
         k = self.periods.index(msg.header.stamp)
         if not self._admit('reference', k):
-            return
+            return False
         for m, (r, _, _) in reference_rows(arrays):
             if k + m >= self.stage.k:
                 self._ref[k + m] = r[0]
         self._maybe_advance(self.stage.k)
+        return True
 
     def _stale_reference(self, stamp_ns: int, periods: int) -> bool:
         """A reference whose periods were all stepped already (recently: an old stamp is
