@@ -76,13 +76,18 @@ class RosClient(BackgroundNode):
         self.messages: dict[str, list] = {}
 
     def listen(self, topic) -> None:
-        """Keep every message of a contract topic in ``messages[topic.name]``."""
+        """Keep every message of a contract topic in ``messages[topic.name]`` (of a
+        sample-block topic, every sample: ``cdr.samples_of``, JointState fields)."""
         from piezo_msgs_py import topics as tp
+        from piezo_msgs_py.cdr import samples_of
         self.messages[topic.name] = []
 
-        def cb(msg, name=topic.name):
+        def cb(msg, name=topic.name, samples=topic.samples):
             with self.lock:
-                self.messages[name].append(msg)
+                if samples:
+                    self.messages[name].extend(samples_of(msg))
+                else:
+                    self.messages[name].append(msg)
         self.node.create_subscription(tp.message_type(topic), topic.name, cb,
                                       tp.qos_profile(topic, depth=1000))
 

@@ -46,9 +46,12 @@ def test_error_is_reference_minus_position_of_the_period():
 
 
 def test_messages_are_shaped_as_the_ros_messages_and_valid_json():
-    js = lf.joint_state(1001, 1_000_000, ('x', 'y'), [1.0, float('nan')], [], [3.0, 4.0])
+    js = lf.sample_point(1001, 1_000_000, ('x', 'y'), [1.0, float('nan')], [], [3.0, 4.0])
     assert js['header']['stamp'] == {'sec': 1, 'nsec': 1_000_000}
-    assert js['name'] == ['x', 'y'] and js['position'] == [1.0, None]
+    assert js['joint_names'] == ['x', 'y'] and len(js['points']) == 1
+    point = js['points'][0]
+    assert point['positions'] == [1.0, None] and point['velocities'] == []
+    assert point['effort'] == [3.0, 4.0] and point['time_from_start'] == {'sec': 0, 'nsec': 0}
     ref = lf.reference_point(3, 1_000_000, ('x', 'y'), [1e-6, 2e-6], [0.0, 0.0], [0.0, 0.0])
     assert ref['points'][0]['positions'] == [1e-6, 2e-6]
     diag = lf.diagnostic_array(2_500_000_000, [(1, 'piezo/dahl_plant', 'late', 'piezo_stage',

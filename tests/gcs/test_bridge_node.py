@@ -22,7 +22,7 @@ from ros_helpers import env_for, next_domain, RosClient, wait_for
 from piezo_controllers.parameters import graph_values
 from piezo_lab.graph import BRIDGE, Graph, with_stage
 from piezo_msgs_py import topics as tp
-from piezo_msgs_py.packing import joint_state
+from piezo_msgs_py.packing import joint_state, sample_block
 from piezo_msgs_py.periods import Periods
 from piezo_msgs_py.realtime import StealMeter
 
@@ -280,8 +280,8 @@ def test_a_command_beyond_the_output_range_never_reaches_the_wire(lab):
     for _ in range(35):
         with client.lock:
             k = PERIODS.index(client.messages['state'][-1].header.stamp)
-        for j in range(k + 60, k + 140):
-            pub.publish(joint_state(PERIODS.stamp(j), effort=[500.0, -500.0]))
+        pub.publish(sample_block(joint_state(PERIODS.stamp(j), effort=[500.0, -500.0])
+                                 for j in range(k + 60, k + 140)))
         time.sleep(0.03)
     assert wait_for(lambda: _n(client, 'guard_voltage_clips') > clips, 10), _why(client)
     client.node.destroy_publisher(pub)

@@ -1,12 +1,13 @@
-"""piezo_msgs_py.cdr: the hand-written JointState / JointTrajectory bytes deserialize (rclpy) to
-exactly the messages piezo_msgs_py.packing builds, and parse back to the same float64 values."""
+"""piezo_msgs_py.cdr: the hand-written JointState / JointTrajectory bytes (and sample blocks)
+deserialize (rclpy) to exactly the messages piezo_msgs_py.packing builds, and parse back to the
+same float64 values."""
 import numpy as np
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from piezo_msgs_py import cdr
-from piezo_msgs_py.packing import joint_state, trajectory_msg
+from piezo_msgs_py.packing import joint_state, sample_block, SampleBlock, trajectory_msg
 from piezo_msgs_py.periods import Periods
 
 
@@ -34,3 +35,34 @@ def test_cdr_round_trips_exactly():
         m = cdr.parse_trajectory(a)
         assert [p.positions for p in m.points] == [list(x) for x in r]
         assert m.points[2].time_from_start.nanosec == 1000000
+
+
+def test_a_sample_block_carries_each_sample_exactly_and_reads_back_per_sample():
+    rng = np.random.default_rng(2)
+    P = Periods(1e-3)
+    for ks in ((0,), (999, 1000, 1001, 1002, 1003),
+               (123456789, 123456791, 123457000)):  # gaps are allowed
+        samples = [joint_state(P.stamp(k), *rng.normal(size=(3, 2))) for k in ks]
+        block = SampleBlock()
+        for m in samples:
+            block.add(m.header.stamp, m.position, m.velocity, m.effort)
+        assert len(block) == len(ks)
+        raw = block.take()
+        assert block.take() is None  # taken: empty again
+        assert deserialize_message(raw, JointTrajectory) == sample_block(samples)
+        for msg in (cdr.parse_trajectory(raw), deserialize_message(raw, JointTrajectory)):
+            back = cdr.samples_of(msg)
+            assert [P.index(m.header.stamp) for m in back] == list(ks)
+            for got, want in zip(back, samples):
+                assert got.name == ['x', 'y']
+                assert (got.position, got.velocity, got.effort) == (
+                    list(want.position), list(want.velocity), list(want.effort))
+
+
+def test_a_sample_block_copies_what_it_is_given():
+    """A stage reuses its arrays between periods: the block keeps the values of the add."""
+    y = np.array([1.0, 2.0])
+    block = SampleBlock()
+    block.add(Periods(1e-3).stamp(0), y)
+    y[:] = 0.0
+    assert cdr.samples_of(cdr.parse_trajectory(block.take()))[0].position == [1.0, 2.0]

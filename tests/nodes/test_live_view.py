@@ -140,7 +140,7 @@ def test_error_is_the_graphs_reference_minus_state_of_the_same_period(graph):
     both = set(states) & set(errors) & set(refs)
     assert len(both) >= 30
     for k in both:
-        assert states[k]['position'] == errors[k]['position']
+        assert states[k]['points'][0]['positions'] == errors[k]['position']
         assert refs[k]['points'][0]['positions'] == errors[k]['reference']
     # /diagnostics as the ROS message, and the stage's timing as numbers
     diag = [m for t, _, m in msgs if t == '/diagnostics']

@@ -8,6 +8,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
 
 from piezo_lab.cli import main
+from piezo_lab.recording import BAG_BLOCK
 
 VOLATILE = ('figures', 'wall_time_s', 'bags')
 
@@ -60,13 +61,15 @@ def test_batch_bag_opens_in_rosbags_with_the_jazzy_typestore(tmp_path):
     store = get_typestore(Stores.ROS2_JAZZY)
     with AnyReader([bag], default_typestore=store) as reader:
         topics = {c.topic: c.msgtype for c in reader.connections}
-        assert topics['/state'] == 'sensor_msgs/msg/JointState'
-        assert topics['/reference'] == 'trajectory_msgs/msg/JointTrajectory'
+        assert set(topics.values()) == {'trajectory_msgs/msg/JointTrajectory'}
         decoded = {t: [] for t in topics}
         for c, _, raw in reader.messages():
             decoded[c.topic].append(reader.deserialize(raw, c.msgtype))  # strict decoder
-    assert all(len(v) == 4000 for v in decoded.values())
-    ys = [m.position[0] for m in decoded['/state']]
+    assert len(decoded['/reference']) == 4000  # one message a period
+    for topic in ('/state', '/applied_command', '/dither_amplitude'):  # sample blocks
+        assert len(decoded[topic]) == 4000 // BAG_BLOCK
+        assert sum(len(m.points) for m in decoded[topic]) == 4000
+    ys = [p.positions[0] for m in decoded['/state'] for p in m.points]
     assert 100e-6 < np.max(ys) < 120e-6
     # and rclpy reads the same bytes
     from rclpy.serialization import deserialize_message

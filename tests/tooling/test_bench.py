@@ -9,6 +9,8 @@ import sys
 
 import pytest
 
+from piezo_lab.recording import BAG_BLOCK
+
 pytestmark = pytest.mark.ros
 
 RUN_KEYS = ('deadline_miss_fraction', 'watchdog_trips', 'period_jitter_p99_us', 'rms_error_nm',
@@ -86,7 +88,9 @@ def test_bench_quick_writes_every_section(tmp_path: Path):
         assert st['written'] + st['dropped'] == st['sent'] > 0, st
     assert rec['recorder_reported_dropped'] == rec['dropped']
     assert sum(rec['recorder_reported_dropped_by_topic'].values()) == rec['dropped']
-    assert rec['analyze']['errors'] == 0 and rec['analyze']['messages'] >= 4 * 10_000
+    # a 10 s batch bag: a reference per period, three per-period topics in sample blocks
+    assert rec['analyze']['errors'] == 0
+    assert rec['analyze']['messages'] >= 10_000 + 3 * 10_000 // BAG_BLOCK
     md = (tmp_path / 'bench.md').read_text()
     assert 'Floors of this run' in md and 'speed-up' in md and 'Sustained without a drop' in md
     assert 'with live view' in md

@@ -10,7 +10,7 @@ import pytest
 
 from piezo_lab import docs
 from piezo_lab.docs import node_specs, with_tables
-from piezo_msgs_py.topics import ALL_TOPICS, markdown_table
+from piezo_msgs_py.topics import ALL_TOPICS, markdown_table, sample_block_table
 
 ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / 'README.md'
@@ -39,7 +39,8 @@ def test_topic_table_in_docs_is_current():
     text = (DOCS / 'topics.md').read_text()
     assert with_tables(text) == text, 'stale: python -m piezo_lab.docs --write-docs'
     table = _between(text, docs.TOPICS_BEGIN, docs.TOPICS_END)
-    assert table.strip() == markdown_table()
+    assert table.strip().startswith(markdown_table() + '\n')
+    assert table.strip().endswith(sample_block_table())
     for topic in ALL_TOPICS:
         assert f'| `{topic.name}` |' in table, topic.name
 

@@ -73,4 +73,4 @@ def test_every_path_resolves_live_and_every_topic_but_the_live_ones_is_recorded(
                    '/diagnostics'):
         assert wanted in used, wanted
     # the contour: y against x, of the position and of the reference
-    assert {'/state.position[0]', '/reference.points[0].positions[0]'} <= set(paths)
+    assert {'/state.points[0].positions[0]', '/reference.points[0].positions[0]'} <= set(paths)

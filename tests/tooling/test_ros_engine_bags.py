@@ -28,7 +28,9 @@ def test_ros_engine_run_leaves_a_bag_that_analyses_to_the_same_metrics(tmp_path,
         periods = {}  # topic -> command periods its messages carry
         for c, _, raw in reader.messages():
             msg = reader.deserialize(raw, c.msgtype)
-            span = (len(msg.points) - 1) // 2 if c.topic == '/reference' else 1
+            # a reference of 2B + 1 points carries B periods, a sample block one per point
+            points = len(getattr(msg, 'points', ()))
+            span = (points - 1) // 2 if c.topic == '/reference' else points
             periods[c.topic] = periods.get(c.topic, 0) + span
     assert {'/state', '/reference', '/applied_command', '/dither_amplitude'} <= topics
     # 1 s at 1 kHz: every period on every per-period topic (the reference several per message)

@@ -47,7 +47,7 @@ from rclpy.clock import Clock, ClockType
 
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.graph_node import GraphNode
-from piezo_msgs_py.packing import joint_state_bytes
+from piezo_msgs_py.packing import publish_blocks, sample_block_bytes, SampleBlock
 from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.periods import Periods
 from piezo_msgs_py.realtime import executor_setup, realtime_setup
@@ -324,7 +324,7 @@ class GcsBridgeNode(GraphNode):
         ax = self.cfg.stream.axes
         pos = self.client.axes('POS?', ax)
         y = np.array([pos[ax[0]], pos[ax[1]]]) * 1e-6
-        self._state_pub.publish(joint_state_bytes(self.periods.stamp(0), y))
+        self._state_pub.publish(sample_block_bytes(self.periods.stamp(0), y))
         self._announced = 0
         self.started = True
         self._t_start = time.monotonic()
@@ -497,22 +497,28 @@ class GcsBridgeNode(GraphNode):
 
     def _publish(self, k0: int, rows: np.ndarray) -> None:
         """state, applied_command and feedback_command of the recorder's rows from period
-        k0 on."""
+        k0 on, one sample block each."""
+        state, applied, fb = SampleBlock(), SampleBlock(), SampleBlock()
+        blocks = ((state, self._state_pub), (applied, self._applied_pub),
+                  (fb, self._fb_pub))
         for i, row in enumerate(rows):
+            if len(applied) >= tp.MAX_SAMPLE_POINTS:
+                publish_blocks(blocks)
             k = k0 + i
             if k <= self._published:
                 continue
             if self.cfg.max_steps and k >= self.cfg.max_steps:
                 self._finish()
-                return
+                break
             stamp = self.periods.stamp(k)
             if k > self._announced:
-                self._state_pub.publish(joint_state_bytes(stamp, row[0:2]))
+                state.add(stamp, row[0:2])
                 self._announced = k
-            self._applied_pub.publish(joint_state_bytes(stamp, effort=row[2:4]))
-            self._fb_pub.publish(joint_state_bytes(stamp, effort=row[4:6]))
+            applied.add(stamp, effort=row[2:4])
+            fb.add(stamp, effort=row[4:6])
             self._published = k
             self.periods_done.tick()
+        publish_blocks(blocks)
 
     def _finish(self) -> None:
         self.finished = True

@@ -17,7 +17,7 @@ from __future__ import annotations
 from pathlib import Path
 import sys
 
-from piezo_msgs_py.topics import markdown_table
+from piezo_msgs_py.topics import markdown_table, sample_block_table
 
 
 def node_specs() -> dict:
@@ -96,7 +96,10 @@ DOCS_PAGES = {'node-graph.md': (BEGIN,), 'topics.md': (TOPICS_BEGIN,),
 def _generated(begin: str) -> str:
     if begin == SWEEP_BEGIN:
         return sweep_parameter_table()
-    return parameter_tables() if begin == BEGIN else markdown_table()
+    if begin == BEGIN:
+        return parameter_tables()
+    return (markdown_table() + '\n\nThe fields every sample block has (one point per period, '
+            'in time order):\n\n' + sample_block_table())
 
 
 def _replace(text: str, begin: str, end: str, body: str) -> str:

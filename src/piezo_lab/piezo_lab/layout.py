@@ -27,8 +27,9 @@ LAYOUT_FILE = Path(__file__).resolve().parents[1] / 'layouts' / 'piezo_stage.jso
 NOTE = f"""**Piezo stage** (piezo_lab layout). Live: `piezo-lab up --live`, then Open
 connection, Foxglove WebSocket, `ws://localhost:8765`. A bag: open its `.mcap`.
 
-The live view samples the graph (every 20th period at 1 kHz: 50 samples/s); a bag has every
-period. `/{ERROR_TOPIC}` (r - y per axis) and `/{STAGE_TIMING_TOPIC}` exist only live;
+The live view samples the graph (every 20th period at 1 kHz: 50 samples/s). A bag has
+every period, in sample blocks of several periods a message; the plots show each block's
+first sample. `/{ERROR_TOPIC}` (r - y per axis) and `/{STAGE_TIMING_TOPIC}` exist only live;
 in a bag compare `/reference` with `/state`. A graph's bag records `/reference` when it
 arrives, 100 periods ahead of its period: there the reference leads the position by 0.1 s."""
 
@@ -65,26 +66,27 @@ def build_layout():
             _plot('Tracking error r - y [nm] (live view only)',
                   [(f'{err}.x_nm', 'x'), (f'{err}.y_nm', 'y')]),
             _plot('x: position and reference [m]',
-                  [('/state.position[0]', 'position x_m'),
+                  [('/state.points[0].positions[0]', 'position x_m'),
                    ('/reference.points[0].positions[0]', 'reference r')]),
             _plot('y: position and reference [m]',
-                  [('/state.position[1]', 'position y_m'),
+                  [('/state.points[0].positions[1]', 'position y_m'),
                    ('/reference.points[0].positions[1]', 'reference r')]))),
         fl.SplitItem(proportion=2, content=_column(
             _xy('Contour: y against x [m]',
-                [('/state.position[0]', '/state.position[1]', 'position'),
+                [('/state.points[0].positions[0]', '/state.points[0].positions[1]',
+                  'position'),
                  ('/reference.points[0].positions[0]', '/reference.points[0].positions[1]',
                   'reference')]),
             _plot('Voltage [V]',
-                  [('/applied_command.effort[0]', 'applied x'),
-                   ('/applied_command.effort[1]', 'applied y'),
-                   ('/feedback_command.effort[0]', 'servo u_fb x'),
-                   ('/feedback_command.effort[1]', 'servo u_fb y'),
-                   ('/command.effort[0]', 'feedforward u_ff x'),
-                   ('/command.effort[1]', 'feedforward u_ff y')]),
+                  [('/applied_command.points[0].effort[0]', 'applied x'),
+                   ('/applied_command.points[0].effort[1]', 'applied y'),
+                   ('/feedback_command.points[0].effort[0]', 'servo u_fb x'),
+                   ('/feedback_command.points[0].effort[1]', 'servo u_fb y'),
+                   ('/command.points[0].effort[0]', 'feedforward u_ff x'),
+                   ('/command.points[0].effort[1]', 'feedforward u_ff y')]),
             _plot('Dither level A (adaptive_dither_pid)',
-                  [('/dither_amplitude.effort[0]', 'A x'),
-                   ('/dither_amplitude.effort[1]', 'A y')]),
+                  [('/dither_amplitude.points[0].effort[0]', 'A x'),
+                   ('/dither_amplitude.points[0].effort[1]', 'A y')]),
             fl.MarkdownPanel(title='About this layout', config=fl.MarkdownConfig(
                 markdown=NOTE)),
             proportions=[3, 2, 2, 1]))])
@@ -99,8 +101,8 @@ def build_layout():
                   [(f'{timing}.realtime_factor', 'last window'),
                    (f'{timing}.realtime_factor_run', 'run')]),
             _plot('Dither: tracking error measure e_t [m]',
-                  [('/dither_amplitude.velocity[0]', 'e_t x'),
-                   ('/dither_amplitude.velocity[1]', 'e_t y')]))),
+                  [('/dither_amplitude.points[0].velocities[0]', 'e_t x'),
+                   ('/dither_amplitude.points[0].velocities[1]', 'e_t y')]))),
         fl.SplitItem(proportion=2, content=_column(
             fl.DiagnosticsSummaryPanel(config=fl.DiagnosticsSummaryConfig(
                 topic_to_render='/diagnostics', sort_by_level=True)),

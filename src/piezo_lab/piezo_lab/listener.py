@@ -68,7 +68,16 @@ class GraphListener(BackgroundNode):
         self.listen(tp.DIAGNOSTICS, self._on_diagnostics, diagnostics_depth)
 
     def listen(self, topic: tp.Topic, callback: Callable, depth: int | None = 1000):
-        """Subscribe to a contract topic (its QoS, history ``depth``)."""
+        """Subscribe to a contract topic (its QoS, history ``depth``); a sample-block topic's
+        callback gets each sample of a block in turn (``cdr.samples_of``: JointState
+        fields)."""
+        if topic.samples:
+            from piezo_msgs_py.cdr import samples_of
+            inner = callback
+
+            def callback(msg) -> None:
+                for m in samples_of(msg):
+                    inner(m)
         return self.node.create_subscription(tp.message_type(topic), topic.name, callback,
                                              tp.qos_profile(topic, depth=depth))
 

@@ -111,11 +111,14 @@ def _finite(values) -> list[float | None]:
     return [float(v) if math.isfinite(v) else None for v in values]
 
 
-def joint_state(k: int, period_ns: int, names, position=(), velocity=(), effort=()) -> dict:
-    """A ``sensor_msgs/JointState``-shaped message of period k."""
-    return {'header': {'stamp': stamp(k, period_ns), 'frame_id': ''}, 'name': list(names),
-            'position': _finite(position), 'velocity': _finite(velocity),
-            'effort': _finite(effort)}
+def sample_point(k: int, period_ns: int, names, position=(), velocity=(), effort=()) -> dict:
+    """A sample block (``trajectory_msgs/JointTrajectory``-shaped, as the graph's per-period
+    topics are) of one point: period k's sample."""
+    return {'header': {'stamp': stamp(k, period_ns), 'frame_id': ''},
+            'joint_names': list(names),
+            'points': [{'positions': _finite(position), 'velocities': _finite(velocity),
+                        'accelerations': [], 'effort': _finite(effort),
+                        'time_from_start': {'sec': 0, 'nsec': 0}}]}
 
 
 def reference_point(k: int, period_ns: int, names, r, rd, rdd) -> dict:
@@ -182,11 +185,7 @@ _TIME = {'type': 'object', 'properties': {'sec': {'type': 'integer'},
                                           'nsec': {'type': 'integer'}}}
 _HEADER = {'type': 'object', 'properties': {'stamp': _TIME, 'frame_id': {'type': 'string'}}}
 
-JOINT_STATE_SCHEMA = {
-    'title': 'sensor_msgs/msg/JointState', 'type': 'object',
-    'properties': {'header': _HEADER, 'name': {'type': 'array', 'items': {'type': 'string'}},
-                   'position': _NUMBERS, 'velocity': _NUMBERS, 'effort': _NUMBERS}}
-REFERENCE_SCHEMA = {
+TRAJECTORY_SCHEMA = {
     'title': 'trajectory_msgs/msg/JointTrajectory', 'type': 'object',
     'properties': {'header': _HEADER,
                    'joint_names': {'type': 'array', 'items': {'type': 'string'}},
@@ -194,6 +193,7 @@ REFERENCE_SCHEMA = {
                        'positions': _NUMBERS, 'velocities': _NUMBERS,
                        'accelerations': _NUMBERS, 'effort': _NUMBERS,
                        'time_from_start': _TIME}}}}}
+"""The schema of ``reference`` and of the per-period topics' sample blocks."""
 ERROR_SCHEMA = {
     'title': 'piezo/TrackingError', 'type': 'object',
     'description': 'tracking error e = r - y of one period (r at the period start, y the '
@@ -220,9 +220,9 @@ ERROR_TOPIC = 'live_view/tracking_error'
 """The live view's own channel of the tracking error (not a ROS topic: not in bags)."""
 STAGE_TIMING_TOPIC = 'live_view/stage_timing'
 """The live view's own channel of the stage's timing figures (not in bags)."""
-CHANNELS = (('state', JOINT_STATE_SCHEMA), ('reference', REFERENCE_SCHEMA),
-            ('command', JOINT_STATE_SCHEMA), ('applied_command', JOINT_STATE_SCHEMA),
-            ('feedback_command', JOINT_STATE_SCHEMA), ('dither_amplitude', JOINT_STATE_SCHEMA),
+CHANNELS = (('state', TRAJECTORY_SCHEMA), ('reference', TRAJECTORY_SCHEMA),
+            ('command', TRAJECTORY_SCHEMA), ('applied_command', TRAJECTORY_SCHEMA),
+            ('feedback_command', TRAJECTORY_SCHEMA), ('dither_amplitude', TRAJECTORY_SCHEMA),
             ('/diagnostics', DIAGNOSTICS_SCHEMA), (ERROR_TOPIC, ERROR_SCHEMA),
             (STAGE_TIMING_TOPIC, STAGE_TIMING_SCHEMA))
 """Channel name (relative, as the contract's topics; the node resolves it) and JSON schema of

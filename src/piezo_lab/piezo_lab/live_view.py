@@ -3,15 +3,16 @@
 Every ``1 / rate_hz`` seconds (a steady timer) it polls its subscriptions
 (:meth:`GraphNode.polled_sub`: no executor wake-up per message). The per-period topics
 (``state``, ``command``, ``applied_command``, ``feedback_command``, ``dither_amplitude``) are
-read best effort with a history of one: the middleware keeps only the newest sample, so each
-tick takes one message per topic, whatever the command rate, and the graph's reliable writers
-keep no repair traffic for the viewer. ``reference`` (ten periods a message, a lookahead
-ahead) is read whole, so the newest state's period finds its reference. Each tick sends
-``/state`` and, paired by stamp, that period's ``/reference`` and tracking error
-``/live_view/tracking_error`` (r_k - y_k), stamped with the middleware's receive time of the
-state; the newest ``/command``, ``/applied_command``, ``/feedback_command`` and
-``/dither_amplitude`` at their own receive times; ``/diagnostics`` (every node's) as it comes,
-with the stage's timing values (``dahl_plant`` or ``gcs_bridge``) also as numbers on
+read best effort with a history of one: the middleware keeps only the newest sample block, so
+each tick takes one message per topic, whatever the command rate, and of it only the newest
+sample; the graph's reliable writers keep no repair traffic for the viewer. ``reference``
+(ten periods a message, a lookahead ahead) is read whole, so the newest state's period finds
+its reference. Each tick sends ``/state`` (a sample block of one sample) and, paired by
+stamp, that period's ``/reference`` and tracking error ``/live_view/tracking_error``
+(r_k - y_k), stamped with the middleware's receive time of the state; the newest
+``/command``, ``/applied_command``, ``/feedback_command`` and ``/dither_amplitude`` at
+their own receive times; ``/diagnostics`` (every node's) as it comes, with the stage's
+timing values (``dahl_plant`` or ``gcs_bridge``) also as numbers on
 ``/live_view/stage_timing``. Nothing is encoded for a channel no client subscribed to
 (:mod:`piezo_lab.live_feed`: the sampling, the error, the messages).
 
@@ -62,7 +63,8 @@ class LiveViewNode(GraphNode):
         newest = _viewer_qos(1)
 
         def sub(topic, callback, qos=newest):
-            return self.polled_sub(topic, callback, receive_time=True, qos=qos)
+            return self.polled_sub(topic, callback, receive_time=True, qos=qos,
+                                   last_sample=True)
         # the references first (they come ahead), then the state that is paired with them
         self._subs = [sub(tp.REFERENCE, self._on_reference, _viewer_qos(1000)),
                       sub(tp.STATE, self._on_state),
@@ -96,7 +98,7 @@ class LiveViewNode(GraphNode):
         k = self.periods.index(msg.header.stamp)
         pn = self.periods.period_ns
         srv = self.server
-        srv.log('state', lf.joint_state(k, pn, tp.AXES, msg.position, msg.velocity,
+        srv.log('state', lf.sample_point(k, pn, tp.AXES, msg.position, msg.velocity,
                                         msg.effort), recv_ns)
         ref = self.join.take('reference', k)
         if ref is None or len(msg.position) != len(tp.AXES):
@@ -112,7 +114,7 @@ class LiveViewNode(GraphNode):
 
     def _forward(self, topic: tp.Topic):
         def on_msg(msg, recv_ns: int) -> None:
-            self.server.log(topic.name, lf.joint_state(
+            self.server.log(topic.name, lf.sample_point(
                 self.periods.index(msg.header.stamp), self.periods.period_ns, tp.AXES,
                 msg.position, msg.velocity, msg.effort), recv_ns)
         return on_msg

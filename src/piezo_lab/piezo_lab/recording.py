@@ -18,6 +18,8 @@ from piezo_msgs_py import topics as tp
 from piezo_msgs_py.bag_reader import bag_info, BagError, read_joint_states, read_trajectory_points
 
 RUN_KEY = 'piezo.run'
+BAG_BLOCK = 10
+"""Periods per sample block in a batch run's bag (the graph's own blocks vary)."""
 COUNTERS_KEY = 'piezo.counters'
 
 
@@ -42,7 +44,6 @@ def write_run_bag(run: RunResult, path: Path, meta: dict) -> Path:
     types = store.types
     time_cls = types['builtin_interfaces/msg/Time']
     header_cls = types['std_msgs/msg/Header']
-    joint_cls = types['sensor_msgs/msg/JointState']
     traj_cls = types['trajectory_msgs/msg/JointTrajectory']
     point_cls = types['trajectory_msgs/msg/JointTrajectoryPoint']
     duration_cls = types['builtin_interfaces/msg/Duration']
@@ -55,11 +56,24 @@ def write_run_bag(run: RunResult, path: Path, meta: dict) -> Path:
         return header_cls(stamp=time_cls(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000),
                           frame_id='')
 
-    def joint(h, position=empty, velocity=empty, effort=empty) -> bytes:
-        msg = joint_cls(header=h, name=names, position=np.asarray(position, dtype=np.float64),
-                        velocity=np.asarray(velocity, dtype=np.float64),
-                        effort=np.asarray(effort, dtype=np.float64))
-        return bytes(store.serialize_cdr(msg, joint_cls.__msgtype__))
+    def stamp_ns(t: float) -> int:
+        return int(round(t * 1e9))
+
+    def block(k0: int, k1: int, position=None, velocity=None, effort=None) -> bytes:
+        """A sample block of periods k0 .. k1 - 1 (``topics.Topic.samples``)."""
+        base = stamp_ns(run.t[k0])
+        points = []
+        for k in range(k0, k1):
+            d = stamp_ns(run.t[k]) - base
+            points.append(point_cls(
+                positions=empty if position is None else position[k].astype(np.float64),
+                velocities=empty if velocity is None else velocity[k].astype(np.float64),
+                accelerations=empty,
+                effort=empty if effort is None else effort[k].astype(np.float64),
+                time_from_start=duration_cls(sec=d // 1_000_000_000,
+                                             nanosec=d % 1_000_000_000)))
+        msg = traj_cls(header=header(run.t[k0]), joint_names=names, points=points)
+        return bytes(store.serialize_cdr(msg, traj_cls.__msgtype__))
 
     with BagWriter(path, fsync=False) as bag:
         for topic in (tp.STATE, tp.REFERENCE, tp.DITHER_AMPLITUDE, tp.APPLIED_COMMAND):
@@ -67,18 +81,21 @@ def write_run_bag(run: RunResult, path: Path, meta: dict) -> Path:
         bag.set_custom_data(RUN_KEY, json.dumps(meta))
         bag.set_custom_data(COUNTERS_KEY, json.dumps(run.counters))
         for k, t in enumerate(run.t):
-            log = t0_ns + int(round(t * 1e9))
+            log = t0_ns + stamp_ns(t)
             h = header(t)
-            bag.write(_abs(tp.STATE), joint(h, run.y[k], run.v[k], run.f_h[k]), log)
             ref = traj_cls(header=h, joint_names=names, points=[point_cls(
                 positions=run.r[k].astype(np.float64), velocities=run.rd[k].astype(np.float64),
                 accelerations=empty, effort=empty,
                 time_from_start=duration_cls(sec=0, nanosec=0))])
             bag.write(_abs(tp.REFERENCE), bytes(store.serialize_cdr(ref, traj_cls.__msgtype__)),
                       log)
-            bag.write(_abs(tp.DITHER_AMPLITUDE), joint(h, run.a_eff[k], run.e_t[k], run.a[k]),
+            if (k + 1) % BAG_BLOCK and k + 1 < len(run.t):
+                continue
+            k0 = k - k % BAG_BLOCK  # a block of the periods up to k, out when k is done
+            bag.write(_abs(tp.STATE), block(k0, k + 1, run.y, run.v, run.f_h), log)
+            bag.write(_abs(tp.DITHER_AMPLITUDE), block(k0, k + 1, run.a_eff, run.e_t, run.a),
                       log)
-            bag.write(_abs(tp.APPLIED_COMMAND), joint(h, effort=run.u[k]), log)
+            bag.write(_abs(tp.APPLIED_COMMAND), block(k0, k + 1, effort=run.u), log)
     return path
 
 

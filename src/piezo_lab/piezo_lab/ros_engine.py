@@ -79,7 +79,7 @@ class Collector(GraphListener):
         self.plant_diag: dict[str, str] = {}
         self.recorder_received = -1  # bag_recorder's messages_received (its /diagnostics)
         self.recorder_reports: list[int] = []  # messages_received of each report
-        self.recorder_by_topic: dict[str, int] = {}  # its messages received per topic
+        self.recorder_points: dict[str, int] = {}  # its JointTrajectory points per topic
         self.done = threading.Event()
         self._series_subs = []
         if series:
@@ -126,9 +126,8 @@ class Collector(GraphListener):
         elif node == RECORDER:
             self.recorder_received = int(values.get('messages_received', -1))
             self.recorder_reports.append(self.recorder_received)
-            self.recorder_by_topic = {k[len('received.'):]: int(v)
-                                      for k, v in values.items()
-                                      if k.startswith('received.')}
+            self.recorder_points = {k[len('points.'):]: int(v)
+                                    for k, v in values.items() if k.startswith('points.')}
 
     def complete(self) -> bool:
         """True when the plant has finished and (series) every period has arrived."""
@@ -237,14 +236,15 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
                                   f'{collector.plant_diag}')
             time.sleep(0.02)
         if record:  # the recorder may lag a fast lockstep run: wait until it has taken every
-            # period of its three per-period topics (its per-topic counts) and its total has
+            # period of its three per-period topics (its per-topic sample counts: points of
+            # their sample blocks) and its total has
             # stopped growing (two reports alike: the references, several periods per
             # message, run lookahead periods past the end), then it flushes on SIGINT
             per_period = ['/' + t.name for t in (tp.STATE, tp.APPLIED_COMMAND,
                                                  tp.DITHER_AMPLITUDE)]
             catch_up = time.monotonic() + 30.0
             while time.monotonic() < catch_up and graph.alive():
-                r, by = collector.recorder_reports, collector.recorder_by_topic
+                r, by = collector.recorder_reports, collector.recorder_points
                 if (len(r) >= 2 and r[-1] == r[-2]
                         and all(by.get(t, 0) >= n for t in per_period)):
                     break

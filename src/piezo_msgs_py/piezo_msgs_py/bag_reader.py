@@ -333,20 +333,38 @@ def _check_type(b: Bag, name: str, msgtype: str) -> None:
 
 def read_joint_states(bag: str | Path, topic: str, axes: tuple[str, ...] = AXES,
                       progress: Progress | None = None) -> dict[str, Any]:
-    """Read a ``sensor_msgs/msg/JointState`` topic.
+    """Read a per-period topic, one row per sample: sample blocks
+    (``trajectory_msgs/msg/JointTrajectory``, ``topics.Topic.samples``: a row per point,
+    stamped ``header.stamp + time_from_start``, fields ``positions``, ``velocities``,
+    ``effort``) or ``sensor_msgs/msg/JointState`` (a row per message: bags recorded before
+    the sample blocks, and other tools' joint states).
 
     Returns
     -------
-    dict with ``t`` (receive time [s since the epoch], (n,)), ``t_ns`` (int64 ns),
-    ``stamp`` (header stamp [s], (n,)), ``position``, ``velocity``, ``effort`` ((n, len(axes)),
-    columns in ``axes`` order by joint name, NaN where a message has no value) and
-    ``truncated`` (bool). Units are those of the topic contract.
+    dict with ``t`` (receive time of the row's message [s since the epoch], (n,)), ``t_ns``
+    (int64 ns), ``stamp`` (the sample's stamp [s], (n,)), ``position``, ``velocity``,
+    ``effort`` ((n, len(axes)), columns in ``axes`` order by joint name, NaN where a sample
+    has no value) and ``truncated`` (bool). Units are those of the topic contract.
     """
     with open_bag(bag) as b:
         name = b.require(topic)
-        _check_type(b, name, 'sensor_msgs/msg/JointState')
+        blocks = b.topics[name] == 'trajectory_msgs/msg/JointTrajectory'
+        if not blocks:
+            _check_type(b, name, 'sensor_msgs/msg/JointState')
         t_ns, stamp, pos, vel, eff = [], [], [], [], []
         for _, log_time, msg in b.messages([name], progress):
+            if blocks:
+                names = list(msg.joint_names)
+                h = msg.header.stamp
+                base = h.sec * 1_000_000_000 + h.nanosec
+                for p in msg.points:
+                    d = p.time_from_start
+                    t_ns.append(log_time)
+                    stamp.append((base + d.sec * 1_000_000_000 + d.nanosec) * 1e-9)
+                    pos.append(_by_axis(names, p.positions, axes))
+                    vel.append(_by_axis(names, p.velocities, axes))
+                    eff.append(_by_axis(names, p.effort, axes))
+                continue
             names = list(msg.name)
             t_ns.append(log_time)
             stamp.append(_stamp(msg.header))

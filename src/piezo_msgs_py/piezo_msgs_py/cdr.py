@@ -1,9 +1,11 @@
-"""CDR (XCDR1, little endian) of the graph's two per-period message types, by hand.
+"""CDR (XCDR1, little endian) of the graph's two message types, by hand.
 
 The nodes publish and take ``sensor_msgs/JointState`` and ``trajectory_msgs/JointTrajectory``
-as serialized bytes (rclpy raw publish / ``raw=True`` subscriptions): rclpy's conversion
-between its Python message classes and C costs about 30 us per message taken and 15 us per
-message published on this machine, several times what these few fields need with ``struct``.
+(the reference, and the sample blocks of the per-period topics: :func:`sample_block_bytes`,
+:func:`samples_of`) as serialized bytes (rclpy raw publish / ``raw=True`` subscriptions):
+rclpy's conversion between its Python message classes and C costs about 30 us per message
+taken and 15 us per message published on this machine, several times what these few fields
+need with ``struct``.
 The bytes are exactly what ``rclpy.serialization.serialize_message`` produces (tested), so
 every other participant (recorder, tools, tests) sees ordinary messages.
 
@@ -128,6 +130,27 @@ def trajectory_bytes(sec: int, nanosec: int, names, points) -> bytes:
     return bytes(w.buf)
 
 
+def sample_block_bytes(names, rows) -> bytes:
+    """Serialized trajectory_msgs/JointTrajectory of a sample block: ``rows`` is one
+    (sec, nanosec, position, velocity, effort) per sample, in time order; header.stamp is the
+    first sample's stamp, and each point's time_from_start its stamp minus that (exact in ns;
+    accelerations empty)."""
+    w = _Writer()
+    sec0, nsec0 = (rows[0][0], rows[0][1]) if rows else (0, 0)
+    w.time(sec0, nsec0)
+    w.string('')
+    w.strings(names)
+    w.u32(len(rows))
+    for sec, nsec, pos, vel, eff in rows:
+        d = (sec - sec0) * 1_000_000_000 + nsec - nsec0
+        w.doubles(pos)
+        w.doubles(vel)
+        w.doubles(())
+        w.doubles(eff)
+        w.time(d // 1_000_000_000, d % 1_000_000_000)
+    return bytes(w.buf)
+
+
 # reading -----------------------------------------------------------------------------------
 
 class _Reader:
@@ -228,3 +251,31 @@ def parse_trajectory(buf: bytes) -> Any:
         p.time_from_start = r.time()
         m.points.append(p)
     return m
+
+
+def samples_of(traj: Any) -> list[JointStateView]:
+    """The samples of a sample block (a JointTrajectory: this module's view or rclpy's
+    message), one JointStateView per point: header.stamp + the point's time_from_start,
+    name = joint_names, position / velocity / effort = the point's positions / velocities /
+    effort (lists)."""
+    h = traj.header.stamp
+    base = h.sec * 1_000_000_000 + h.nanosec
+    frame = traj.header.frame_id
+    names = list(traj.joint_names)
+    out = []
+    for p in traj.points:
+        d = p.time_from_start
+        ns = base + d.sec * 1_000_000_000 + d.nanosec
+        m = JointStateView()
+        m.header = Header(Stamp(ns // 1_000_000_000, ns % 1_000_000_000), frame)
+        m.name = names
+        m.position = list(p.positions)
+        m.velocity = list(p.velocities)
+        m.effort = list(p.effort)
+        out.append(m)
+    return out
+
+
+def parse_samples(buf: bytes) -> list[JointStateView]:
+    """The samples of serialized sample-block bytes (:func:`samples_of`)."""
+    return samples_of(parse_trajectory(buf))

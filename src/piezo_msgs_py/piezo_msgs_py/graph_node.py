@@ -3,7 +3,8 @@
 :class:`GraphNode` publishes one ``diagnostic_msgs/DiagnosticStatus`` named ``piezo/<node>``
 on /diagnostics every ``diagnostics_period`` seconds of wall time (steady clock, so it keeps
 reporting when sim time stalls), with the node's counters. JointState and JointTrajectory
-inputs are taken as CDR bytes and parsed by :mod:`piezo_msgs_py.cdr`; a
+inputs are taken as CDR bytes and parsed by :mod:`piezo_msgs_py.cdr`; a sample block
+(``Topic.samples``) is handed to the callback one sample at a time; a
 :class:`PolledSubscription` is one that no executor wakes for.
 """
 from __future__ import annotations
@@ -25,6 +26,11 @@ def _parsers() -> dict:
 
 
 _PARSERS = _parsers()
+
+
+def _parser(topic: tp.Topic) -> Callable | None:
+    """The bytes parser of a contract topic (a sample block's: its JointTrajectory's)."""
+    return _PARSERS.get(topic.type)
 
 
 def _node_base():
@@ -134,16 +140,18 @@ class GraphNode(_node_base()):
         for control topics: a node that falls behind in a burst loses nothing below that).
 
         JointState and JointTrajectory topics are taken as serialized bytes and parsed by
-        :mod:`piezo_msgs_py.cdr` (the callback gets a light view with the same fields).
+        :mod:`piezo_msgs_py.cdr` (the callback gets a light view with the same fields; for a
+        sample-block topic, a JointState view per sample, in order: :func:`cdr.samples_of`).
         ``skip(stamp_ns, periods)``, if given, sees the stamp and how many periods the message
-        spans (1; B for a JointTrajectory of 2B + 1 points) before anything is parsed; when it
-        returns True the message is dropped there and counted in ``stale_inputs`` (a flood of
-        stale duplicates then costs little more than the middleware's delivery)."""
-        parse = _PARSERS.get(topic.type)
+        spans (1; B for a reference of 2B + 1 points; n for a block of n samples) before
+        anything is parsed; when it returns True the message is dropped there and counted in
+        ``stale_inputs`` and ``stale.<topic>`` (a flood of stale duplicates then costs
+        little more than the middleware's delivery)."""
+        parse = _parser(topic)
         if parse is None:
             return self.create_subscription(tp.message_type(topic), topic.name, callback,
                                             tp.qos_profile(topic, depth))
-        on_raw = self._raw_handler(parse, callback, skip)
+        on_raw = self._raw_handler(topic, callback, skip)
         # one argument: the EventsExecutor cannot pass the message info (SystemError)
         return self.create_subscription(tp.message_type(topic), topic.name,
                                         lambda buf: on_raw(buf, None),
@@ -151,20 +159,23 @@ class GraphNode(_node_base()):
 
     def polled_sub(self, topic: tp.Topic, callback: Callable, period: float | None = None,
                    skip: Callable[[int, int], bool] | None = None,
-                   receive_time: bool = False, qos=None) -> 'PolledSubscription':
+                   receive_time: bool = False, qos=None,
+                   last_sample: bool = False) -> 'PolledSubscription':
         """A subscription to a JointState/JointTrajectory contract topic that no executor
         wakes for: :meth:`PolledSubscription.poll` takes every waiting message and calls
         ``callback`` on each as :meth:`topic_sub` does (``receive_time``: also the
         middleware's receive time [ns, system clock]). ``period`` [s]: a steady timer polls it;
         None: the node polls it itself (the plant, at its period boundary). ``qos``: a QoS
         profile instead of the contract's (a viewer reads the newest sample, best effort).
+        ``last_sample``: of a sample block, only its newest sample (a viewer's decimation).
 
         The subscription lives on a hidden reader node (``_<name>_reader``, no global
         arguments) under the topic name this node resolves, remappings included. One wake-up
         per poll instead of one per message: per message, rclpy's executor costs more than
         everything the node does with it."""
         from rclpy.clock import Clock, ClockType
-        parse = _PARSERS[topic.type]
+        if _parser(topic) is None:
+            raise ValueError(f'{topic.name}: only JointState / JointTrajectory topics are polled')
         if self._reader is None:
             import rclpy
             self._reader = rclpy.create_node(
@@ -174,21 +185,26 @@ class GraphNode(_node_base()):
         sub = self._reader.create_subscription(
             tp.message_type(topic), self.resolve_topic_name(topic.name), _never_called,
             tp.qos_profile(topic) if qos is None else qos, raw=True)
-        polled = PolledSubscription(sub, self._raw_handler(parse, callback, skip, receive_time))
+        polled = PolledSubscription(sub, self._raw_handler(topic, callback, skip,
+                                                           receive_time, last_sample))
         if period is not None:
             self.create_timer(period, polled.poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
         return polled
 
-    def _raw_handler(self, parse: Callable, callback: Callable,
-                     skip: Callable[[int, int], bool] | None, receive_time: bool = False):
+    def _raw_handler(self, topic: tp.Topic, callback: Callable,
+                     skip: Callable[[int, int], bool] | None, receive_time: bool = False,
+                     last_sample: bool = False):
         if skip is not None:
             self.counters.setdefault('stale_inputs', 0)
-        from .cdr import parse_trajectory, raw_point_count
-        from .validation import reference_periods
+        from .cdr import parse_trajectory, raw_point_count, samples_of
+        from .validation import check_sample_block, reference_periods
+        parse = _parser(topic)
         trajectory = parse is parse_trajectory
+        samples = topic.samples  # a sample block: checked whole, then one sample at a time
+        stale_key = f'stale.{topic.name}'
 
         def on_raw(buf: bytes, info: dict | None) -> bool:
-            """Handle one message; False if it was dropped unparsed."""
+            """Handle one message; False if it was dropped unparsed or nothing was kept."""
             if self.max_input_age_ns is not None and info:
                 src = info.get('source_timestamp', 0)
                 if src and time.time_ns() - src > self.max_input_age_ns:
@@ -199,16 +215,28 @@ class GraphNode(_node_base()):
                 n = 1
                 if trajectory:
                     points = raw_point_count(buf)
-                    n = reference_periods(points) if points else 1
+                    if samples:
+                        n = points or 1
+                    else:
+                        n = reference_periods(points) if points else 1
                 if ns is not None and skip(ns, n):
                     self.counters['stale_inputs'] += 1
+                    self.counters[stale_key] = self.counters.get(stale_key, 0) + 1
                     return False
-            if receive_time:
-                out = callback(parse(buf), (info or {}).get('received_timestamp',
-                                                             time.time_ns()))
-            else:
-                out = callback(parse(buf))
-            return out is not False  # a callback returns False for a message it dropped
+            rx = ((info or {}).get('received_timestamp', time.time_ns()),) \
+                if receive_time else ()
+            if not samples:
+                return callback(parse(buf), *rx) is not False  # False: it dropped it
+            block = parse_trajectory(buf)
+            reason = check_sample_block(block)
+            if reason:
+                self.refuse(topic.name, reason)
+                return False
+            kept = False
+            block = samples_of(block)
+            for m in block[-1:] if last_sample else block:
+                kept |= callback(m, *rx) is not False
+            return kept
         return on_raw
 
     def destroy_node(self) -> None:

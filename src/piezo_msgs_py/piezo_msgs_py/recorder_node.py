@@ -71,6 +71,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import serialize_message
 
 from .bag import BagWriter
+from .cdr import raw_point_count
 from .params import ParameterSet, ParamSpec
 from .ros_util import message_class, qos_to_dict
 from .runner import run_node
@@ -94,6 +95,9 @@ RECORDER_SPECS = (
 )
 """``bag_recorder``'s parameters but ``topics`` (a string array, declared by the node)."""
 GAP_TYPE = 'diagnostic_msgs/msg/DiagnosticStatus'
+TRAJECTORY_TYPE = 'trajectory_msgs/msg/JointTrajectory'
+"""Its points are counted per topic (``points.<topic>`` in /diagnostics): for a sample block
+(``topics.Topic.samples``), the periods it carries."""
 EVENT_TOPICS = frozenset({'/rosout', PARAMETER_EVENTS, '/diagnostics'})
 """Topics of events, not streams: no gap markers there."""
 PARAMETER_EVENT_TYPE = 'rcl_interfaces/msg/ParameterEvent'
@@ -209,6 +213,7 @@ class BagRecorder(Node):
         self._queue: deque[tuple[str, bytes, int, int]] = deque()
         self._received = 0  # messages from the graph (subscriptions)
         self._received_by: dict[str, int] = {}  # the same, per topic
+        self._points_by: dict[str, int] = {}  # JointTrajectory points received, per topic
         self._generated = 0  # written by the recorder itself: parameter snapshots, gap markers
         self._queue_dropped = 0
         self._lost = 0
@@ -307,6 +312,7 @@ class BagRecorder(Node):
         last_seq = self._last_seq
         single = self._single_publisher
         single[name] = len(infos) == 1
+        points_by = self._points_by if type_name == TRAJECTORY_TYPE else None
 
         # gap markers on data streams, not on the event topics (/rosout, /parameter_events,
         # /diagnostics: bursts from many publishers, silences are normal there)
@@ -315,6 +321,8 @@ class BagRecorder(Node):
         def on_message(data: bytes, info: dict[str, int], _topic: str = name) -> None:
             self._received += 1
             received_by[_topic] = received_by.get(_topic, 0) + 1
+            if points_by is not None:  # a sample block's samples (periods), unparsed
+                points_by[_topic] = points_by.get(_topic, 0) + (raw_point_count(data) or 0)
             seq = info.get('publication_sequence_number', 0)
             last = last_seq.get(_topic, 0)
             if seq > last + 1 and last and single[_topic]:
@@ -545,6 +553,7 @@ class BagRecorder(Node):
             'flushes': self._writer.flushes,
             'gaps_marked': self._gaps_marked,
             **{f'received.{t}': n for t, n in sorted(self._received_by.items())},
+            **{f'points.{t}': n for t, n in sorted(self._points_by.items())},
             **{f'dropped.{t}': n for t, n in sorted(self._dropped_by.items())},
         }
 

@@ -4,13 +4,18 @@ Every node, the recorder, the analysis and the README table read this module. Na
 relative, so ``--ros-args -r __ns:=/stage1`` moves a whole stage. Only standard messages
 (common_interfaces) are used; the units of every field are stated here.
 
+The per-period signals (state, command, applied_command, feedback_command,
+dither_amplitude) travel as sample blocks (``Topic.samples``): one JointTrajectory carries
+the samples of several periods, one point each, so a topic costs one message per block, not
+one per period (a block of one sample per period in lockstep).
+
 Per command period k (time t_k = k * Ts) the data flow is::
 
     trajectory_generator --reference(t_j .. t_{j+B-1}), j + B - 1 <= k + lookahead-->
                          (several periods per message, published ahead, buffered)
     inverse_dahl_feedforward: reference(t_k) + dither_amplitude(t_{k-d}) --command(t_k)-->
     dahl_plant: state(t_k) out; u_k = command(t_k) + servo(reference(t_k) - y_k), in-process
-    dahl_plant --state(t_k), in blocks--> adaptive_dither_pid --dither_amplitude(t_k)-->
+    dahl_plant --state(t_k) in blocks--> adaptive_dither_pid --dither_amplitude(t_k)-->
                                                                feedforward (for t_{k+d})
 
 The plant holds u_k = u_ff + u_fb over [t_k, t_k + Ts) (zero-order hold); its servo's u_fb
@@ -44,6 +49,11 @@ class Topic:
         transient local) or 'sensor' (best effort, keep last 10)
     fields : field -> meaning with SI unit
     publisher : node that publishes it
+    samples : a per-period signal sent as sample blocks: a JointTrajectory whose point i is
+        the sample of one period, stamped ``header.stamp + points[i].time_from_start``,
+        with the fields of a JointState (``positions``, ``velocities``, ``effort`` for
+        ``position``, ``velocity``, ``effort``; ``accelerations`` empty), see
+        :data:`SAMPLE_BLOCK`
     """
 
     name: str
@@ -51,29 +61,40 @@ class Topic:
     qos: str
     fields: tuple[tuple[str, str], ...]
     publisher: str
+    samples: bool = False
+
+
+SAMPLE_BLOCK = (
+    ('header.stamp', 'stamp t_k of the first sample [s]'),
+    ('joint_names', "['x', 'y']"),
+    ('points[i].time_from_start', "sample i's period start minus header.stamp (i = 0 .. "
+     'n - 1, increasing; n <= MAX_SAMPLE_POINTS; n = 1 in lockstep) [s]'))
+"""The fields every sample-block topic shares (``Topic.samples``)."""
+MAX_SAMPLE_POINTS = 200
+"""Most samples a sample block may carry (a larger one is refused whole)."""
 
 
 STATE = Topic(
-    'state', 'sensor_msgs/msg/JointState', 'control',
-    (('header.stamp', 'plant time t_k of the sample [s]'),
-     ('name', "['x', 'y']"),
-     ('position', 'measured position x_m (sensor: coupling, noise, ADC) [m]'),
-     ('velocity', 'plant velocity dx/dt [m/s]'),
-     ('effort', 'hysteresis force F_h (diagnostic) [N]')),
-    'dahl_plant')
+    'state', 'trajectory_msgs/msg/JointTrajectory', 'control',
+    SAMPLE_BLOCK + (
+     ('points[i].positions', 'measured position x_m at t_k (sensor: coupling, noise, ADC) '
+      '[m]'),
+     ('points[i].velocities', 'plant velocity dx/dt [m/s]'),
+     ('points[i].effort', 'hysteresis force F_h (diagnostic) [N]')),
+    'dahl_plant', samples=True)
 COMMAND = Topic(
-    'command', 'sensor_msgs/msg/JointState', 'control',
-    (('header.stamp', 'period start t_k the command is for [s]'),
-     ('name', "['x', 'y']"),
-     ('effort', 'feedforward voltage u_ff (with A_eff of period k - amplitude_delay), '
-      'sent ahead; the plant holds u_ff + u_fb over [t_k, t_k + Ts) [V]')),
-    'inverse_dahl_feedforward')
+    'command', 'trajectory_msgs/msg/JointTrajectory', 'control',
+    SAMPLE_BLOCK + (
+     ('points[i].effort', 'feedforward voltage u_ff for period t_k (with A_eff of period '
+      'k - amplitude_delay), sent ahead; the plant holds u_ff + u_fb over [t_k, t_k + Ts) '
+      '[V]'),),
+    'inverse_dahl_feedforward', samples=True)
 APPLIED_COMMAND = Topic(
-    'applied_command', 'sensor_msgs/msg/JointState', 'control',
-    (('header.stamp', 'period start t_k [s]'),
-     ('name', "['x', 'y']"),
-     ('effort', 'voltage actually applied after limits and DAC [V]')),
-    'dahl_plant')
+    'applied_command', 'trajectory_msgs/msg/JointTrajectory', 'control',
+    SAMPLE_BLOCK + (
+     ('points[i].effort', 'voltage actually applied over [t_k, t_k + Ts), after limits and '
+      'DAC [V]'),),
+    'dahl_plant', samples=True)
 REFERENCE = Topic(
     'reference', 'trajectory_msgs/msg/JointTrajectory', 'control',
     (('header.stamp', 'start t_k of the first period the message carries [s]'),
@@ -86,21 +107,19 @@ REFERENCE = Topic(
      ('points[i].accelerations', "reference r'' [m/s^2]")),
     'trajectory_generator')
 FEEDBACK_COMMAND = Topic(
-    'feedback_command', 'sensor_msgs/msg/JointState', 'control',
-    (('header.stamp', 'period start t_k [s]'),
-     ('name', "['x', 'y']"),
-     ('effort', "position servo voltage u_fb the stage added to command (its own servo, "
-      'in the period step; 0 while servo.enabled is false) [V]')),
-    'dahl_plant')
+    'feedback_command', 'trajectory_msgs/msg/JointTrajectory', 'control',
+    SAMPLE_BLOCK + (
+     ('points[i].effort', "position servo voltage u_fb the stage added to command in "
+      'period t_k (its own servo, in the period step; 0 while servo.enabled is false) [V]'),),
+    'dahl_plant', samples=True)
 DITHER_AMPLITUDE = Topic(
-    'dither_amplitude', 'sensor_msgs/msg/JointState', 'control',
-    (('header.stamp', 'period start t_k [s]'),
-     ('name', "['x', 'y']"),
-     ('position', 'effective dither amplitude A_eff = A * dither_unit [m]; the '
-      'feedforward of t_{k+d} uses it (d = amplitude_delay)'),
-     ('velocity', 'tracking error measure e_t (sliding RMS of r - x_m) [m]'),
-     ('effort', 'dimensionless dither level A, in [A_min, A_max]')),
-    'adaptive_dither_pid')
+    'dither_amplitude', 'trajectory_msgs/msg/JointTrajectory', 'control',
+    SAMPLE_BLOCK + (
+     ('points[i].positions', 'effective dither amplitude A_eff = A * dither_unit of period '
+      't_k [m]; the feedforward of t_{k+d} uses it (d = amplitude_delay)'),
+     ('points[i].velocities', 'tracking error measure e_t (sliding RMS of r - x_m) [m]'),
+     ('points[i].effort', 'dimensionless dither level A, in [A_min, A_max]')),
+    'adaptive_dither_pid', samples=True)
 CLOCK = Topic(
     '/clock', 'rosgraph_msgs/msg/Clock', 'sensor',
     (('clock', 'simulated time t_k, lockstep mode only [s]'),),
@@ -142,11 +161,21 @@ def qos_profile(topic: Topic, depth: int | None = None):
 
 
 def markdown_table() -> str:
-    """Return the contract as a Markdown table (the README's topic table)."""
+    """Return the contract as a Markdown table (the topic table of docs/topics.md; a sample
+    block's shared fields, :data:`SAMPLE_BLOCK`, are :func:`sample_block_table`)."""
     rows = ['| topic | type | QoS | publisher | fields (units) |', '|---|---|---|---|---|']
     for t in ALL_TOPICS:
-        fields = '<br>'.join(f'`{f}`: {m}' for f, m in t.fields)
+        own = t.fields[len(SAMPLE_BLOCK):] if t.samples else t.fields
+        fields = '<br>'.join(['sample block, one period a point:'] * t.samples
+                             + [f'`{f}`: {m}' for f, m in own])
         rows.append(f'| `{t.name}` | `{t.type}` | {t.qos} | {t.publisher} | {fields} |')
+    return '\n'.join(rows)
+
+
+def sample_block_table() -> str:
+    """The fields every sample-block topic shares, as a Markdown table."""
+    rows = ['| field | meaning (units) |', '|---|---|']
+    rows += [f'| `{f}` | {m} |' for f, m in SAMPLE_BLOCK]
     return '\n'.join(rows)
 
 

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from .topics import AXES
+from .topics import AXES, MAX_SAMPLE_POINTS
 
 TRAVEL_M = 150e-6
 """Stage travel +- [m] (the sensor's range; 100 V moves the stage about 180 um statically)."""
@@ -140,6 +140,40 @@ def check_feedback(msg) -> Result:
 def check_dither_amplitude(msg) -> Result:
     """``dither_amplitude``: A_eff in [0, DITHER_MAX_M]."""
     return check_joint_state(msg, 'position', 0.0, DITHER_MAX_M)
+
+
+def _duration_ns(d) -> int | None:
+    try:
+        sec, nsec = int(d.sec), int(d.nanosec)
+    except (AttributeError, TypeError, ValueError):
+        return None
+    return sec * 1_000_000_000 + nsec if 0 <= nsec < 1_000_000_000 else None
+
+
+def check_sample_block(msg) -> str | None:
+    """Why a sample block (a JointTrajectory of a per-period topic, ``Topic.samples``) is
+    refused whole, or None: no points or more than ``MAX_SAMPLE_POINTS``, a time_from_start
+    malformed, negative or not strictly increasing, accelerations carried (the field is not
+    part of a sample), a header stamp malformed. Each sample is then judged by its topic's
+    own check."""
+    reason = check_stamp(msg.header.stamp)
+    if reason:
+        return reason
+    n = len(msg.points)
+    if not 1 <= n <= MAX_SAMPLE_POINTS:
+        return f'sample block of {n} points (1 .. {MAX_SAMPLE_POINTS})'
+    last = -1
+    for i, p in enumerate(msg.points):
+        d = _duration_ns(p.time_from_start)
+        if d is None:
+            return f'point {i}: time_from_start malformed'
+        if d <= last:
+            return (f'point {i}: time_from_start {d * 1e-9:.9g} s not after the previous'
+                    if i else 'point 0: time_from_start negative')
+        last = d
+        if len(p.accelerations):
+            return f'point {i}: accelerations in a sample block'
+    return None
 
 
 MAX_REFERENCE_PERIODS = 100

@@ -56,7 +56,7 @@ from rclpy.clock import Clock, ClockType
 
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.graph_node import GraphNode
-from piezo_msgs_py.packing import joint_state_bytes
+from piezo_msgs_py.packing import publish_blocks, SampleBlock
 from piezo_msgs_py.params import ParameterSet, ParamSpec
 from piezo_msgs_py.periods import Periods
 from piezo_msgs_py.realtime import DeadlineClock, executor_setup, realtime_setup
@@ -70,8 +70,10 @@ from .servo import PositionPid
 from .stage import DahlStage
 
 OUT_BURST = 5
-"""applied_command and feedback_command go out in bursts of this many periods (their
-subscribers, recorders, wake once per burst); the last, incomplete one when the run ends."""
+"""state (realtime), applied_command and feedback_command go out in sample blocks of this
+many periods (their subscribers, recorders, take one message per block); the last,
+incomplete one when the run ends. Lockstep: state goes out one sample per period, at once
+(the graph waits for it)."""
 POLL_COMMANDS = 8
 POLL_REFERENCES = 1
 """Realtime: most ``command`` / ``reference`` messages taken per period step (a reference
@@ -126,8 +128,9 @@ class DahlPlantNode(GraphNode):
         self._ref: dict[int, np.ndarray] = {}  # reference r(t_k) by period
         self.lead = Histogram(limit=1.0, resolution=1e-4)  # a command's lead on its deadline
         self.jitter = Histogram()  # realtime: how late each period step started
-        self._applied_out: list[bytes] = []  # applied_command messages not yet published
-        self._fb_out: list[bytes] = []  # feedback_command messages not yet published
+        self._state_out = SampleBlock()  # realtime: state samples not yet published
+        self._applied_out = SampleBlock()  # applied_command samples not yet published
+        self._fb_out = SampleBlock()  # feedback_command samples not yet published
         self.started = False
         self.finished = False
         self._gate_since: float | None = None
@@ -244,8 +247,9 @@ class DahlPlantNode(GraphNode):
             self._clock_pub.publish(tp.message_type(tp.CLOCK)(clock=stamp))
         self._y = self.stage.measure()
         self._wait_since = time.monotonic()
-        self._state_pub.publish(joint_state_bytes(stamp, self._y, self.stage.velocity,
-                                                  self.stage.hysteresis_force()))
+        self._state_out.add(stamp, self._y, self.stage.velocity, self.stage.hysteresis_force())
+        if self.lockstep:
+            self._state_pub.publish(self._state_out.take())
         self._announced = k
 
     def _period_command(self) -> tuple[np.ndarray, np.ndarray, bool]:
@@ -298,8 +302,8 @@ class DahlPlantNode(GraphNode):
                              guard_slew_clips=g.slew_clips,
                              clipped_commands=c.dac_clips + g.clips)
         stamp = self.periods.stamp(k)
-        self._applied_out.append(joint_state_bytes(stamp, effort=applied))
-        self._fb_out.append(joint_state_bytes(stamp, effort=u_fb))
+        self._applied_out.add(stamp, effort=applied)
+        self._fb_out.add(stamp, effort=u_fb)
         self.periods_done.tick()
         if not complete:
             self.counters['input_misses'] += 1
@@ -350,12 +354,10 @@ class DahlPlantNode(GraphNode):
             self.counters['deadline_misses'] += 1
 
     def _flush_out(self) -> None:
-        out, self._applied_out = self._applied_out, []
-        for raw in out:
-            self._applied_pub.publish(raw)
-        out, self._fb_out = self._fb_out, []
-        for raw in out:
-            self._fb_pub.publish(raw)
+        """Publish the sample blocks gathered (state first)."""
+        publish_blocks(((self._state_out, self._state_pub),
+                        (self._applied_out, self._applied_pub),
+                        (self._fb_out, self._fb_pub)))
 
     def _gate_open(self) -> bool:
         ready = self._state_pub.get_subscription_count() >= self.cfg.start_subscribers
@@ -407,6 +409,8 @@ class DahlPlantNode(GraphNode):
         self._mono_offset = time.monotonic() - time.time()  # system -> monotonic clock [s]
         self.get_logger().info('period 0')
         self._announce()
+        publish_blocks(((self._state_out, self._state_pub),))  # period 0 out now: it starts
+        # the graph's time line, and the fast loop waits for the commands that follow it
 
     def _start_clock(self) -> None:
         """Realtime: period 0's inputs are queued (or ``start_lead`` has passed): the fast

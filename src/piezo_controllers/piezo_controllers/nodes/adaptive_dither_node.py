@@ -25,7 +25,7 @@ from piezo_controllers.closed_loop import ControlStack
 from piezo_controllers.parameters import ADAPTIVE_SPECS, AdaptiveConfig, build_adaptive_config
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.graph_node import GraphNode
-from piezo_msgs_py.packing import joint_state_bytes
+from piezo_msgs_py.packing import SampleBlock
 from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.periods import Periods
 from piezo_msgs_py.runner import run_node
@@ -70,7 +70,7 @@ class AdaptiveDitherNode(GraphNode):
             from rclpy.clock import Clock, ClockType
             self.create_timer(self.cfg.period * self.cfg.publish_burst, self._poll,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self._amp_out: list[bytes] = []  # dither_amplitude messages not yet published
+        self._amp_out = SampleBlock()  # dither_amplitude samples not yet published
         self._amp_since = 0.0
         from rclpy.clock import Clock, ClockType
         self._flush_timer = self.create_timer(
@@ -151,15 +151,15 @@ class AdaptiveDitherNode(GraphNode):
         e_t = [law.e_t for law in self.stack.adaptive]
         if not self._amp_out:
             self._amp_since = time.monotonic()
-        self._amp_out.append(joint_state_bytes(stamp, a_eff, e_t, a))
+        self._amp_out.add(stamp, a_eff, e_t, a)
         if (k + 1) % self.cfg.publish_burst == 0:
             self._flush()
         self.periods_done.tick()
 
     def _flush(self) -> None:
-        """Publish the buffered dither_amplitude messages in one burst."""
-        out, self._amp_out = self._amp_out, []
-        for raw in out:
+        """Publish the buffered dither_amplitude samples, one sample block."""
+        raw = self._amp_out.take()
+        if raw is not None:
             self._amp_pub.publish(raw)
 
     def _flush_stale(self) -> None:

@@ -40,7 +40,7 @@ from piezo_controllers.parameters import (
 )
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.graph_node import GraphNode
-from piezo_msgs_py.packing import joint_state_bytes
+from piezo_msgs_py.packing import SampleBlock
 from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.periods import Periods
 from piezo_msgs_py.runner import run_node
@@ -76,6 +76,7 @@ class FeedforwardNode(GraphNode):
         self._latest_amp_k = -1
         self.window = StampWindow.for_period(self.cfg.period)
         self._pub = self.topic_pub(tp.COMMAND)
+        self._out = SampleBlock()  # commands computed, not yet published (one block)
         # numba loads the inverse model's kernels now (~0.4 s), not on the first reference
         z = np.zeros((3, 2))
         ControlStack(self.cfg.controller, self.cfg.period).command(0.0, z, z, z, np.zeros(2))
@@ -92,9 +93,17 @@ class FeedforwardNode(GraphNode):
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _poll(self) -> None:
-        """Realtime: take every amplitude, then every reference, that came."""
+        """Realtime: take every amplitude, then every reference, that came; the commands
+        they complete go out as one block."""
         self._amp_sub.poll()
         self._ref_sub.poll()
+        self._flush()
+
+    def _flush(self) -> None:
+        """Publish the commands computed since the last flush, one sample block."""
+        raw = self._out.take()
+        if raw is not None:
+            self._pub.publish(raw)
 
     def _apply(self, cfg: FeedforwardConfig, changed: set[str]) -> None:
         old = self.cfg.controller
@@ -200,8 +209,10 @@ class FeedforwardNode(GraphNode):
             del self._amp[j]
         self.last_k = k
         u = self.stack.command(self.periods.t(k), r, rd, rdd, a_eff)
-        self._pub.publish(joint_state_bytes(self.periods.stamp(k), effort=u))
+        self._out.add(self.periods.stamp(k), effort=u)
         self.periods_done.tick()
+        if self.cfg.mode == 'lockstep' or len(self._out) >= tp.MAX_SAMPLE_POINTS:
+            self._flush()  # lockstep: the plant waits for this period's command
         if late:
             self.counters['late_inputs'] += 1
             self.counters['deadline_misses'] += 1

@@ -1,7 +1,8 @@
 """Hostile inputs: messages every consumer must refuse, and probably-invalid parameters.
 
-``INPUTS`` names each input topic's subscribers and the JointState field a bad message of it
-carries (None: a JointTrajectory reference).
+``INPUTS`` names each input topic's subscribers and the JointState field a bad sample of it
+carries (None: a JointTrajectory reference). A per-period topic's bad message is a sample
+block (``topics.Topic.samples``) of one bad sample, or a block that is malformed as a whole.
 """
 from __future__ import annotations
 
@@ -29,10 +30,33 @@ def _bad_arrays(rng: random.Random) -> tuple[list, str]:
     return good, kind
 
 
+def bad_sample_block(rng: random.Random, field: str, k_now: int, periods,
+                     ranged: bool = True) -> tuple[object, str]:
+    """A sample block (JointTrajectory) that every consumer must refuse, and what is wrong
+    with it: one bad sample (:func:`bad_joint_state`), or a block malformed as a whole (no
+    points, accelerations carried, times out of order)."""
+    from piezo_msgs_py.packing import joint_state, sample_block
+    what = rng.choice(['sample'] * 6 + ['block'])
+    if what == 'sample':
+        sample, what = bad_joint_state(rng, field, k_now, periods, ranged)
+        return sample_block([sample]), what
+    good = [joint_state(periods.stamp(k_now + j), **{field: [1e-7, 1e-7]}) for j in (1, 2)]
+    msg = sample_block(good)
+    what = rng.choice(['block:empty', 'block:accelerations', 'block:times'])
+    if what == 'block:empty':
+        msg.points = []
+    elif what == 'block:accelerations':
+        msg.points[1].accelerations = [0.0, 0.0]
+    else:
+        msg.points[1].time_from_start = msg.points[0].time_from_start
+    return msg, what
+
+
 def bad_joint_state(rng: random.Random, field: str, k_now: int, periods,
                     ranged: bool = True) -> tuple[object, str]:
-    """A JointState that every consumer must refuse, and what is wrong with it (``ranged``:
-    the field has a range to violate; a command's voltage has none: the guard clips it)."""
+    """A JointState sample that every consumer must refuse, and what is wrong with it
+    (``ranged``: the field has a range to violate; a command's voltage has none: the guard
+    clips it)."""
     from builtin_interfaces.msg import Time
 
     from piezo_msgs_py.packing import joint_state

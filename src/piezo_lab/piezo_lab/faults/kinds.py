@@ -25,7 +25,7 @@ from .checks import (
 )
 from .config import LOOKAHEAD
 from .context import FaultContext
-from .hostile import bad_joint_state, bad_reference, hostile_parameter, INPUTS
+from .hostile import bad_reference, bad_sample_block, hostile_parameter, INPUTS
 
 
 def fault_bad(ctx: FaultContext, topic: str) -> dict:
@@ -42,8 +42,8 @@ def fault_bad(ctx: FaultContext, topic: str) -> dict:
         if field is None:
             msg, what = bad_reference(ctx.rng, k, inj.periods)
         else:
-            msg, what = bad_joint_state(ctx.rng, field, k, inj.periods,
-                                        ranged=topic != 'command')
+            msg, what = bad_sample_block(ctx.rng, field, k, inj.periods,
+                                         ranged=topic != 'command')
         kinds[what] = kinds.get(what, 0) + 1
         inj.pubs[topic].publish(msg)
         if i % 20 == 19:
@@ -64,7 +64,7 @@ def fault_bad(ctx: FaultContext, topic: str) -> dict:
 
 def fault_overvoltage(ctx: FaultContext) -> dict:
     inj = ctx.inj
-    from piezo_msgs_py.packing import joint_state
+    from piezo_msgs_py.packing import sample_block_bytes
     inj.fresh_diag(['dahl_plant'])
     clips0 = inj.value('dahl_plant', 'guard_voltage_clips')
     t0 = time.monotonic()
@@ -72,8 +72,8 @@ def fault_overvoltage(ctx: FaultContext) -> dict:
         k = inj.k_now()
         u = 1000.0 if i % 2 else -1000.0
         for j in range(1, 4):
-            inj.pubs['command'].publish(joint_state(inj.periods.stamp(k + j),
-                                                    effort=[u, -u]))
+            inj.pubs['command'].publish(sample_block_bytes(inj.periods.stamp(k + j),
+                                                           effort=[u, -u]))
         time.sleep(1.0 / ctx.cfg.rate_hz)
     time.sleep(1.0)
     inj.fresh_diag(['dahl_plant'])
@@ -159,7 +159,7 @@ def fault_flood(ctx: FaultContext, topic: str) -> dict:
     beside the baseline: on a small machine the injector and the recorder (which writes
     every flooded message) compete for the same cores."""
     inj = ctx.inj
-    from piezo_msgs_py.packing import joint_state_bytes, trajectory_bytes
+    from piezo_msgs_py.packing import sample_block_bytes, trajectory_bytes
     pids = {p.name: p.popen.pid for p in ctx.graph.procs}
     base_misses, base_periods = plant_misses(ctx, ctx.cfg.flood_s + 1.0)  # baseline
     inj.fresh_diag(['dahl_plant'])
@@ -181,7 +181,7 @@ def fault_flood(ctx: FaultContext, topic: str) -> dict:
         if k != k_raw:  # serialized once per period: the injector's own cost stays small
             stamp = inj.periods.stamp(k)
             raw = (trajectory_bytes(stamp, (0, ts / 2, ts), z, z, z) if topic == 'reference'
-                   else joint_state_bytes(stamp, effort=np.zeros(2)))
+                   else sample_block_bytes(stamp, effort=np.zeros(2)))
             k_raw = k
         inj.pubs[topic].publish(raw)
         lag = t0 + (i + 1) / rate - time.monotonic()
