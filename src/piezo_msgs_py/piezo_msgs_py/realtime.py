@@ -196,6 +196,7 @@ class GcPauses:
     def __init__(self) -> None:
         self.collections = [0, 0, 0]  # per generation
         self.max_s = 0.0
+        self.frozen = 0  # objects frozen by freeze_startup (counted once: a count walks them)
         self._t0 = 0.0
         gc.callbacks.append(self._on_gc)
 
@@ -217,7 +218,7 @@ class GcPauses:
         objects frozen at start-up (:func:`freeze_startup`)."""
         return {'gc_collections': '/'.join(str(n) for n in self.collections),
                 'gc_pause_max_ms': f'{1e3 * self.max_s:.2f}',
-                'gc_frozen_objects': str(gc.get_freeze_count())}
+                'gc_frozen_objects': str(self.frozen)}
 
 
 _GC_PAUSES: GcPauses | None = None
@@ -238,7 +239,11 @@ def freeze_startup() -> None:
     since: the pauses of :class:`GcPauses` fall from tens of ms to well under one."""
     gc.collect()
     gc.freeze()
-    gc_pauses().reset()  # the pauses of the running node, not of its start
+    pauses = gc_pauses()
+    pauses.reset()  # the pauses of the running node, not of its start
+    # counted here, once: gc.get_freeze_count() walks the permanent generation (0.35 ms per
+    # 23500 objects), which held the GIL in every diagnostics report
+    pauses.frozen = gc.get_freeze_count()
 
 
 class StealMeter:
