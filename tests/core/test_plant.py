@@ -4,9 +4,9 @@ from numpy.testing import assert_allclose
 import pytest
 from scipy.integrate import solve_ivp
 
-from piezo_stage_sim.dahl import dahl_advance, hysteresis_force, stage_rhs
+from piezo_stage_sim.dahl import dahl_advance, hysteresis_force, rk4_stage, stage_rhs
 from piezo_stage_sim.model import AxisParams, DacParams, stage_profile, StageParams
-from piezo_stage_sim.stage import DahlStage
+from piezo_stage_sim.stage import DahlStage, quantize
 
 
 def test_table_one_poles_and_static_gain():
@@ -158,22 +158,54 @@ def test_sensor_noise_is_seeded():
     assert not np.allclose(ya, yc, rtol=0, atol=1e-12)
 
 
+def _array_measure(stage: DahlStage) -> np.ndarray:
+    """The sensor sample as numpy arrays (what ``measure`` computed before it went through
+    ``measure_xy``): coupling matrix, noise, ADC."""
+    p = stage.params
+    y = np.array([[1.0, p.e_xy], [p.e_yx, 1.0]]) @ stage.state[:, 0]
+    if p.sensor is not None:
+        if p.sensor.noise_std > 0.0:
+            y = y + stage._rng.normal(0.0, p.sensor.noise_std, 2)
+        y, n = quantize(y, -p.sensor.range_m, p.sensor.range_m, p.sensor.bits)
+        stage.counters.adc_clips += n
+    return y
+
+
+def _array_step(stage: DahlStage, u: np.ndarray) -> np.ndarray:
+    """One period as numpy arrays (what ``step`` computed before it went through
+    ``step_xy``): refusal, guard, DAC (``_accept``, as ``advance`` still does), model."""
+    applied = stage._accept(u, stage.params.command_period)
+    rk4_stage(stage.state, applied, stage.disturbance_force(stage.time), stage._axis,
+              stage._literal, stage._dt, stage._n)
+    stage.k += 1
+    stage.counters.steps += 1
+    return applied
+
+
 @pytest.mark.parametrize('profile', ['lab', 'paper'])
 def test_the_float_path_equals_the_array_path_bit_for_bit(profile):
-    """measure_xy / step_xy (the emulator's 5 kHz cycle) are measure / step on floats: the
-    same samples, voltages, state and counters, through noise, DAC and guard clips, slew
-    limits, refused commands and the step disturbance."""
+    """measure / step (through measure_xy / step_xy, on floats) compute what the array
+    formulation does: the same samples, voltages, state and counters, through noise, DAC and
+    guard clips, slew limits, refused commands and the step disturbance."""
     params = stage_profile(profile, command_period=2e-4, seed=3)
     a, b = DahlStage(params), DahlStage(params)
     rng = np.random.default_rng(0)
     for k in range(12000):   # 2.4 s: past the lab profile's disturbance at 2 s
-        assert np.array_equal(a.measure(), np.array(b.measure_xy()))
+        assert np.array_equal(_array_measure(a), b.measure())
         u = rng.normal(0.0, 60.0, 2)
         if k % 997 == 0:
             u[k % 2] = np.nan
-        assert np.array_equal(a.step(u), np.array(b.step_xy(float(u[0]), float(u[1]))))
+        assert np.array_equal(_array_step(a, u), b.step(u))
     assert np.array_equal(a.state, b.state)
     assert a.counters == b.counters and vars(a.guard.counters) == vars(b.guard.counters)
     assert a.counters.refused_commands > 0 and a.guard.counters.slew_clips > 0
     if profile == 'lab':
         assert a.counters.dac_clips > 0
+
+
+def test_a_wrongly_shaped_command_is_refused_and_the_last_held():
+    stage = DahlStage(StageParams())
+    stage.step([10.0, 0.0])
+    assert_allclose(stage.step([1.0, 2.0, 3.0]), [10.0, 0.0])
+    assert stage.counters.refused_commands == 1
+

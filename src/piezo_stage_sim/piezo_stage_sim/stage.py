@@ -70,7 +70,6 @@ class DahlStage:
         self._literal = params.dahl_form == 'literal'
         self._n = params.substeps
         self._dt = params.command_period / self._n
-        self._coupling = np.array([[1.0, params.e_xy], [params.e_yx, 1.0]])
         self.counters = StageCounters()
         self.guard = CommandGuard(hardware_limits(params))
         self.reset()
@@ -113,21 +112,14 @@ class DahlStage:
         return f
 
     def measure(self) -> np.ndarray:
-        """Return the sensor sample of the current positions [m] (consumes noise draws)."""
-        y = self._coupling @ self.state[:, 0]
-        sensor = self.params.sensor
-        if sensor is not None:
-            if sensor.noise_std > 0.0:
-                y = y + self._rng.normal(0.0, sensor.noise_std, 2)
-            y, n = quantize(y, -sensor.range_m, sensor.range_m, sensor.bits)
-            self.counters.adc_clips += n
-        return y
+        """Return the sensor sample of the current positions [m] (consumes noise draws):
+        :meth:`measure_xy` as an array."""
+        return np.array(self.measure_xy())
 
     def measure_xy(self) -> tuple[float, float]:
-        """:meth:`measure` on Python floats, for a caller stepping one short cycle at a time
-        (``gcs_emulator``, 5000 a second) without numpy's overhead per call: the same noise
-        draws, clips, rounding and counters (the coupling product may differ from the
-        matrix product's in the last bit)."""
+        """The sensor sample [m] on Python floats: coupling, noise, ADC clip and rounding,
+        counted. One period's few values cost less as floats than numpy's overhead per call
+        (the stage's fast loop, ``gcs_emulator``'s 5 kHz cycle, the batch engine)."""
         s = self.state
         x0, x1 = float(s[0, 0]), float(s[1, 0])
         p = self.params
@@ -144,8 +136,10 @@ class DahlStage:
         return y0, y1
 
     def step_xy(self, u0: float, u1: float) -> tuple[float, float]:
-        """:meth:`step` on Python floats (see :meth:`measure_xy`): the same refusal, guard,
-        DAC, disturbance and counters; returns the voltage applied [V]."""
+        """:meth:`step` on Python floats (see :meth:`measure_xy`): a non-finite command is
+        refused (counted) and the last one held; then the guard, the DAC's clip and
+        rounding (counted), the disturbance, one period of the model. Returns the voltage
+        applied [V]."""
         if not (math.isfinite(u0) and math.isfinite(u1)):
             self.counters.refused_commands += 1
             u0, u1 = self.last_command.tolist()
@@ -180,17 +174,19 @@ class DahlStage:
         return v
 
     def step(self, u) -> np.ndarray:
-        """Hold command ``u`` = [u_x, u_y] [V] over one period and advance to t_{k+1}.
+        """Hold command ``u`` = [u_x, u_y] [V] over one period and advance to t_{k+1}:
+        :meth:`step_xy` on an array.
 
         A non-finite or wrongly shaped command is refused (counted) and the last applied
         command is held instead. Returns the voltage applied [V].
         """
-        applied = self._accept(u, self.params.command_period)
-        f_d = self.disturbance_force(self.time)
-        rk4_stage(self.state, applied, f_d, self._axis, self._literal, self._dt, self._n)
-        self.k += 1
-        self.counters.steps += 1
-        return applied
+        u = np.asarray(u, dtype=np.float64)
+        if u.shape != (2,):
+            self.counters.refused_commands += 1
+            u0, u1 = self.last_command.tolist()  # held, through the guard (step_xy)
+        else:
+            u0, u1 = float(u[0]), float(u[1])
+        return np.array(self.step_xy(u0, u1))
 
     def advance(self, u, duration: float, t: float) -> np.ndarray:
         """Hold ``u`` [V] for ``duration`` [s] from time ``t`` (off the period grid; used by
