@@ -13,7 +13,7 @@ import time
 import pytest
 from ros_helpers import env_for, fifo_threads, may_use_fifo, next_domain, RosClient, wait_for
 
-from piezo_controllers.parameters import graph_values
+from piezo_controllers.parameters import graph_values, PRODUCER_PRIORITY
 from piezo_lab.graph import Graph
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.realtime import MAX_LAG_PERIODS
@@ -23,13 +23,18 @@ pytestmark = pytest.mark.ros
 RATE = 200.0
 
 
-def _plant(client) -> dict[str, str]:
+def _node(client, node: str) -> dict[str, str]:
+    """The last /diagnostics values of ``node`` ({} before its first report)."""
     with client.lock:
         for m in reversed(client.messages['/diagnostics']):
             for st in m.status:
-                if st.name == 'piezo/dahl_plant':
+                if st.name == f'piezo/{node}':
                     return {kv.key: kv.value for kv in st.values}
     return {}
+
+
+def _plant(client) -> dict[str, str]:
+    return _node(client, 'dahl_plant')
 
 
 def _fresh(client, after: float, timeout: float = 10.0) -> dict[str, str]:
@@ -74,6 +79,15 @@ def test_stage_keeps_wall_time_and_counts_a_stall_it_could_not_step():
             assert loop_priority in fifo_threads(pid), (fifo_threads(pid), d0)
             assert os.sched_getscheduler(pid) == os.SCHED_FIFO, d0
             assert os.sched_getparam(pid).sched_priority == loop_priority - 1, d0
+            # the controllers that send the stage its inputs ahead: below both, above every
+            # normal process (a controller that waits for the CPU sends them late)
+            for p in g.procs:
+                if p.name in ('trajectory_generator', 'adaptive_dither_pid',
+                              'inverse_dahl_feedforward'):
+                    assert os.sched_getscheduler(p.popen.pid) == os.SCHED_FIFO, p.name
+                    assert os.sched_getparam(p.popen.pid).sched_priority == PRODUCER_PRIORITY
+            ff = _node(client, 'inverse_dahl_feedforward')
+            assert f'SCHED_FIFO priority {PRODUCER_PRIORITY}' in ff['realtime_setup'], ff
         os.kill(pid, signal.SIGSTOP)
         time.sleep(1.5)
         os.kill(pid, signal.SIGCONT)

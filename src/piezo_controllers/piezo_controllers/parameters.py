@@ -53,12 +53,20 @@ def below_half_rate(high: float = math.inf):
     return derive
 
 
+PRODUCER_PRIORITY = 5
+"""The controllers' default ``realtime.priority``: below the stage's loop (10) and executor
+(9), above every normal process (the recorder, tools, other sessions)."""
+
 COMMON = (
     ParamSpec('command_rate_hz', 1000.0, "command rate 1/Ts, equal to the plant's [Hz]", 1.0,
               1e5, read_only=True),
     ParamSpec('mode', 'realtime', "'realtime' or 'lockstep', as the plant (lockstep: "
               "periods only from the plant's stamps)", read_only=True,
               choices=MODES),
+    ParamSpec('realtime.priority', PRODUCER_PRIORITY, "realtime: SCHED_FIFO priority of the "
+              "node's thread, below the stage's fast loop and its executor (used where the "
+              'process may; a node that waits for the CPU sends its inputs late), 0 = normal '
+              'scheduling [0-98]', 0, 98, read_only=True),
 )
 
 TRAJECTORY_SPECS = COMMON + (

@@ -58,12 +58,23 @@ class GraphNode(_node_base()):
         self.refused_by_topic: dict[str, int] = {}
         self.last_refused_input = ''
         self._reader = None  # hidden node of the polled subscriptions, made on first use
+        self.executor_priority = 0  # SCHED_FIFO of its thread when alone in a process
+        self.executor_setup = ''  # what prepare_executor did
         self.max_input_age_ns: int | None = None  # see expire_inputs
         self._diag_pub = self.create_publisher(tp.message_type(tp.DIAGNOSTICS),
                                                tp.DIAGNOSTICS.name,
                                                tp.qos_profile(tp.DIAGNOSTICS))
         self._diag_timer = self.create_timer(diagnostics_period, self.publish_diagnostics,
                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def prepare_executor(self) -> None:
+        """Runs once on the executor's thread (``runner.spin``) of a process this node has
+        alone: SCHED_FIFO at ``executor_priority`` where the process may (0: nothing
+        done), said in the log and in /diagnostics (``realtime_setup``)."""
+        if self.executor_priority > 0:
+            from .realtime import fifo_priority
+            self.executor_setup = 'executor thread ' + fifo_priority(self.executor_priority)
+            self.get_logger().info(self.executor_setup)
 
     def refuse(self, topic: str, reason: str) -> None:
         """Count a refused input message (``piezo_msgs_py.validation``); it is dropped."""
@@ -98,6 +109,8 @@ class GraphNode(_node_base()):
         if self.last_refused_input:
             values['last_refused_input'] = self.last_refused_input
         values.update(self._gc.values())
+        if self.executor_setup:
+            values['realtime_setup'] = self.executor_setup
         values.update({k: str(v) for k, v in extra.items()})
         if level == 0 and any(int(values[k]) for k in ('deadline_misses', 'refused_inputs')):
             level, message = 1, 'late or refused inputs (see values)'

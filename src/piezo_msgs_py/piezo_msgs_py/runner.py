@@ -127,6 +127,8 @@ def spin(nodes, poll: float = 0.1, executor: Callable[[Any], Any] | None = None)
         setup = getattr(loops[0], 'prepare_executor', None)
         if setup is not None:
             setup()  # on this thread, the executor's (``realtime.executor_setup``)
+    elif not loops and len(nodes) == 1 and hasattr(nodes[0], 'prepare_executor'):
+        nodes[0].prepare_executor()  # alone in its process: its thread's scheduling
     if loop is not None:
         loop.prepare()
     try:

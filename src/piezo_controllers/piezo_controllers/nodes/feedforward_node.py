@@ -67,6 +67,8 @@ class FeedforwardNode(GraphNode):
         self.cfg: FeedforwardConfig = self.params.config
         self.periods = Periods(self.cfg.period)
         self.expire_inputs(self.cfg.mode == 'realtime')  # a restart's backlog is dropped
+        if self.cfg.mode == 'realtime':  # on SCHED_FIFO below the stage (runner.spin)
+            self.executor_priority = int(self.params.values['realtime.priority'])
         self.stack = ControlStack(self.cfg.controller, self.cfg.period)
         self.counters.update(late_inputs=0)
         self.last_k = -1

@@ -53,6 +53,8 @@ class TrajectoryNode(GraphNode):
         self.cfg: TrajectoryConfig = self.params.config
         self.periods = Periods(self.cfg.period)
         self.expire_inputs(self.cfg.mode == 'realtime')  # a restart's backlog is dropped
+        if self.cfg.mode == 'realtime':  # on SCHED_FIFO below the stage (runner.spin)
+            self.executor_priority = int(self.params.values['realtime.priority'])
         self.counters.update(duplicate_periods=0, paused_periods=0)
         self.last_k = -1
         self.published = -1  # last period whose reference is out
