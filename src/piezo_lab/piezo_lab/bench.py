@@ -75,6 +75,8 @@ def run_bench(quick: bool, graph: bool = True) -> dict:
         out['platform'], out['graph'] = bench_graph(quick)
         out['memory'] = out['graph'].pop('memory')  # peak RSS of each node, realtime run
         out['recorder'] = bench_recorder(quick)
+        out['recorder']['graph_full_rate_msgs_per_s'] = \
+            out['graph']['realtime_separate'].get('bag_messages_per_s', float('nan'))
         base = int(os.environ.get('PIEZO_BENCH_DOMAIN_ID', GRAPH_DOMAIN_ID))
         out['gcs'] = bench_gcs(quick, base + 10, out['graph']['realtime_separate'])
     else:

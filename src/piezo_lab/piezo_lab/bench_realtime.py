@@ -136,10 +136,13 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
         collector.close()
     d = collector.plant_diag
     periods = int(d.get('periods', n))
-    rms_nm = float('nan')
+    rms_nm = bag_rate = float('nan')
     if record and (workdir / 'bag').exists():
         from piezo_controllers.metrics import DEFAULT_SETTLING_S
+        from piezo_msgs_py.bag_reader import bag_info
         rms_nm = bag_tracking_rms_nm(workdir / 'bag', DEFAULT_SETTLING_S)
+        info = bag_info(workdir / 'bag')  # what the recorder took, all topics
+        bag_rate = info['message_count'] / info['duration'] if info['duration'] else 0.0
     if not os.environ.get(KEEP_ENV):  # a run that raised keeps its logs and bag
         import shutil
         shutil.rmtree(workdir, ignore_errors=True)
@@ -154,6 +157,7 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
         return float(d.get(key, 'nan'))
     return dict(
         duration_s=duration, rate_hz=rate_hz, periods=periods, recorder=record,
+        bag_messages_per_s=bag_rate,
         profile=profile, composed=composed,
         controller=controller, deadline_misses=misses,
         deadline_miss_fraction=misses / periods if periods else float('nan'),

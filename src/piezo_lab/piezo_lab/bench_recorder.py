@@ -6,7 +6,8 @@
 counted by stamp: ``sustained_msgs_per_s`` (highest achieved rate with none dropped),
 ``dropped``, ``drops_begin_at_msgs_per_s``, beside the recorder's own count of drops
 (``recorder_reported_dropped``, by topic too) and what the 1 kHz graph offers
-(``graph_full_rate_msgs_per_s``). ``analyze``: the wall time of ``piezo-lab analyze`` of a 60 s
+(``graph_full_rate_msgs_per_s``: the messages per second in the bag of the graph section's
+separate run, measured there). ``analyze``: the wall time of ``piezo-lab analyze`` of a 60 s
 (10 s ``--quick``) two-axis 1 kHz bag against reading the same messages raw with the mcap
 library.
 """
@@ -159,8 +160,6 @@ def bench_recorder(quick: bool, domain_id: int | None = None) -> dict:
         rates = ([1000.0, 6000.0] if quick
                  else [1000.0, 3000.0, 6000.0, 10000.0, 20000.0, 30000.0, 45000.0])
         out = recorder_throughput(rates, 1.0 if quick else 5.0, domain_id)
-    # five per-period control topics at 1 kHz, plus the reference: ~one message per 5 periods
-    out['graph_full_rate_msgs_per_s'] = 5200.0
     out['analyze'] = analyze_time(10.0 if quick else 60.0)
     return out
 
@@ -177,7 +176,8 @@ def markdown_rows(rec: dict) -> list[str]:
     if 'stages' in rec:
         begin = rec['drops_begin_at_msgs_per_s']
         rows += ['', f'Sustained without a drop: {rec["sustained_msgs_per_s"]:.0f} msg/s '
-                 f'(the graph at 1 kHz offers {rec["graph_full_rate_msgs_per_s"]:.0f}); '
+                 f'(the 1 kHz graph above recorded '
+                 f'{rec.get("graph_full_rate_msgs_per_s", float("nan")):.0f}); '
                  + ('no drops at any rate tried' if begin is None
                     else f'drops begin at {begin:.0f} msg/s')
                  + f'; the recorder itself reported {rec["recorder_reported_dropped"]} '
