@@ -74,6 +74,11 @@ OUT_BURST = 5
 many periods (their subscribers, recorders, take one message per block); the last,
 incomplete one when the run ends. Lockstep: state goes out one sample per period, at once
 (the graph waits for it)."""
+LOCKSTEP_SLACK = 200
+"""Lockstep: period k is stepped only once ``dither_amplitude`` has reached period
+k - LOCKSTEP_SLACK, while it has a publisher. Nothing in the loop waits for it with the
+feedback controller, and a fast lockstep graph outran adaptive_dither_pid by more than its
+1000-period stamp window: the amplitudes of those periods were lost from the record."""
 POLL_COMMANDS = 8
 POLL_REFERENCES = 1
 """Realtime: most ``command`` / ``reference`` messages taken per period step (a reference
@@ -124,6 +129,9 @@ class DahlPlantNode(GraphNode):
         self._cmd_sub = sub(tp.COMMAND, self._on_command)
         # references are consumed by three nodes: a stale duplicate is dropped unparsed
         self._ref_sub = sub(tp.REFERENCE, self._on_reference, skip=self._stale_reference)
+        self._amp_k = -1  # lockstep: the newest dither_amplitude period heard
+        self._amp_sub = (self.topic_sub(tp.DITHER_AMPLITUDE, self._on_amplitude)
+                         if self.lockstep else None)
         self._ff: dict[int, np.ndarray] = {}  # command (u_ff) by period
         self._ref: dict[int, np.ndarray] = {}  # reference r(t_k) by period
         self.lead = Histogram(limit=1.0, resolution=1e-4)  # a command's lead on its deadline
@@ -234,8 +242,18 @@ class DahlPlantNode(GraphNode):
             self._advance()
 
     def _complete(self, k: int) -> bool:
-        """Every input of period k is there."""
-        return k in self._ff and (not self.cfg.servo_enabled or k in self._ref)
+        """Every input of period k is there (lockstep: and the record keeps up,
+        ``LOCKSTEP_SLACK``)."""
+        return k in self._ff and (not self.cfg.servo_enabled or k in self._ref) and (
+            self._amp_sub is None or self._amp_k >= k - LOCKSTEP_SLACK
+            or self._amp_sub.get_publisher_count() == 0)
+
+    def _on_amplitude(self, msg) -> None:
+        """Lockstep: how far ``dither_amplitude`` has come (its values are not used here)."""
+        k = self.periods.index(msg.header.stamp)
+        if k > self._amp_k:
+            self._amp_k = k
+            self._maybe_advance(self.stage.k)
 
     # the period step --------------------------------------------------------------------
 
