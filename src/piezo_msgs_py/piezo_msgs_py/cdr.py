@@ -274,8 +274,3 @@ def samples_of(traj: Any) -> list[JointStateView]:
         m.effort = list(p.effort)
         out.append(m)
     return out
-
-
-def parse_samples(buf: bytes) -> list[JointStateView]:
-    """The samples of serialized sample-block bytes (:func:`samples_of`)."""
-    return samples_of(parse_trajectory(buf))

@@ -25,7 +25,7 @@ from piezo_controllers.closed_loop import ControlStack
 from piezo_controllers.parameters import ADAPTIVE_SPECS, AdaptiveConfig, build_adaptive_config
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.graph_node import GraphNode
-from piezo_msgs_py.packing import SampleBlock
+from piezo_msgs_py.packing import publish_blocks, SampleBlock
 from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.periods import Periods
 from piezo_msgs_py.runner import run_node
@@ -160,9 +160,7 @@ class AdaptiveDitherNode(GraphNode):
 
     def _flush(self) -> None:
         """Publish the buffered dither_amplitude samples, one sample block."""
-        raw = self._amp_out.take()
-        if raw is not None:
-            self._amp_pub.publish(raw)
+        publish_blocks(((self._amp_out, self._amp_pub),))
 
     def _flush_stale(self) -> None:
         """Timer: a burst left incomplete (the plant stopped) goes out after FLUSH_PERIOD."""

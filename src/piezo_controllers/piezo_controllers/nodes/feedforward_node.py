@@ -40,7 +40,7 @@ from piezo_controllers.parameters import (
 )
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.graph_node import GraphNode
-from piezo_msgs_py.packing import SampleBlock
+from piezo_msgs_py.packing import publish_blocks, SampleBlock
 from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.periods import Periods
 from piezo_msgs_py.runner import run_node
@@ -103,9 +103,7 @@ class FeedforwardNode(GraphNode):
 
     def _flush(self) -> None:
         """Publish the commands computed since the last flush, one sample block."""
-        raw = self._out.take()
-        if raw is not None:
-            self._pub.publish(raw)
+        publish_blocks(((self._out, self._pub),))
 
     def _apply(self, cfg: FeedforwardConfig, changed: set[str]) -> None:
         old = self.cfg.controller
