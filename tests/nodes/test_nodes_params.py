@@ -25,6 +25,7 @@ pytestmark = pytest.mark.ros
 PERIODS = Periods(1e-3)
 ADAPTIVE = 'adaptive_dither_pid'
 FF = 'inverse_dahl_feedforward'
+TRAJ = 'trajectory_generator'
 LOOKAHEAD = next(s.default for s in TRAJECTORY_SPECS if s.name == 'lookahead')
 MAX_LAG = 20
 """Periods between the node's own period when it applied a set (the stamp of its
@@ -43,6 +44,7 @@ def graph():
     values['dahl_plant'].update({'start.reference': 4, 'start.dither_amplitude': 2})
     # its parameter events are stamped with the period it is at (the plant's /clock)
     values[ADAPTIVE]['use_sim_time'] = True
+    values[TRAJ]['use_sim_time'] = True
     client = RosClient(domain)
     for topic in (tp.DITHER_AMPLITUDE, tp.REFERENCE, tp.DIAGNOSTICS, tp.PARAMETER_EVENTS):
         client.listen(topic)
@@ -69,17 +71,17 @@ def _after(client, k0: int, lag: int = 3):
                 if PERIODS.index(m.header.stamp) > k0 + lag]
 
 
-def _set(client, name: str, value: float) -> int:
-    """Set ADAPTIVE ``name`` = ``value``; return the period the node was at when it applied
+def _set(client, name: str, value, node: str = ADAPTIVE) -> int:
+    """Set ``node``'s ``name`` = ``value``; return the period the node was at when it applied
     it: the stamp of the /parameter_events message the set caused (the node's clock is the
     plant's /clock)."""
     def events():
         with client.lock:
             return [m for m in client.messages['/parameter_events']
-                    if m.node == f'/{ADAPTIVE}'
+                    if m.node == f'/{node}'
                     and any(p.name == name for p in m.changed_parameters)]
     n = len(events())
-    assert client.set_param(ADAPTIVE, name, value).successful
+    assert client.set_param(node, name, value).successful
     assert wait_for(lambda: len(events()) > n, 10), f'no parameter event for {name}'
     return PERIODS.index(events()[n].stamp)
 
@@ -144,7 +146,7 @@ def test_live_change_takes_effect_within_the_next_periods(graph):
     (FF, 'dither.frequency', 600.0, 'half the command rate'),
     (FF, 'model.x.M', -1.0, 'range|>='),
     (FF, 'adaptive_amplitude', 1, '[Tt]ype|bool'),
-    ('trajectory_generator', 'shape', 'zigzag', 'shape'),
+    (TRAJ, 'shape', 'zigzag', 'shape'),
 ])
 def test_invalid_value_is_refused_with_a_reason_and_changes_nothing(graph, node, name, value,
                                                                     reason):
@@ -156,36 +158,47 @@ def test_invalid_value_is_refused_with_a_reason_and_changes_nothing(graph, node,
     assert client.get_param(node, name) == before
 
 
-@pytest.mark.flaky(reruns=2)
+def _refusals_reported(client) -> int:
+    """ADAPTIVE's ``parameter_refusals`` as of now: its second /diagnostics report received
+    after this call (the first may have been sent before what this process did last)."""
+    with client.lock:
+        n = len(client.messages['/diagnostics'])
+
+    def reports():
+        with client.lock:
+            return [int({kv.key: kv.value for kv in st.values}['parameter_refusals'])
+                    for m in client.messages['/diagnostics'][n:] for st in m.status
+                    if st.name == f'piezo/{ADAPTIVE}']
+    assert wait_for(lambda: len(reports()) >= 2, 10), 'no /diagnostics report'
+    return reports()[1]
+
+
 def test_refusals_leave_the_law_running_and_are_counted_in_diagnostics(graph):
     _, client = graph
     k0 = _law_at_a1_3(client)
+    before = _refusals_reported(client)
     assert not client.set_param(ADAPTIVE, 'a_min', 50.0).successful
     assert all(m.effort[0] == 3.0 for m in _after(client, k0))
-
-    def refusals():
-        with client.lock:
-            for m in reversed(client.messages['/diagnostics']):
-                for st in m.status:
-                    if st.name == f'piezo/{ADAPTIVE}':
-                        return int({kv.key: kv.value for kv in st.values}
-                                   ['parameter_refusals'])
-        return 0
-    assert wait_for(lambda: refusals() >= 6, 5), refusals()
+    assert _refusals_reported(client) == before + 1
 
 
-@pytest.mark.flaky(reruns=2)  # timing-sensitive under load (falls behind the graph)
 def test_trajectory_stop_holds_the_reference(graph):
     _, client = graph
-    assert client.set_param('trajectory_generator', 'enabled', False).successful
-    # references already published (up to lookahead periods ahead, some still in flight)
-    # were evaluated before the set: judge those after k0 + 2 lookaheads
+
+    def since(k):
+        with client.lock:
+            return [m for m in client.messages['reference'] if PERIODS.index(m.header.stamp) > k]
     k0 = PERIODS.index(client.latest('reference').header.stamp)
+    k_set = _set(client, 'enabled', False, node=TRAJ)
+    # what was out when the node applied the set reaches at most the plant's period (its
+    # clock, within MAX_LAG) plus the lookahead; every message that starts later is held.
+    # Judged on the node's clock: this process's latest reference may lag the graph by
+    # hundreds of periods under load.
+    k_held = k_set + MAX_LAG + LOOKAHEAD
     assert wait_for(lambda: PERIODS.index(client.latest('reference').header.stamp)
-                    > k0 + 4 * LOOKAHEAD, 10)
-    with client.lock:
-        held = [m for m in client.messages['reference']
-                if PERIODS.index(m.header.stamp) > k0 + 2 * LOOKAHEAD]
+                    > k_held + 2 * LOOKAHEAD, 10)
+    moving, held = since(k0 - 1), since(k_held)  # moving: from the last one seen before
+    assert any(p.velocities[0] != 0.0 for m in moving for p in m.points)
     assert held and all(p.velocities[0] == 0.0 for m in held for p in m.points)
     assert len({m.points[0].positions[0] for m in held}) == 1
-    assert client.set_param('trajectory_generator', 'enabled', True).successful
+    assert client.set_param(TRAJ, 'enabled', True).successful
