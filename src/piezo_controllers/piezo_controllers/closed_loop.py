@@ -128,10 +128,20 @@ class ControlStack:
 
     def command(self, t: float, r, rd, rdd, a_eff: np.ndarray) -> np.ndarray:
         """Feedforward node's part: u_ff = u_ff(r + A_eff w) [V] (A_eff of period
-        k - amplitude_delay when adaptive); the plant adds the position PID's u_fb of period k."""
-        w, wd, wdd = self.dither.evaluate(t + self.nodes)
-        return self.feedforward.step(r + np.outer(w, a_eff), rd + np.outer(wd, a_eff),
-                                     rdd + np.outer(wdd, a_eff))
+        k - amplitude_delay when adaptive); the plant adds the position PID's u_fb of period k.
+        A block of one period of :meth:`commands`."""
+        return self.commands(np.array([t]), np.asarray(r)[None], np.asarray(rd)[None],
+                             np.asarray(rdd)[None], np.asarray(a_eff)[None])[0]
+
+    def commands(self, t: np.ndarray, r, rd, rdd, a_eff: np.ndarray) -> np.ndarray:
+        """:meth:`command` of B consecutive periods in one call: ``t`` (B,) their start
+        times [s], ``r``, ``rd``, ``rdd`` (B, 3, 2) their reference rows, ``a_eff`` (B, 2)
+        the amplitude each uses; returns u_ff (B, 2) [V]. Each period's numbers are those of
+        :meth:`command` (one compiled loop over the periods, in order)."""
+        w, wd, wdd = self.dither.evaluate(t[:, None] + self.nodes)  # (B, 3)
+        a = a_eff[:, None, :]
+        return self.feedforward.steps(r + w[:, :, None] * a, rd + wd[:, :, None] * a,
+                                      rdd + wdd[:, :, None] * a)
 
 
 @dataclass

@@ -7,9 +7,14 @@ with the controller's own model (the hats, default Table I) and the Dahl state o
 period, so by default (4) is averaged over the coming period [t_k, t_k + Ts] with Simpson's
 rule on the reference at t_k, t_k + Ts/2 and t_k + Ts (``evaluation='mean'``); the seed's
 ``evaluation='start'`` samples it at t_k (a half-period delay through the hold).
+
+:meth:`InverseDahlFeedforward.steps` computes a block of consecutive periods in one compiled
+call (the node's bursts); :meth:`~InverseDahlFeedforward.step` is a block of one, so the
+batch loop and the node compute the same numbers.
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from piezo_stage_sim.dahl import dahl_advance, hysteresis_force
@@ -17,6 +22,38 @@ from piezo_stage_sim.model import AxisParams, DAHL_FORMS
 
 EVALUATIONS = ('mean', 'start')
 SIMPSON = np.array([1.0, 4.0, 1.0]) / 6.0
+
+
+@numba.njit(cache=True, fastmath=False)
+def feedforward_periods(r, rd, rdd, params, q, r_last, f_h, mean, literal, u):
+    """Eq. (4) for B consecutive periods, both axes, in order.
+
+    ``r``, ``rd``, ``rdd``: (B, 3, 2), the reference with dither at each period's start,
+    middle and end; ``params``: (2, 9) (``AxisParams.as_array`` per axis); the Dahl state
+    ``q`` (2, 2), ``r_last`` (2,) and ``f_h`` (2,) are advanced in place; ``u``: (B, 2) out
+    [V]. ``mean``: Simpson over the three nodes; otherwise the start node only."""
+    n_nodes = 3 if mean else 1
+    s0, s1, s2 = SIMPSON[0], SIMPSON[1], SIMPSON[2]
+    for b in range(r.shape[0]):
+        for i in range(2):
+            p = params[i]
+            q1, q2 = q[i, 0], q[i, 1]
+            last = r_last[i]
+            total = np.empty(3)
+            f0 = 0.0
+            for j in range(n_nodes):
+                q1, q2 = dahl_advance(q1, q2, r[b, j, i] - last, p, literal)
+                last = r[b, j, i]
+                fh = hysteresis_force(q1, q2, rd[b, j, i], p)
+                if j == 0:
+                    f0 = fh
+                mech = p[0] * rdd[b, j, i] + p[1] * rd[b, j, i] + p[2] * r[b, j, i]
+                total[j] = mech + fh
+            force = s0 * total[0] + s1 * total[1] + s2 * total[2] if mean else total[0]
+            u[b, i] = force / p[3]
+            q[i, 0], q[i, 1] = q1, q2
+            r_last[i] = last
+            f_h[i] = f0
 
 
 class InverseDahlFeedforward:
@@ -37,7 +74,7 @@ class InverseDahlFeedforward:
         if evaluation not in EVALUATIONS:
             raise ValueError(f'evaluation must be one of {EVALUATIONS}, got {evaluation!r}')
         self.models = (model_x, model_y)
-        self._p = [m.as_array() for m in self.models]
+        self._p = np.array([m.as_array() for m in self.models])
         self.literal = dahl_form == 'literal'
         self.evaluation = evaluation
         self.reset()
@@ -45,7 +82,7 @@ class InverseDahlFeedforward:
     def set_models(self, model_x: AxisParams, model_y: AxisParams) -> None:
         """Replace the model parameters (the Dahl state is kept)."""
         self.models = (model_x, model_y)
-        self._p = [m.as_array() for m in self.models]
+        self._p = np.array([m.as_array() for m in self.models])
 
     def reset(self) -> None:
         """Dahl state V = 0 at reference position 0."""
@@ -63,22 +100,14 @@ class InverseDahlFeedforward:
             t_k + Ts (rows) for x and y (columns). With ``evaluation='start'`` only row 0
             is used for the mechanics, and the Dahl state is advanced to row 0 only.
         """
-        u = np.empty(2)
-        for i in range(2):
-            p = self._p[i]
-            q1, q2 = self.q[i]
-            n_nodes = 3 if self.evaluation == 'mean' else 1
-            f_h = np.empty(n_nodes)
-            last = self.r_last[i]
-            for j in range(n_nodes):
-                q1, q2 = dahl_advance(q1, q2, r[j, i] - last, p, self.literal)
-                last = r[j, i]
-                f_h[j] = hysteresis_force(q1, q2, rd[j, i], p)
-            mech = p[0] * rdd[:n_nodes, i] + p[1] * rd[:n_nodes, i] + p[2] * r[:n_nodes, i]
-            total = mech + f_h
-            force = float(SIMPSON @ total) if n_nodes == 3 else float(total[0])
-            u[i] = force / p[3]
-            self.q[i] = (q1, q2)
-            self.r_last[i] = last
-            self.f_h[i] = f_h[0]
+        return self.steps(r[None], rd[None], rdd[None])[0]
+
+    def steps(self, r: np.ndarray, rd: np.ndarray, rdd: np.ndarray) -> np.ndarray:
+        """Return u_ff [V], shape (B, 2), for B consecutive periods: ``r``, ``rd``,
+        ``rdd`` of shape (B, 3, 2), each period's rows as in :meth:`step`."""
+        u = np.empty((r.shape[0], 2))
+        feedforward_periods(np.ascontiguousarray(r, dtype=np.float64),
+                            np.ascontiguousarray(rd, dtype=np.float64),
+                            np.ascontiguousarray(rdd, dtype=np.float64), self._p, self.q,
+                            self.r_last, self.f_h, self.evaluation == 'mean', self.literal, u)
         return u

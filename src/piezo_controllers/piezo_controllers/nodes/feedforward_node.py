@@ -79,6 +79,7 @@ class FeedforwardNode(GraphNode):
         self.window = StampWindow.for_period(self.cfg.period)
         self._pub = self.topic_pub(tp.COMMAND)
         self._out = SampleBlock()  # commands computed, not yet published (one block)
+        self._pending: list[tuple] = []  # periods taken, their commands not yet computed
         # numba loads the inverse model's kernels now (~0.4 s), not on the first reference
         z = np.zeros((3, 2))
         ControlStack(self.cfg.controller, self.cfg.period).command(0.0, z, z, z, np.zeros(2))
@@ -90,9 +91,7 @@ class FeedforwardNode(GraphNode):
             self._amp_sub = self.polled_sub(tp.DITHER_AMPLITUDE, self._on_amplitude)
             self._ref_sub = self.polled_sub(tp.REFERENCE, self._on_reference,
                                             skip=self._already_used)
-            from rclpy.clock import Clock, ClockType
-            self.create_timer(self.cfg.period * POLL_PERIODS, self._poll,
-                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.paced(self.cfg.period * POLL_PERIODS, self._poll)
 
     def _poll(self) -> None:
         """Realtime: take every amplitude, then every reference, that came; the commands
@@ -174,7 +173,15 @@ class FeedforwardNode(GraphNode):
     # one period ----------------------------------------------------------------------
 
     def _next(self) -> None:
-        """Compute every period, in order, whose inputs are there."""
+        """Compute every period, in order, whose inputs are there: the periods are taken
+        in order here, and their commands computed in one call (:meth:`_compute`)."""
+        try:
+            self._take()
+        finally:
+            self._compute()
+
+    def _take(self) -> None:
+        """Take every period whose inputs are there, in order (:meth:`_run` each)."""
         d = self.stack.config.amplitude_delay
         while self._ref:
             k = self.last_k + 1
@@ -204,18 +211,37 @@ class FeedforwardNode(GraphNode):
             self._run(k, a_eff, late)
 
     def _run(self, k: int, a_eff: np.ndarray, late: bool) -> None:
-        r, rd, rdd = self._ref.pop(k)
+        """Take period k (its inputs leave the stores); its command is computed with the
+        others taken in the same :meth:`_next`."""
+        self._pending.append((k, self._ref.pop(k), a_eff))
         for j in [j for j in self._amp if j <= k - self.stack.config.amplitude_delay]:
             del self._amp[j]
         self.last_k = k
-        u = self.stack.command(self.periods.t(k), r, rd, rdd, a_eff)
-        self._out.add(self.periods.stamp(k), effort=u)
-        self.periods_done.tick()
-        if self.cfg.mode == 'lockstep' or len(self._out) >= tp.MAX_SAMPLE_POINTS:
-            self._flush()  # lockstep: the plant waits for this period's command
         if late:
             self.counters['late_inputs'] += 1
             self.counters['deadline_misses'] += 1
+
+    def _compute(self) -> None:
+        """The commands of the periods taken (consecutive runs of them: one
+        ``ControlStack.commands`` call each), into the outgoing block."""
+        pending, self._pending = self._pending, []
+        start = 0
+        for i in range(1, len(pending) + 1):
+            if i < len(pending) and pending[i][0] == pending[i - 1][0] + 1:
+                continue
+            run = pending[start:i]
+            start = i
+            ks = [k for k, _, _ in run]
+            u = self.stack.commands(np.array([self.periods.t(k) for k in ks]),
+                                    np.array([rows[0] for _, rows, _ in run]),
+                                    np.array([rows[1] for _, rows, _ in run]),
+                                    np.array([rows[2] for _, rows, _ in run]),
+                                    np.array([a for _, _, a in run]))
+            for k, u_k in zip(ks, u):
+                self._out.add(self.periods.stamp(k), effort=u_k)
+                self.periods_done.tick()
+                if self.cfg.mode == 'lockstep' or len(self._out) >= tp.MAX_SAMPLE_POINTS:
+                    self._flush()  # lockstep: the plant waits for this period's command
 
     def health(self):
         """Which inputs the node waits for."""
