@@ -56,9 +56,79 @@ class PointView:
 
 
 class TrajectoryView:
-    """trajectory_msgs/JointTrajectory fields."""
+    """trajectory_msgs/JointTrajectory fields. A message whose points all have the same
+    field sizes also carries them as arrays (``arrays``, :class:`PointArrays`; None
+    otherwise); its ``points`` are then made from those when first read."""
 
-    __slots__ = ('header', 'joint_names', 'points')
+    __slots__ = ('header', 'joint_names', '_points', 'arrays')
+
+    @property
+    def points(self) -> list[PointView]:
+        if self._points is None:
+            self._points = self.arrays.views()
+        return self._points
+
+    @points.setter
+    def points(self, value) -> None:
+        self._points = value
+
+
+class PointArrays:
+    """The points of a JointTrajectory whose points all have the same field sizes, read in
+    one ``struct`` call: ``flat`` holds, per point, each field's size and values, then
+    time_from_start's sec and nanosec (``width`` numbers per point). As lists:
+    :meth:`field`, ``sec``, ``nanosec``; as (n, size) float64 arrays: ``positions``,
+    ``velocities``, ``accelerations``, ``effort`` (made when first read)."""
+
+    __slots__ = ('flat', 'n', 'sizes', 'width', '_array')
+
+    def __init__(self, flat: tuple, n: int, sizes: tuple) -> None:
+        self.flat, self.n, self.sizes = flat, n, sizes
+        self.width = len(flat) // n if n else 0
+        self._array = None
+
+    def _start(self, field: str) -> int:
+        i = _POINT_FIELDS.index(field)
+        return i + 1 + sum(self.sizes[:i])
+
+    def field(self, name: str, i: int) -> list[float]:
+        """Point i's values of field ``name``."""
+        o = i * self.width + self._start(name)
+        return list(self.flat[o:o + self.sizes[_POINT_FIELDS.index(name)]])
+
+    @property
+    def sec(self) -> tuple:
+        return self.flat[self.width - 2::self.width]
+
+    @property
+    def nanosec(self) -> tuple:
+        return self.flat[self.width - 1::self.width]
+
+    def _values(self, name: str):
+        import numpy as np
+        if self._array is None:
+            self._array = np.array(self.flat, dtype=np.float64).reshape(self.n, self.width)
+        o = self._start(name)
+        return self._array[:, o:o + self.sizes[_POINT_FIELDS.index(name)]]
+
+    positions = property(lambda self: self._values('positions'))
+    velocities = property(lambda self: self._values('velocities'))
+    accelerations = property(lambda self: self._values('accelerations'))
+    effort = property(lambda self: self._values('effort'))
+
+    def views(self) -> list[PointView]:
+        """The points as :class:`PointView` (lists of Python floats, as the reader gives)."""
+        out = []
+        for i, (sec, nsec) in enumerate(zip(self.sec, self.nanosec)):
+            p = PointView()
+            p.positions, p.velocities, p.accelerations, p.effort = (
+                self.field(f, i) for f in _POINT_FIELDS)
+            p.time_from_start = Stamp(sec, nsec)
+            out.append(p)
+        return out
+
+
+_POINT_FIELDS = ('positions', 'velocities', 'accelerations', 'effort')
 
 
 # writing -----------------------------------------------------------------------------------
@@ -233,7 +303,9 @@ def raw_point_count(buf: bytes) -> int | None:
 
 
 def parse_trajectory(buf: bytes) -> Any:
-    """A TrajectoryView of serialized JointTrajectory bytes (rclpy's message if not CDR_LE)."""
+    """A TrajectoryView of serialized JointTrajectory bytes (rclpy's message if not CDR_LE).
+    Points of one layout are read as arrays in a few numpy calls (:func:`_point_arrays`),
+    any other point by point."""
     if bytes(buf[:2]) != b'\x00\x01':
         return _fallback(buf, 'trajectory_msgs/msg/JointTrajectory')
     r = _Reader(buf)
@@ -241,16 +313,85 @@ def parse_trajectory(buf: bytes) -> Any:
     stamp = r.time()
     m.header = Header(stamp, r.string())
     m.joint_names = r.strings()
-    m.points = []
-    for _ in range(r.u32()):
+    n = r.u32()
+    m.arrays = _point_arrays(buf, r.pos, n) if n else None
+    if m.arrays is not None:
+        m._points = None
+        return m
+    m._points = []
+    for _ in range(n):
         p = PointView()
         p.positions = r.doubles()
         p.velocities = r.doubles()
         p.accelerations = r.doubles()
         p.effort = r.doubles()
         p.time_from_start = r.time()
-        m.points.append(p)
+        m._points.append(p)
     return m
+
+
+def _point_sizes(buf: bytes, start: int) -> tuple | None:
+    """The field sizes of the point at ``start`` (None if too short)."""
+    r = _Reader(buf)
+    r.pos = start
+    try:
+        sizes = []
+        for _ in _POINT_FIELDS:
+            sizes.append(r.u32())
+            if sizes[-1]:
+                r._align(8)
+            r.pos += 8 * sizes[-1]
+    except struct.error:
+        return None
+    return tuple(sizes)
+
+
+_POINTS_STRUCTS: dict[tuple, struct.Struct] = {}
+
+
+def _points_struct(phase: int, sizes: tuple, n: int) -> struct.Struct:
+    """One ``struct`` format for ``n`` points of ``sizes`` starting at ``phase`` (offset
+    modulo 8 past the encapsulation header): sizes, values and time_from_start of every point,
+    with the alignment padding of each; cached."""
+    key = (phase, sizes, n)
+    st = _POINTS_STRUCTS.get(key)
+    if st is None:
+        fmt, pos = ['<'], phase
+        for _ in range(n):
+            for k in sizes:
+                pad = -pos % 4
+                fmt.append('x' * pad + 'I')
+                pos += pad + 4
+                if k:
+                    pad = -pos % 8
+                    fmt.append('x' * pad + 'd' * k)
+                    pos += pad + 8 * k
+            pad = -pos % 4
+            fmt.append('x' * pad + 'iI')
+            pos += pad + 8
+        if len(_POINTS_STRUCTS) > 256:
+            _POINTS_STRUCTS.clear()
+        st = _POINTS_STRUCTS[key] = struct.Struct(''.join(fmt))
+    return st
+
+
+def _point_arrays(buf: bytes, start: int, n: int) -> PointArrays | None:
+    """The ``n`` points from offset ``start`` in one ``struct`` call, if every point has the
+    first one's field sizes; None otherwise (then they are read point by point)."""
+    sizes = _point_sizes(buf, start)
+    if sizes is None:
+        return None
+    try:
+        flat = _points_struct((start - 4) % 8, sizes, n).unpack_from(buf, start)
+    except struct.error:
+        return None
+    width = len(flat) // n
+    col = 0
+    for k in sizes:
+        if flat[col::width].count(k) != n:
+            return None
+        col += 1 + k
+    return PointArrays(flat, n, sizes)
 
 
 def samples_of(traj: Any) -> list[JointStateView]:
@@ -263,6 +404,18 @@ def samples_of(traj: Any) -> list[JointStateView]:
     frame = traj.header.frame_id
     names = list(traj.joint_names)
     out = []
+    a = getattr(traj, 'arrays', None)
+    if a is not None:  # read in one struct call: slices of it
+        for i, (sec, nsec) in enumerate(zip(a.sec, a.nanosec)):
+            ns = base + sec * 1_000_000_000 + nsec
+            m = JointStateView()
+            m.header = Header(Stamp(ns // 1_000_000_000, ns % 1_000_000_000), frame)
+            m.name = names
+            m.position = a.field('positions', i)
+            m.velocity = a.field('velocities', i)
+            m.effort = a.field('effort', i)
+            out.append(m)
+        return out
     for p in traj.points:
         d = p.time_from_start
         ns = base + d.sec * 1_000_000_000 + d.nanosec

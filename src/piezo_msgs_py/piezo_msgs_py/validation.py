@@ -159,6 +159,13 @@ def check_sample_block(msg) -> str | None:
     reason = check_stamp(msg.header.stamp)
     if reason:
         return reason
+    a = getattr(msg, 'arrays', None)
+    if a is not None and 1 <= a.n <= MAX_SAMPLE_POINTS and not a.sizes[2]:
+        # read in one struct call (cdr.PointArrays): the same checks on its numbers
+        times = [s * 1_000_000_000 + ns for s, ns in zip(a.sec, a.nanosec)
+                 if s >= 0 and ns < 1_000_000_000]
+        if len(times) == a.n and all(b > t for t, b in zip(times, times[1:])):
+            return None
     n = len(msg.points)
     if not 1 <= n <= MAX_SAMPLE_POINTS:
         return f'sample block of {n} points (1 .. {MAX_SAMPLE_POINTS})'
@@ -198,6 +205,9 @@ def check_reference(msg, travel: float = TRAVEL_M, period: float | None = None) 
     reason = check_stamp(msg.header.stamp) or _names(msg.joint_names, 'joint_names')
     if reason:
         return None, reason
+    arrays = _reference_arrays(getattr(msg, 'arrays', None), travel, period)
+    if arrays is not None:
+        return arrays, None
     points = list(msg.points)
     n = len(points)
     if n < 3 or n % 2 == 0 or n > 2 * MAX_REFERENCE_PERIODS + 1:
@@ -223,6 +233,32 @@ def check_reference(msg, travel: float = TRAVEL_M, period: float | None = None) 
                 return None, (f'points[{i}].time_from_start is {t} ns, expected '
                               f'{i} * Ts/2 = {round(i * half)} ns')
     return tuple(np.array(out[f]) for f in out), None
+
+
+def _reference_arrays(a, travel: float, period: float | None):
+    """(r, rd, rdd) of a reference's points read as arrays (``cdr.PointArrays``) when they
+    pass every check of :func:`check_reference` at once; None to judge point by point (which
+    gives the reason)."""
+    if a is None:
+        return None
+    n = a.n
+    if (n < 3 or n % 2 == 0 or n > 2 * MAX_REFERENCE_PERIODS + 1
+            or a.positions.shape[1] != 2 or a.velocities.shape[1] != 2
+            or a.accelerations.shape[1] != 2):
+        return None
+    r, rd, rdd = a.positions, a.velocities, a.accelerations
+    if not (np.all(np.abs(r) <= travel) and np.all(np.isfinite(rd))
+            and np.all(np.isfinite(rdd))):
+        return None
+    times = np.array(a.sec, dtype=np.int64) * 1_000_000_000 + np.array(a.nanosec,
+                                                                        dtype=np.int64)
+    if times[0] < 0 or np.any(times[1:] <= times[:-1]):
+        return None
+    if period is not None:
+        half = period * 5e8
+        if np.any(np.abs(times - np.arange(n) * half) > half / 2):
+            return None
+    return np.ascontiguousarray(r), np.ascontiguousarray(rd), np.ascontiguousarray(rdd)
 
 
 def reference_rows(arrays: tuple[np.ndarray, np.ndarray, np.ndarray]):
