@@ -314,11 +314,6 @@ class DahlPlantNode(GraphNode):
         k = self.stage.k
         u, u_fb, complete = self._period_command()
         applied = self.stage.step(u)
-        c, g = self.stage.counters, self.stage.guard.counters
-        self.counters.update(dac_clips=c.dac_clips, adc_clips=c.adc_clips,
-                             guard_voltage_clips=g.voltage_clips,
-                             guard_slew_clips=g.slew_clips,
-                             clipped_commands=c.dac_clips + g.clips)
         stamp = self.periods.stamp(k)
         self._applied_out.add(stamp, effort=applied)
         self._fb_out.add(stamp, effort=u_fb)
@@ -458,6 +453,11 @@ class DahlPlantNode(GraphNode):
 
     def health(self):
         """Mode, plant time, real-time factor, the stage's refusals."""
+        c, g = self.stage.counters, self.stage.guard.counters  # the stage's, as of now
+        self.counters.update(dac_clips=c.dac_clips, adc_clips=c.adc_clips,
+                             guard_voltage_clips=g.voltage_clips,
+                             guard_slew_clips=g.slew_clips,
+                             clipped_commands=c.dac_clips + g.clips)
         extra = dict(mode=self.cfg.mode, period_index=self.stage.k,
                      plant_time_s=f'{self.stage.time:.6f}', started=self.started,
                      finished=self.finished, watchdog_active=self.watchdog_active,

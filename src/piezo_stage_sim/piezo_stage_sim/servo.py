@@ -80,42 +80,55 @@ class PositionPid:
 
     def reset(self) -> None:
         """Clear the integrator and derivative state."""
-        self.integral = np.zeros(self.n_axes)
-        self.d_term = np.zeros(self.n_axes)
-        self.y_last: np.ndarray | None = None
-        self.output = np.zeros(self.n_axes)
+        self._integral = [0.0] * self.n_axes
+        self._d_term = [0.0] * self.n_axes
+        self._y_last: list[float] | None = None
+        self._output = [0.0] * self.n_axes
+
+    integral = property(lambda self: np.array(self._integral), doc='integrator state [V]')
+    d_term = property(lambda self: np.array(self._d_term), doc='filtered derivative term [V]')
+    output = property(lambda self: np.array(self._output), doc='last output [V]')
 
     def set_gains(self, gains: PidGains) -> None:
         """Take new gains from the next period on."""
         self.gains = gains
-        self.integral = np.clip(self.integral, gains.u_min, gains.u_max)
+        self._integral = [min(max(v, gains.u_min), gains.u_max) for v in self._integral]
 
     def step(self, reference: np.ndarray, measured: np.ndarray, dt: float) -> np.ndarray:
         """Return the PID voltage [V] for error ``reference - measured`` [m].
 
         ``dt == 0`` returns the last output; ``dt < 0`` or non-finite inputs raise
-        ValueError and leave the state unchanged.
+        ValueError and leave the state unchanged. Computed axis by axis on floats (the
+        same IEEE operations as elementwise on arrays, without numpy's per-call cost: this
+        runs in the stage's fast loop).
         """
         if not (math.isfinite(dt) and dt >= 0.0):
             raise ValueError(f'dt must be finite and >= 0, got {dt!r}')
-        reference = np.asarray(reference, dtype=np.float64)
-        measured = np.asarray(measured, dtype=np.float64)
-        if not (np.all(np.isfinite(reference)) and np.all(np.isfinite(measured))):
+        r = [float(v) for v in reference]
+        y = [float(v) for v in measured]
+        if len(r) != self.n_axes or len(y) != self.n_axes:
+            raise ValueError(f'reference and measured position need {self.n_axes} values')
+        if not all(map(math.isfinite, r + y)):
             raise ValueError('reference and measured position must be finite')
         if dt == 0.0:
-            return self.output.copy()
+            return np.array(self._output)
         g = self.gains
-        e = reference - measured
-        if self.y_last is not None and g.k_d > 0.0:
+        derivative = self._y_last is not None and g.k_d > 0.0
+        if derivative:
             # derivative on the measurement, filtered: tau dD/dt + D = -k_d dy/dt
             alpha = g.tau_d / (g.tau_d + dt)
-            self.d_term = alpha * self.d_term - g.k_d * (measured - self.y_last) / (g.tau_d + dt)
-        self.y_last = measured
-        candidate = self.integral + g.k_i * e * dt
-        unsat = g.k_p * e + candidate + self.d_term
-        out = np.clip(unsat, g.u_min, g.u_max)
-        # conditional integration: keep the new integral unless it deepens a saturation
-        winding = ((unsat > g.u_max) & (e > 0)) | ((unsat < g.u_min) & (e < 0))
-        self.integral = np.where(winding, self.integral, candidate)
-        self.output = out
-        return out.copy()
+        out = []
+        for i in range(self.n_axes):
+            e = r[i] - y[i]
+            if derivative:
+                self._d_term[i] = (alpha * self._d_term[i]
+                                   - g.k_d * (y[i] - self._y_last[i]) / (g.tau_d + dt))
+            candidate = self._integral[i] + g.k_i * e * dt
+            unsat = g.k_p * e + candidate + self._d_term[i]
+            out.append(min(max(unsat, g.u_min), g.u_max))
+            # conditional integration: keep the new integral unless it deepens a saturation
+            if not ((unsat > g.u_max and e > 0) or (unsat < g.u_min and e < 0)):
+                self._integral[i] = candidate
+        self._y_last = y
+        self._output = out
+        return np.array(out)
