@@ -79,13 +79,14 @@ def test_stage_keeps_wall_time_and_counts_a_stall_it_could_not_step():
             assert loop_priority in fifo_threads(pid), (fifo_threads(pid), d0)
             assert os.sched_getscheduler(pid) == os.SCHED_FIFO, d0
             assert os.sched_getparam(pid).sched_priority == loop_priority - 1, d0
-            # the controllers that send the stage its inputs ahead: below both, above every
-            # normal process (a controller that waits for the CPU sends them late)
+            # the controllers that send the stage its inputs ahead: their polling thread
+            # below both, above every normal process (a controller that waits for the CPU
+            # sends them late); the executor that serves their parameters stays normal
             for p in g.procs:
                 if p.name in ('trajectory_generator', 'adaptive_dither_pid',
                               'inverse_dahl_feedforward'):
-                    assert os.sched_getscheduler(p.popen.pid) == os.SCHED_FIFO, p.name
-                    assert os.sched_getparam(p.popen.pid).sched_priority == PRODUCER_PRIORITY
+                    assert fifo_threads(p.popen.pid) == [PRODUCER_PRIORITY], p.name
+                    assert os.sched_getscheduler(p.popen.pid) == os.SCHED_OTHER, p.name
             ff = _node(client, 'inverse_dahl_feedforward')
             assert f'SCHED_FIFO priority {PRODUCER_PRIORITY}' in ff['realtime_setup'], ff
         os.kill(pid, signal.SIGSTOP)

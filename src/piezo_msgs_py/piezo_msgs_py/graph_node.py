@@ -5,11 +5,14 @@ on /diagnostics every ``diagnostics_period`` seconds of wall time (steady clock,
 reporting when sim time stalls), with the node's counters. JointState and JointTrajectory
 inputs are taken as CDR bytes and parsed by :mod:`piezo_msgs_py.cdr`; a sample block
 (``Topic.samples``) is handed to the callback one sample at a time; a
-:class:`PolledSubscription` is one that no executor wakes for.
+:class:`PolledSubscription` is one that no executor wakes for; a :class:`PacedCall` (the
+polls of a realtime controller) runs on a thread of its own when the node is alone in its
+process (``runner.spin``).
 """
 from __future__ import annotations
 
 from collections.abc import Callable
+import threading
 import time
 from typing import Any
 
@@ -66,14 +69,38 @@ class GraphNode(_node_base()):
                                                tp.qos_profile(tp.DIAGNOSTICS))
         self._diag_timer = self.create_timer(diagnostics_period, self.publish_diagnostics,
                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.lock = threading.RLock()
+        """Held by every :class:`PacedCall` run on a thread, by the diagnostics report and by
+        a parameter change (``params.ParameterSet``): those run one at a time, as on one
+        executor."""
+        self._paced: list[PacedCall] = []
 
-    def prepare_executor(self) -> None:
-        """Runs once on the executor's thread (``runner.spin``) of a process this node has
-        alone: SCHED_FIFO at ``executor_priority`` where the process may (0: nothing
-        done), said in the log and in /diagnostics (``realtime_setup``)."""
+    def paced(self, period: float, callback: Callable[[], Any]) -> None:
+        """Call ``callback`` every ``period`` seconds of steady time: by a steady timer of
+        this node's executor, or, in a process this node has alone, on a thread of its own
+        (``runner.spin`` takes them: :meth:`take_paced`). A wake-up through rclpy's
+        EventsExecutor cost about 130 us of CPU here, one of a sleeping thread about 20."""
+        from rclpy.clock import Clock, ClockType
+        timer = self.create_timer(period, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._paced.append(PacedCall(period, callback, timer))
+
+    def take_paced(self) -> list['PacedCall']:
+        """The :meth:`paced` calls, their timers destroyed: the caller runs them
+        (``runner.run_paced``) under :attr:`lock`."""
+        for call in self._paced:
+            if call.timer is not None:
+                self.destroy_timer(call.timer)
+                call.timer = None
+        return list(self._paced)
+
+    def prepare_executor(self, thread: str = 'executor') -> None:
+        """Runs once on the thread that serves the node's work (``runner.spin``: the
+        executor's, or ``thread`` = 'poll' for its :meth:`paced` calls) in a process this
+        node has alone: SCHED_FIFO at ``executor_priority`` where the process may (0:
+        nothing done), said in the log and in /diagnostics (``realtime_setup``)."""
         if self.executor_priority > 0:
             from .realtime import fifo_priority
-            self.executor_setup = 'executor thread ' + fifo_priority(self.executor_priority)
+            self.executor_setup = f'{thread} thread ' + fifo_priority(self.executor_priority)
             self.get_logger().info(self.executor_setup)
 
     def refuse(self, topic: str, reason: str) -> None:
@@ -124,7 +151,8 @@ class GraphNode(_node_base()):
         from diagnostic_msgs.msg import DiagnosticArray
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
-        msg.status = [self.diagnostic_status()]
+        with self.lock:
+            msg.status = [self.diagnostic_status()]
         self._diag_pub.publish(msg)
 
     def expire_inputs(self, on: bool, max_age: float | None = None) -> None:
@@ -177,16 +205,16 @@ class GraphNode(_node_base()):
         """A subscription to a JointState/JointTrajectory contract topic that no executor
         wakes for: :meth:`PolledSubscription.poll` takes every waiting message and calls
         ``callback`` on each as :meth:`topic_sub` does (``receive_time``: also the
-        middleware's receive time [ns, system clock]). ``period`` [s]: a steady timer polls it;
-        None: the node polls it itself (the plant, at its period boundary). ``qos``: a QoS
-        profile instead of the contract's (a viewer reads the newest sample, best effort).
-        ``last_sample``: of a sample block, only its newest sample (a viewer's decimation).
+        middleware's receive time [ns, system clock]). ``period`` [s]: polled every so often
+        (:meth:`paced`); None: the node polls it itself (the plant, at its period boundary).
+        ``qos``: a QoS profile instead of the contract's (a viewer reads the newest sample,
+        best effort). ``last_sample``: of a sample block, only its newest sample (a viewer's
+        decimation).
 
         The subscription lives on a hidden reader node (``_<name>_reader``, no global
         arguments) under the topic name this node resolves, remappings included. One wake-up
         per poll instead of one per message: per message, rclpy's executor costs more than
         everything the node does with it."""
-        from rclpy.clock import Clock, ClockType
         if _parser(topic) is None:
             raise ValueError(f'{topic.name}: only JointState / JointTrajectory topics are polled')
         if self._reader is None:
@@ -201,7 +229,7 @@ class GraphNode(_node_base()):
         polled = PolledSubscription(sub, self._raw_handler(topic, callback, skip,
                                                            receive_time, last_sample))
         if period is not None:
-            self.create_timer(period, polled.poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.paced(period, polled.poll)
         return polled
 
     def _raw_handler(self, topic: tp.Topic, callback: Callable,
@@ -262,6 +290,18 @@ class GraphNode(_node_base()):
 
 def _never_called(*_args: Any) -> None:
     """Callback of the polled subscriptions (their node is never spun)."""
+
+
+class PacedCall:
+    """A callback due every ``period`` seconds (:meth:`GraphNode.paced`); ``timer``: the
+    executor's timer that calls it, None once a thread runs it."""
+
+    __slots__ = ('period', 'callback', 'timer')
+
+    def __init__(self, period: float, callback: Callable[[], Any], timer) -> None:
+        self.period = float(period)
+        self.callback = callback
+        self.timer = timer
 
 
 class PolledSubscription:

@@ -383,4 +383,9 @@ class ParameterSet:
         self.values.update({n: self.specs[n].coerce(v) for n, v in changes.items()})
         self.config = config
         if self._apply is not None and changes:
-            self._apply(config, set(changes))
+            lock = getattr(self._node, 'lock', None)  # a GraphNode's paced thread may run
+            if lock is None:
+                self._apply(config, set(changes))
+            else:
+                with lock:
+                    self._apply(config, set(changes))

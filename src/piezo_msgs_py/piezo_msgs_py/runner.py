@@ -128,7 +128,14 @@ def spin(nodes, poll: float = 0.1, executor: Callable[[Any], Any] | None = None)
         if setup is not None:
             setup()  # on this thread, the executor's (``realtime.executor_setup``)
     elif not loops and len(nodes) == 1 and hasattr(nodes[0], 'prepare_executor'):
-        nodes[0].prepare_executor()  # alone in its process: its thread's scheduling
+        paced = nodes[0].take_paced() if hasattr(nodes[0], 'take_paced') else []
+        if paced:  # alone in its process: its polls on a thread (scheduled there)
+            import threading
+            fast = threading.Thread(target=run_paced, args=(nodes[0], paced, stop),
+                                    name='paced', daemon=True)
+            fast.start()
+        else:
+            nodes[0].prepare_executor()  # alone in its process: its thread's scheduling
     if loop is not None:
         loop.prepare()
     try:
@@ -180,6 +187,27 @@ def run_fast_loop(loop: Any, stop: list) -> None:
             continue
         if wait_until(due, loop.spin_tail, max_sleep=0.05):
             loop.step()
+
+
+def run_paced(node: Any, calls: Sequence[Any], stop: list) -> None:
+    """A node's paced calls (``GraphNode.take_paced``) on this thread until ``stop`` is
+    non-empty, each under ``node.lock``, every ``call.period`` seconds on absolute deadlines
+    (one that fell behind by a whole period skips ahead, it does not catch up in a burst).
+    ``node.prepare_executor()`` first: the node's scheduling is this thread's."""
+    from .realtime import wait_until
+    node.prepare_executor('poll')
+    now = time.monotonic()
+    due = [now + c.period for c in calls]
+    while not stop:
+        i = min(range(len(calls)), key=due.__getitem__)
+        if not wait_until(due[i], 0.0, max_sleep=0.05):
+            continue
+        with node.lock:
+            calls[i].callback()
+        due[i] += calls[i].period
+        now = time.monotonic()
+        if due[i] < now:
+            due[i] = now + calls[i].period
 
 
 def ignore_signals() -> None:

@@ -69,19 +69,20 @@ class AdaptiveDitherNode(GraphNode):
             self._ref_sub = self.polled_sub(tp.REFERENCE, self._on_reference,
                                             skip=self._already_used)
             self._state_sub = self.polled_sub(tp.STATE, self._on_state)
-            from rclpy.clock import Clock, ClockType
-            self.create_timer(self.cfg.period * self.cfg.publish_burst, self._poll,
-                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.paced(self.cfg.period * self.cfg.publish_burst, self._poll)
         self._amp_out = SampleBlock()  # dither_amplitude samples not yet published
         self._amp_since = 0.0
-        from rclpy.clock import Clock, ClockType
-        self._flush_timer = self.create_timer(
-            FLUSH_PERIOD, self._flush_stale, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        if self.cfg.mode == 'lockstep':  # realtime: the poll sees to it
+            from rclpy.clock import Clock, ClockType
+            self.create_timer(FLUSH_PERIOD, self._flush_stale,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _poll(self) -> None:
-        """Realtime: take the references, then the states, that came (one block)."""
+        """Realtime: take the references, then the states, that came (one block); a burst
+        left incomplete for FLUSH_PERIOD goes out."""
         self._ref_sub.poll()
         self._state_sub.poll()
+        self._flush_stale()
 
     def _apply(self, cfg: AdaptiveConfig, changed: set[str]) -> None:
         old = self.cfg
@@ -163,7 +164,7 @@ class AdaptiveDitherNode(GraphNode):
         publish_blocks(((self._amp_out, self._amp_pub),))
 
     def _flush_stale(self) -> None:
-        """Timer: a burst left incomplete (the plant stopped) goes out after FLUSH_PERIOD."""
+        """A burst left incomplete (the plant stopped) goes out after FLUSH_PERIOD."""
         if self._amp_out and time.monotonic() - self._amp_since >= FLUSH_PERIOD:
             self._flush()
 
