@@ -289,6 +289,31 @@ def test_unfinished_bag_holds_everything_up_to_the_last_flush(tmp_path):
     assert read_joint_states(path, 'state')['position'].shape == (150, 2)
 
 
+def test_metadata_text_is_the_dump_of_the_metadata(tmp_path):
+    """The flush's metadata.yaml comes from a template (numbers filled in): it must be what
+    PyYAML makes of the metadata, through writes, new topics and custom data."""
+    from piezo_msgs_py.bag import _dump
+    writer = BagWriter(tmp_path / 'meta', flush_period_s=1e9)
+    writer.open()
+    assert writer.metadata_text() == _dump(writer.metadata())  # empty
+    writer.add_topic('/state', 'sensor_msgs/msg/JointState',
+                     [qos_profile_dict(depth=1000)])
+    for k in range(30):
+        writer.write('/state', serialize_message(joint_state(k)), T0 + 7 * k)
+        assert writer.metadata_text() == _dump(writer.metadata())
+    writer.add_topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray')
+    writer.write('/diagnostics', serialize_message(DiagnosticArray()), T0 - 5)
+    writer.set_custom_data('run', 'tracking')
+    writer.add_dropped(3)
+    text = writer.metadata_text()
+    assert text == _dump(writer.metadata())
+    info = yaml.safe_load(text)['rosbag2_bagfile_information']
+    assert info['message_count'] == 31 and info['starting_time'] == {
+        'nanoseconds_since_epoch': T0 - 5}
+    assert info['custom_data'] == {DROPPED_KEY: '3', 'run': 'tracking'}
+    writer.finish()
+
+
 def test_truncated_file_is_read_partially_and_flagged(tmp_path):
     path = tmp_path / 'cut'
     writer = BagWriter(path, flush_period_s=1e9)

@@ -196,6 +196,11 @@ class _IndentDumper(yaml.SafeDumper):
         super().increase_indent(flow, False)
 
 
+_MARK = 1_357_924_680_135_792_000
+"""Placeholders of metadata_text's template: 19 digits, as long as the longest number in a
+bag's metadata (2^63 - 1, an infinite QoS duration), so none is part of another number."""
+
+
 def _dump(data: Any) -> str:
     return yaml.dump(data, Dumper=_IndentDumper, default_flow_style=False, sort_keys=False,
                      allow_unicode=True, width=1 << 16)
@@ -260,6 +265,7 @@ class BagWriter:
         self._topics: dict[str, _Topic] = {}
         self._schemas: dict[str, int] = {}
         self._custom: dict[str, str] = {}
+        self._meta_template: tuple | None = None  # see metadata_text
         self._stream: Any = None
         self._mcap: McapWriter | None = None
         self._summary_offsets: list[Any] | None = None
@@ -455,6 +461,28 @@ class BagWriter:
         """Return the ``metadata.yaml`` content for the current state."""
         start = self._t_min if self._t_min is not None else 0
         duration = self._t_max - start if self._t_min is not None else 0
+        return self._metadata(start, duration, self._count,
+                              [t.count for t in self._topics.values()])
+
+    def metadata_text(self) -> str:
+        """``metadata.yaml`` for the current state: what ``_dump(self.metadata())`` gives,
+        from a template dumped once per set of topics and custom data (PyYAML took 10-30 ms
+        per dump, at every flush), its numbers filled in."""
+        key = (len(self._topics), tuple(self._custom.items()))
+        if self._meta_template is None or self._meta_template[0] != key:
+            n = len(self._topics)
+            marks = [_MARK + i for i in range(n + 3)]
+            text = _dump(self._metadata(marks[0], marks[1], marks[2], marks[3:]))
+            self._meta_template = (key, text, [str(m) for m in marks])
+        _, text, marks = self._meta_template
+        start = self._t_min if self._t_min is not None else 0
+        duration = self._t_max - start if self._t_min is not None else 0
+        values = [start, duration, self._count] + [t.count for t in self._topics.values()]
+        for mark, v in zip(marks, values):
+            text = text.replace(mark, str(int(v)))
+        return text
+
+    def _metadata(self, start, duration, count, counts) -> dict[str, Any]:
         name = self.mcap_path.name
         topics = [{
             'topic_metadata': {
@@ -464,14 +492,14 @@ class BagWriter:
                 'offered_qos_profiles': [dict(p) for p in t.qos],
                 'type_description_hash': t.type_hash,
             },
-            'message_count': t.count,
-        } for t in self._topics.values()]
+            'message_count': c,
+        } for t, c in zip(self._topics.values(), counts)]
         info = {
             'version': METADATA_VERSION,
             'storage_identifier': 'mcap',
             'duration': {'nanoseconds': duration},
             'starting_time': {'nanoseconds_since_epoch': start},
-            'message_count': self._count,
+            'message_count': count,
             'topics_with_message_count': topics,
             'compression_format': '',
             'compression_mode': '',
@@ -480,7 +508,7 @@ class BagWriter:
                 'path': name,
                 'starting_time': {'nanoseconds_since_epoch': start},
                 'duration': {'nanoseconds': duration},
-                'message_count': self._count,
+                'message_count': count,
             }],
             'custom_data': dict(self._custom) or None,
             'ros_distro': ROS_DISTRO,
@@ -490,7 +518,7 @@ class BagWriter:
     def _write_metadata(self) -> None:
         tmp = self.metadata_path.with_name('metadata.yaml.tmp')
         with open(tmp, 'w', encoding='utf-8') as f:
-            f.write(_dump(self.metadata()))
+            f.write(self.metadata_text())
             f.flush()
             if self._fsync:
                 os.fsync(f.fileno())
