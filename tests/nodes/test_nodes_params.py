@@ -27,13 +27,11 @@ ADAPTIVE = 'adaptive_dither_pid'
 FF = 'inverse_dahl_feedforward'
 TRAJ = 'trajectory_generator'
 LOOKAHEAD = next(s.default for s in TRAJECTORY_SPECS if s.name == 'lookahead')
-MAX_LAG = 20
-"""Periods between the node's own period when it applied a set (the stamp of its
-/parameter_events message, on the plant's /clock: ``use_sim_time`` below) and the first
-dither_amplitude with the new value: the next period it computes, plus the block of
-``publish_burst`` periods it may have computed already. Judged on the node's clock, not on
-the latest message this process has received: under CI load the test's own listener fell
-279 periods behind a free-running lockstep graph."""
+SWITCH_WITHIN_S = 10.0
+"""Wall time within which a set shows in what this process receives. The stream is judged
+by its stamps, not against a period taken at the set: the node's /clock (use_sim_time) fell
+40-120 periods behind what it had computed under a CPU hog (best-effort /clock), and this
+process's own listener fell thousands of periods behind the lockstep graph."""
 
 
 @pytest.fixture(scope='module')
@@ -88,30 +86,31 @@ def _set(client, name: str, value, node: str = ADAPTIVE) -> int:
 
 def _switch(client, k0: int, name: str, value: float, ok) -> int:
     """Set ADAPTIVE ``name`` = ``value`` and return the period from which every
-    dither_amplitude message satisfies ``ok``. ``k0``: the last period this process had seen
-    before the set. The switch comes after k0 and within MAX_LAG periods of the period the
-    node was at when it applied the set."""
-    k_set = _set(client, name, value)
-    # the node's clock is at or ahead of what this process saw (less the /clock a state may
-    # come before)
-    assert k_set >= k0 - MAX_LAG, (k0, k_set)
-    assert wait_for(lambda: _period_now(client) > k_set + MAX_LAG + 5, 20)
-    with client.lock:
-        msgs = [m for m in client.messages['dither_amplitude']
-                if PERIODS.index(m.header.stamp) > k0]
-    first = next((i for i, m in enumerate(msgs) if ok(m)), None)
-    assert first is not None, f'no period after {k0} shows the change (set at {k_set})'
+    dither_amplitude message satisfies ``ok``: the switch is one period boundary, after k0
+    (the last period this process had seen before the set), every message from it on
+    satisfies ``ok``, and it shows within SWITCH_WITHIN_S."""
+    _set(client, name, value)
+
+    def after():
+        with client.lock:
+            return [m for m in client.messages['dither_amplitude']
+                    if PERIODS.index(m.header.stamp) > k0]
+    assert wait_for(lambda: any(ok(m) for m in after()), SWITCH_WITHIN_S), \
+        f'no period after {k0} shows the change'
+    assert wait_for(lambda: _period_now(client) > PERIODS.index(
+        next(m for m in after() if ok(m)).header.stamp) + 20, SWITCH_WITHIN_S)
+    msgs = after()
+    first = next(i for i, m in enumerate(msgs) if ok(m))
     assert all(ok(m) for m in msgs[first:])
-    k1 = PERIODS.index(msgs[first].header.stamp)
-    assert k1 - k_set <= MAX_LAG, (k0, k_set, k1)
-    return k1
+    return PERIODS.index(msgs[first].header.stamp)
 
 
 def _law_at_a1_3(client) -> int:
     """Set K_s = 0 and A_max above A1 = 3 (eq. (10) then gives A = clip(A1) = 3 exactly);
-    return the last period that may still show the values before."""
-    return max(_set(client, name, value)
-               for name, value in (('a_max', 10.0), ('k_s', 0.0), ('a1', 3.0))) + MAX_LAG
+    return the last period that still shows the values before."""
+    _set(client, 'a_max', 10.0)
+    _set(client, 'k_s', 0.0)
+    return _switch(client, _period_now(client), 'a1', 3.0, lambda m: m.effort[0] == 3.0) - 1
 
 
 def test_integer_literal_for_double_is_accepted_and_stored_as_double(graph):
@@ -188,17 +187,19 @@ def test_trajectory_stop_holds_the_reference(graph):
     def since(k):
         with client.lock:
             return [m for m in client.messages['reference'] if PERIODS.index(m.header.stamp) > k]
+
+    def held(m):
+        return all(p.velocities[0] == 0.0 for p in m.points)
     k0 = PERIODS.index(client.latest('reference').header.stamp)
-    k_set = _set(client, 'enabled', False, node=TRAJ)
-    # what was out when the node applied the set reaches at most the plant's period (its
-    # clock, within MAX_LAG) plus the lookahead; every message that starts later is held.
-    # Judged on the node's clock: this process's latest reference may lag the graph by
-    # hundreds of periods under load.
-    k_held = k_set + MAX_LAG + LOOKAHEAD
-    assert wait_for(lambda: PERIODS.index(client.latest('reference').header.stamp)
-                    > k_held + 2 * LOOKAHEAD, 10)
-    moving, held = since(k0 - 1), since(k_held)  # moving: from the last one seen before
-    assert any(p.velocities[0] != 0.0 for m in moving for p in m.points)
-    assert held and all(p.velocities[0] == 0.0 for m in held for p in m.points)
-    assert len({m.points[0].positions[0] for m in held}) == 1
+    _set(client, 'enabled', False, node=TRAJ)
+    # judged by the stamps (see SWITCH_WITHIN_S): from one message on, every reference is
+    # held, at the position where the moving one left off
+    assert wait_for(lambda: sum(map(held, since(k0))) > 2 * LOOKAHEAD // 10, SWITCH_WITHIN_S)
+    msgs = since(k0 - 1)  # from the last one seen before the set
+    first = next(i for i, m in enumerate(msgs) if held(m))
+    assert first > 0, 'the reference did not move before the set'
+    assert all(held(m) for m in msgs[first:])
+    assert len({tuple(m.points[0].positions) for m in msgs[first:]}) == 1
+    moving = msgs[first - 1]  # its last period's start is where the hold stays
+    assert list(msgs[first].points[0].positions) == list(moving.points[-3].positions)
     assert client.set_param(TRAJ, 'enabled', True).successful
