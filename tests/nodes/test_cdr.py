@@ -66,3 +66,55 @@ def test_a_sample_block_copies_what_it_is_given():
     block.add(Periods(1e-3).stamp(0), y)
     y[:] = 0.0
     assert cdr.samples_of(cdr.parse_trajectory(block.take()))[0].position == [1.0, 2.0]
+
+
+def _point_by_point(names, points) -> bytes:
+    """A JointTrajectory written field by field (``cdr._Writer``), for comparison."""
+    w = cdr._Writer()
+    w.time(5, 7)
+    w.string('')
+    w.strings(names)
+    w.u32(len(points))
+    for pos, vel, acc, eff, (ds, dns) in points:
+        for values in (pos, vel, acc, eff):
+            w.doubles(values)
+        w.time(ds, dns)
+    return bytes(w.buf)
+
+
+def test_points_of_one_layout_are_written_and_read_in_one_call():
+    """The one-struct-call path (points of one layout) against field-by-field writing and
+    rclpy: the same bytes, and rclpy's messages read back to the same numbers, for point
+    counts and names that put the points at either alignment; a point of another size takes
+    the point-by-point path."""
+    from builtin_interfaces.msg import Duration
+    from trajectory_msgs.msg import JointTrajectoryPoint
+    rng = np.random.default_rng(3)
+    for names in (['x', 'y'], ['x'], ['axis_a', 'b', 'c']):
+        for n in (1, 2, 3, 7, 21, 200):
+            for sizes in ((2, 2, 2, 0), (2, 2, 0, 2), (1, 0, 3, 0), (0, 0, 0, 0)):
+                odd = n // 2 if n > 2 and sizes == (2, 2, 0, 2) else None  # one 1-effort
+                points = [tuple(rng.normal(size=k if not (i == odd and f == 3) else 1)
+                                .tolist() for f, k in enumerate(sizes)) + ((i, 3 * i),)
+                          for i in range(n)]
+                msg = JointTrajectory(joint_names=names)
+                msg.header.stamp.sec, msg.header.stamp.nanosec = 5, 7
+                for pos, vel, acc, eff, (ds, dns) in points:
+                    msg.points.append(JointTrajectoryPoint(
+                        positions=pos, velocities=vel, accelerations=acc, effort=eff,
+                        time_from_start=Duration(sec=ds, nanosec=dns)))
+                got = cdr.parse_trajectory(serialize_message(msg))
+                assert (got.arrays is not None) == (odd is None), (names, n, sizes)
+                assert [(p.positions, p.velocities, p.accelerations, p.effort,
+                         (p.time_from_start.sec, p.time_from_start.nanosec))
+                        for p in got.points] == points
+                if sizes[3] == 0:  # what trajectory_bytes writes: no effort
+                    raw = cdr.trajectory_bytes(5, 7, names, [(a, b, c, t)
+                                                             for a, b, c, _, t in points])
+                    assert raw == _point_by_point(names, points)
+                    assert deserialize_message(raw, JointTrajectory) == msg
+                if sizes[2] == 0:  # what a sample block writes: no accelerations
+                    raw = cdr.sample_block_bytes(names, [(5 + ds, 7 + dns, a, b, e)
+                                                         for a, b, _, e, (ds, dns) in points])
+                    assert raw == _point_by_point(names, points)
+                    assert deserialize_message(raw, JointTrajectory) == msg

@@ -183,14 +183,32 @@ def joint_state_bytes(sec: int, nanosec: int, names, position=(), velocity=(),
     return bytes(w.buf)
 
 
+def _points_bytes(w: _Writer, sizes: tuple, flat: list, n: int) -> None:
+    """Append ``n`` points of ``sizes`` in one ``struct`` call: ``flat`` holds per point
+    each field's size and values, then time_from_start's sec and nanosec."""
+    w.buf += _points_struct((len(w.buf) - 4) % 8, sizes, n).pack(*flat)
+
+
 def trajectory_bytes(sec: int, nanosec: int, names, points) -> bytes:
     """Serialized trajectory_msgs/JointTrajectory; ``points``: (positions, velocities,
-    accelerations, (sec, nanosec) time_from_start) per point (effort empty)."""
+    accelerations, (sec, nanosec) time_from_start) per point (effort empty). Points of one
+    layout are written in one ``struct`` call."""
     w = _Writer()
     w.time(sec, nanosec)
     w.string('')
     w.strings(names)
     w.u32(len(points))
+    if points:
+        pos, vel, acc, _ = points[0]
+        sizes = (len(pos), len(vel), len(acc), 0)
+        flat: list = []
+        for pos, vel, acc, (ds, dns) in points:
+            if (len(pos), len(vel), len(acc)) != sizes[:3]:
+                break
+            flat += (sizes[0], *pos, sizes[1], *vel, sizes[2], *acc, 0, ds, dns)
+        else:
+            _points_bytes(w, sizes, flat, len(points))
+            return bytes(w.buf)
     for pos, vel, acc, (ds, dns) in points:
         w.doubles(pos)
         w.doubles(vel)
@@ -211,6 +229,18 @@ def sample_block_bytes(names, rows) -> bytes:
     w.string('')
     w.strings(names)
     w.u32(len(rows))
+    if rows:
+        sizes = (len(rows[0][2]), len(rows[0][3]), 0, len(rows[0][4]))
+        flat: list = []
+        for sec, nsec, pos, vel, eff in rows:
+            if (len(pos), len(vel), len(eff)) != (sizes[0], sizes[1], sizes[3]):
+                break
+            d = (sec - sec0) * 1_000_000_000 + nsec - nsec0
+            flat += (sizes[0], *pos, sizes[1], *vel, 0, sizes[3], *eff,
+                     d // 1_000_000_000, d % 1_000_000_000)
+        else:
+            _points_bytes(w, sizes, flat, len(rows))
+            return bytes(w.buf)
     for sec, nsec, pos, vel, eff in rows:
         d = (sec - sec0) * 1_000_000_000 + nsec - nsec0
         w.doubles(pos)

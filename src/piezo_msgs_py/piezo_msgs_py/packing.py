@@ -36,6 +36,7 @@ def trajectory_bytes(stamp, times: Sequence[float], r: np.ndarray, rd: np.ndarra
     """:func:`trajectory_msg` serialized (:mod:`piezo_msgs_py.cdr`)."""
     from .cdr import trajectory_bytes as pack
     points = []
+    r, rd, rdd = np.asarray(r).tolist(), np.asarray(rd).tolist(), np.asarray(rdd).tolist()
     for j, dt in enumerate(times):
         ns = int(round(dt * 1e9))
         points.append((r[j], rd[j], rdd[j], (ns // 1_000_000_000, ns % 1_000_000_000)))
@@ -61,6 +62,11 @@ def trajectory_msg(stamp, times: Sequence[float], r: np.ndarray, rd: np.ndarray,
     return msg
 
 
+def _floats(values) -> list:
+    """A copy of ``values`` as a list (of an array: its Python floats, in one call)."""
+    return values.tolist() if isinstance(values, np.ndarray) else list(values)
+
+
 class SampleBlock:
     """Samples of a per-period topic (``Topic.samples``) gathered into one message:
     :meth:`add` one period's sample, :meth:`take` the serialized block of all added so far
@@ -79,8 +85,8 @@ class SampleBlock:
         """One sample, stamped ``stamp`` (a builtin_interfaces/Time or anything with
         ``sec`` and ``nanosec``); the values are copied now (an array the caller reuses
         may change before the block is taken)."""
-        self.rows.append((stamp.sec, stamp.nanosec, list(position), list(velocity),
-                          list(effort)))
+        self.rows.append((stamp.sec, stamp.nanosec, _floats(position), _floats(velocity),
+                          _floats(effort)))
 
     def take(self) -> bytes | None:
         """The serialized block of the samples added since the last take, and clear."""
