@@ -33,10 +33,11 @@ import time
 
 import numpy as np
 
-SPIN_TAIL_S = 3e-5
+SPIN_TAIL_S = 1e-5
 """Busy-wait this long before each deadline [s] (the sleep before it is coarser). A
 SCHED_FIFO thread sleeps without timer slack, so the tail is spent spinning: 0.1 ms of it
-cost the stage's loop 70-80 us of CPU per 1 ms period (measurements, 2026-12-17)."""
+cost the stage's loop 70-80 us of CPU per 1 ms period, 30 us of it 17 % of the loop's
+samples; at 10 us the period jitter p99 stayed 85-120 us (measurements, 2026-12-17)."""
 MAX_LAG_PERIODS = 200
 """Behind by more than this many periods, the loop skips them instead of catching up."""
 

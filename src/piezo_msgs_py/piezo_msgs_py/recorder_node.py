@@ -87,7 +87,7 @@ RECORDER_SPECS = (
               read_only=True),
     ParamSpec('discovery_period_s', 0.5, 'graph discovery period [s]', 1e-3, 3600.0,
               read_only=True),
-    ParamSpec('poll_period_s', 0.01, 'single-publisher topics are taken from the middleware '
+    ParamSpec('poll_period_s', 0.02, 'single-publisher topics are taken from the middleware '
               'this often [s] (every waiting message at once; the reader history holds 1000 '
               'per topic)', 1e-4, 10.0, read_only=True),
     ParamSpec('queue_limit', 200000, 'messages queued for the writer thread before new ones '
