@@ -64,8 +64,8 @@ COMMON = (
               "periods only from the plant's stamps)", read_only=True,
               choices=MODES),
     ParamSpec('realtime.priority', PRODUCER_PRIORITY, "realtime: SCHED_FIFO priority of the "
-              "node's thread, below the stage's fast loop and its executor (used where the "
-              'process may; a node that waits for the CPU sends its inputs late), 0 = normal '
+              "node's polling thread, below the stage's fast loop and its executor (used where "
+              'the process may; a node that waits for the CPU sends its inputs late), 0 = normal '
               'scheduling [0-98]', 0, 98, read_only=True),
 )
 
