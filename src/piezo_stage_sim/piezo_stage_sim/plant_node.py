@@ -69,7 +69,7 @@ from .parameters import build_plant_config, plant_specs, PlantConfig
 from .servo import PositionPid
 from .stage import DahlStage
 
-OUT_BURST = 5
+OUT_BURST = 10
 """state (realtime), applied_command and feedback_command go out in sample blocks of this
 many periods (their subscribers, recorders, take one message per block); the last,
 incomplete one when the run ends. Lockstep: state goes out one sample per period, at once

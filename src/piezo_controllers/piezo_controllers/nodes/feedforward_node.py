@@ -52,7 +52,7 @@ from piezo_msgs_py.validation import (
     StampWindow,
 )
 
-POLL_PERIODS = 5
+POLL_PERIODS = 10
 """Realtime: the inputs are taken every this many command periods (they come ahead: the
 reference ``lookahead`` periods before the plant needs the command)."""
 
