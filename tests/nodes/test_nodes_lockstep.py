@@ -41,6 +41,7 @@ def adaptive_runs():
 def test_stage_tracks_end_to_end(adaptive_runs):
     run = adaptive_runs[0]
     assert run.counters['lockstep_faults'] == 0
+    assert run.counters['periods_stepped'] == run.counters['steps']  # stops at max_steps
     e = (run.r - run.y)[100:, 0]
     assert np.sqrt(np.mean(e ** 2)) < 2e-8  # paper: model = plant; start-up transient
     assert np.ptp(run.y[:, 0]) > 100e-6     # it moved along the 110 um sine
@@ -65,4 +66,5 @@ def test_equal_to_batch_bit_for_bit_lab_feedback_contour():
     ros, batch = _ros('lab', 'feedback', 'contour'), _batch('lab', 'feedback', 'contour')
     for f in FIELDS:
         assert np.array_equal(getattr(ros, f), getattr(batch, f)), f
+    assert ros.counters['periods_stepped'] == batch.counters['steps'] == 300
     assert ros.counters['dac_clips'] == batch.counters['dac_clips']

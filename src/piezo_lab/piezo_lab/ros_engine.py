@@ -19,8 +19,9 @@ bit for bit (tests/nodes/test_nodes_lockstep.py checks it).
 What differs from the batch RunResult: ``x`` (true position) is not on any topic; it is NaN.
 ``a``, ``a_eff``, ``e_t`` come from ``dither_amplitude`` when the controller is adaptive; else
 they are what the feedforward used (0, the constant amplitude, 0), as in the batch loop.
-``counters`` also holds ``lockstep_faults``, ``wall_time_s`` and ``steps_per_s`` (lockstep
-periods per wall second, from period 0 to the last applied command).
+``counters`` also holds ``periods_stepped`` (the stage's own count, its last report),
+``lockstep_faults``, ``wall_time_s`` and ``steps_per_s`` (lockstep periods per wall second,
+from period 0 to the last applied command).
 """
 from __future__ import annotations
 
@@ -266,7 +267,8 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
         out['a_eff'] = np.full((n, 2), controller.constant_amplitude())
     diag = collector.plant_diag
     wall = float(diag.get('run_wall_time_s', 'nan'))
-    counters = dict(steps=n, dac_clips=int(diag.get('dac_clips', 0)),
+    counters = dict(steps=n, periods_stepped=int(diag.get('period_index', -1)),
+                    dac_clips=int(diag.get('dac_clips', 0)),
                     adc_clips=int(diag.get('adc_clips', 0)),
                     refused_commands=int(diag.get('stage_refused_commands', 0)),
                     lockstep_faults=int(diag.get('lockstep_faults', 0)),

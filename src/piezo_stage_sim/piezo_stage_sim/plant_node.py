@@ -237,8 +237,9 @@ class DahlPlantNode(GraphNode):
         return True
 
     def _maybe_advance(self, k: int) -> None:
-        """Lockstep: advance when period k, the current one, is complete."""
-        if self.lockstep and k == self.stage.k and self._complete(k):
+        """Lockstep: advance when period k, the current one, is complete (never past
+        ``max_steps``: inputs queued ahead of the last period may still complete one)."""
+        if self.lockstep and not self.finished and k == self.stage.k and self._complete(k):
             self._advance()
 
     def _complete(self, k: int) -> bool:
