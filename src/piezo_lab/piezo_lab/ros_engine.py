@@ -50,6 +50,9 @@ from .listener import GraphListener
 
 RECORDER_REPORT_S = 0.2
 """bag_recorder's /diagnostics period in engine runs (the run waits for two alike)."""
+STATE_DEPTH = 10000
+"""History of this process's ``state`` reader (one sample per lockstep period), as the
+recorder's: a few seconds of lockstep, so a busy runner process loses none."""
 
 
 class GraphFailed(RuntimeError):
@@ -94,7 +97,7 @@ class Collector(GraphListener):
         every other series subscription has matched a publisher; call until it has."""
         if (self.series and self._state_sub is None
                 and all(sub.get_publisher_count() >= 1 for sub in self._series_subs)):
-            self._state_sub = self.listen(tp.STATE, self._on_state)
+            self._state_sub = self.listen(tp.STATE, self._on_state, depth=STATE_DEPTH)
 
     def _on_ref(self, msg) -> None:
         from piezo_msgs_py.validation import check_reference, reference_rows
@@ -272,6 +275,7 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
                     adc_clips=int(diag.get('adc_clips', 0)),
                     refused_commands=int(diag.get('stage_refused_commands', 0)),
                     lockstep_faults=int(diag.get('lockstep_faults', 0)),
+                    lockstep_ack_wait_s=float(diag.get('lockstep_ack_wait_s', 0.0)),
                     wall_time_s=wall, steps_per_s=n / wall if wall > 0 else float('nan'),
                     recorded=bool(record), teardown_hangs=hung, mode=mode, stage=stage,
                     **{k: int(diag[k]) for k in ('deadline_misses', 'input_misses',

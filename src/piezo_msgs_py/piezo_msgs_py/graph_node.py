@@ -171,9 +171,10 @@ class GraphNode(_node_base()):
         age = MAX_INPUT_AGE_S if max_age is None else max_age
         self.max_input_age_ns = int(age * 1e9) if on else None
 
-    def topic_pub(self, topic: tp.Topic):
-        """Create the publisher of a contract topic."""
-        return self.create_publisher(tp.message_type(topic), topic.name, tp.qos_profile(topic))
+    def topic_pub(self, topic: tp.Topic, depth: int | None = None):
+        """Create the publisher of a contract topic (``depth``: default the contract's)."""
+        return self.create_publisher(tp.message_type(topic), topic.name,
+                                     tp.qos_profile(topic, depth=depth))
 
     def topic_sub(self, topic: tp.Topic, callback: Callable, depth: int | None = None,
                   skip: Callable[[int, int], bool] | None = None):

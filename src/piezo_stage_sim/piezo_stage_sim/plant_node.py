@@ -53,6 +53,7 @@ import time
 
 import numpy as np
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.graph_node import GraphNode
@@ -79,6 +80,15 @@ LOCKSTEP_SLACK = 200
 k - LOCKSTEP_SLACK, while it has a publisher. Nothing in the loop waits for it with the
 feedback controller, and a fast lockstep graph outran adaptive_dither_pid by more than its
 1000-period stamp window: the amplitudes of those periods were lost from the record."""
+LOCKSTEP_ACK_PERIODS = 5000
+"""Lockstep: every this many periods the plant waits until every reliable reader of
+``state`` (a recorder above all) has acknowledged all of it (``wait_for_all_acked``, at
+most ``lockstep_timeout``; 30-50 ms, a heartbeat's round). Nothing else in lockstep waits
+for a recorder: at 2000-3000 periods per second, a reader starved for half a second fell
+more than the writer's 1000 samples behind, and those were lost from the bag (the main job
+repeated the run). Lockstep's ``state`` writer keeps ``LOCKSTEP_STATE_DEPTH`` samples, so a
+reader within this many periods at every wait cannot lose one."""
+LOCKSTEP_STATE_DEPTH = 4 * LOCKSTEP_ACK_PERIODS
 POLL_COMMANDS = 8
 POLL_REFERENCES = 1
 """Realtime: most ``command`` / ``reference`` messages taken per period step (a reference
@@ -111,14 +121,17 @@ class DahlPlantNode(GraphNode):
         self.periods = Periods(cfg.stage.command_period)
         self.lockstep = cfg.mode == 'lockstep'
         self.expire_inputs(not self.lockstep)  # inputs published > 0.5 s ago: a backlog
-        self.counters.update(lockstep_faults=0, stale_commands=0, input_misses=0,
+        self.counters.update(lockstep_faults=0, lockstep_ack_timeouts=0, stale_commands=0,
+                             input_misses=0,
                              late_periods=0, skipped_periods=0, dac_clips=0, adc_clips=0,
                              guard_voltage_clips=0, guard_slew_clips=0, watchdog_trips=0,
                              servo_clips=0)
         self._ahead = max(10, int(STAMP_AHEAD_S / cfg.stage.command_period))
         self._missing = 0  # consecutive periods without their inputs
+        self._ack_wait_s = 0.0  # lockstep: wall time spent in _wait_acked [s]
         self.watchdog_active = False
-        self._state_pub = self.topic_pub(tp.STATE)
+        self._state_pub = self.topic_pub(tp.STATE, LOCKSTEP_STATE_DEPTH if self.lockstep
+                                         else None)
         self._applied_pub = self.topic_pub(tp.APPLIED_COMMAND)
         self._fb_pub = self.topic_pub(tp.FEEDBACK_COMMAND)
         self._clock_pub = self.topic_pub(tp.CLOCK) if self.lockstep else None
@@ -269,7 +282,21 @@ class DahlPlantNode(GraphNode):
         self._state_out.add(stamp, self._y, self.stage.velocity, self.stage.hysteresis_force())
         if self.lockstep:
             self._state_pub.publish(self._state_out.take())
+            if k and k % LOCKSTEP_ACK_PERIODS == 0:
+                self._wait_acked()
         self._announced = k
+
+    def _wait_acked(self) -> None:
+        """Lockstep: wait until every reader has all of ``state`` (``LOCKSTEP_ACK_PERIODS``);
+        a reader that does not within ``lockstep_timeout`` is counted and warned of."""
+        t0 = time.monotonic()
+        if not self._state_pub.wait_for_all_acked(Duration(seconds=self.cfg.lockstep_timeout)):
+            self.counters['lockstep_ack_timeouts'] += 1
+            self.get_logger().warning(
+                f'period {self.stage.k}: a reader of state has not acknowledged it within '
+                f'{self.cfg.lockstep_timeout:g} s: it may lose samples',
+                throttle_duration_sec=1.0)
+        self._ack_wait_s += time.monotonic() - t0
 
     def _period_command(self) -> tuple[np.ndarray, np.ndarray, bool]:
         """(u_k, u_fb,k, complete) for the current period; drops its and older inputs."""
@@ -439,9 +466,11 @@ class DahlPlantNode(GraphNode):
         self.get_logger().info(f'fast loop: {self.realtime_setup}')
 
     def prepare_executor(self) -> None:
-        """Runs once on the executor's thread (``runner.spin``): SCHED_FIFO below the loop
-        where the process may (``realtime.executor_setup``)."""
-        self.executor_setup = executor_setup(self.cfg.rt_priority)
+        """Runs once on the executor's thread (``runner.spin``): realtime, SCHED_FIFO below
+        the loop where the process may (``realtime.executor_setup``). Lockstep: normal
+        scheduling (no deadline to keep; on SCHED_FIFO the plant's work starved the
+        recorder, which nothing waits for)."""
+        self.executor_setup = executor_setup(0 if self.lockstep else self.cfg.rt_priority)
         self.get_logger().info(self.executor_setup)
 
     def _safe_command(self) -> np.ndarray:
@@ -473,7 +502,9 @@ class DahlPlantNode(GraphNode):
         if self.started:
             end = self._t_end if self.finished else time.monotonic()
             extra['run_wall_time_s'] = f'{end - self._t_start:.6f}'
-            if not self.lockstep:
+            if self.lockstep:
+                extra['lockstep_ack_wait_s'] = f'{self._ack_wait_s:.6f}'
+            else:
                 # periods stepped per period of wall time, this report's window
                 extra['realtime_factor'] = f'{self.rate_hz * self.periods.period:.4f}'
                 wall = self.clock.wall_periods(end)
