@@ -15,6 +15,7 @@ Python floats); a big-endian or otherwise unexpected buffer is deserialized by r
 """
 from __future__ import annotations
 
+from functools import lru_cache
 import struct
 from typing import Any
 
@@ -87,14 +88,11 @@ class PointArrays:
         self.width = len(flat) // n if n else 0
         self._array = None
 
-    def _start(self, field: str) -> int:
-        i = _POINT_FIELDS.index(field)
-        return i + 1 + sum(self.sizes[:i])
-
     def field(self, name: str, i: int) -> list[float]:
         """Point i's values of field ``name``."""
-        o = i * self.width + self._start(name)
-        return list(self.flat[o:o + self.sizes[_POINT_FIELDS.index(name)]])
+        a, b = _spans(self.sizes)[name]
+        o = i * self.width
+        return list(self.flat[o + a:o + b])
 
     @property
     def sec(self) -> tuple:
@@ -108,8 +106,8 @@ class PointArrays:
         import numpy as np
         if self._array is None:
             self._array = np.array(self.flat, dtype=np.float64).reshape(self.n, self.width)
-        o = self._start(name)
-        return self._array[:, o:o + self.sizes[_POINT_FIELDS.index(name)]]
+        a, b = _spans(self.sizes)[name]
+        return self._array[:, a:b]
 
     positions = property(lambda self: self._values('positions'))
     velocities = property(lambda self: self._values('velocities'))
@@ -129,6 +127,17 @@ class PointArrays:
 
 
 _POINT_FIELDS = ('positions', 'velocities', 'accelerations', 'effort')
+
+
+@lru_cache(maxsize=64)
+def _spans(sizes: tuple) -> dict[str, tuple[int, int]]:
+    """Where each field's values lie within one point of :attr:`PointArrays.flat`
+    (after its size word), for points of field ``sizes``."""
+    out, o = {}, 0
+    for name, size in zip(_POINT_FIELDS, sizes):
+        out[name] = (o + 1, o + 1 + size)
+        o += 1 + size
+    return out
 
 
 # writing -----------------------------------------------------------------------------------
