@@ -39,17 +39,19 @@ def feedforward_periods(r, rd, rdd, params, q, r_last, f_h, mean, literal, u):
             p = params[i]
             q1, q2 = q[i, 0], q[i, 1]
             last = r_last[i]
-            total = np.empty(3)
-            f0 = 0.0
+            t0 = t1 = t2 = f0 = 0.0  # the total force at each node [N]; F_h at the first
             for j in range(n_nodes):
                 q1, q2 = dahl_advance(q1, q2, r[b, j, i] - last, p, literal)
                 last = r[b, j, i]
                 fh = hysteresis_force(q1, q2, rd[b, j, i], p)
+                total = p[0] * rdd[b, j, i] + p[1] * rd[b, j, i] + p[2] * r[b, j, i] + fh
                 if j == 0:
-                    f0 = fh
-                mech = p[0] * rdd[b, j, i] + p[1] * rd[b, j, i] + p[2] * r[b, j, i]
-                total[j] = mech + fh
-            force = s0 * total[0] + s1 * total[1] + s2 * total[2] if mean else total[0]
+                    f0, t0 = fh, total
+                elif j == 1:
+                    t1 = total
+                else:
+                    t2 = total
+            force = s0 * t0 + s1 * t1 + s2 * t2 if mean else t0
             u[b, i] = force / p[3]
             q[i, 0], q[i, 1] = q1, q2
             r_last[i] = last
