@@ -20,7 +20,6 @@ from ros_helpers import fifo_threads, may_use_fifo
 from piezo_gcs import emulator
 from piezo_gcs.device import EmulatedController, MAX_LINE
 from piezo_gcs.protocol import parse_array, parse_items, ProtocolError, reply_complete
-from piezo_gcs.servo_cycle import AxisServo
 from piezo_stage_sim.model import stage_profile
 from piezo_stage_sim.servo import gains_for_rate, PidGains, PositionPid
 from piezo_stage_sim.stage import DahlStage, quantize
@@ -59,17 +58,6 @@ def _array(d: EmulatedController, line: str, columns: int) -> np.ndarray:
 
 def _counter(d: EmulatedController, name: str) -> int:
     return int(parse_items(d.handle('XCN?', 't'))[name])
-
-
-def test_axis_servo_is_the_stage_servo_law():
-    gains = PidGains(k_p=5e7, k_i=1e10, k_d=2e3, tau_d=2e-4, u_min=-30.0, u_max=30.0)
-    ref, mine = PositionPid(gains, n_axes=1), AxisServo(gains)
-    rng = np.random.default_rng(3)
-    for k in range(3000):
-        r = 5e-6 * np.sin(k / 100) + (20e-6 if 1000 < k < 1500 else 0.0)  # saturates
-        y = float(rng.normal(0.0, 2e-6))
-        expected = ref.step(np.array([r]), np.array([y]), 2e-4)[0]
-        assert mine.step(r, y, 2e-4) == pytest.approx(expected, rel=1e-12, abs=1e-12), k
 
 
 def test_the_servo_cycle_is_the_stage_model_with_its_servo():

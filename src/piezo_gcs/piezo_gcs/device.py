@@ -30,8 +30,8 @@ side are here, in :class:`EmulatedController`; each of its parts is a module of 
   ``WGO``), their advance per cycle and stream underruns;
 - ``piezo_gcs.data_recorder``: ``DRC``, ``RTR``, ``DRL?``, ``DRR?``;
 - ``piezo_gcs.fault_injection``: ``XFI``;
-- ``piezo_gcs.servo_cycle``: the axis PID (:class:`AxisServo`), the servo cycle and the safe
-  state;
+- ``piezo_gcs.servo_cycle``: the servo cycle (the axis PID is the stage's,
+  ``piezo_stage_sim.servo.AxisPid``) and the safe state;
 - ``piezo_gcs.arguments``: command arguments and the error codes they are refused with
   (the codes' meanings: ``piezo_gcs.protocol.ERRORS``).
 """
@@ -44,14 +44,14 @@ import threading
 import numpy as np
 
 from piezo_stage_sim.model import stage_profile
-from piezo_stage_sim.servo import gains_for_rate, PidGains
+from piezo_stage_sim.servo import AxisPid, gains_for_rate, PidGains
 from piezo_stage_sim.stage import DahlStage
 
 from .axis_commands import AxisCommands
 from .data_recorder import DataRecorder, DEFAULT_RECORD_TABLES, N_RECORD_TABLES
 from .fault_injection import FaultInjection
 from .protocol import format_reply, GcsError, split_command
-from .servo_cycle import AxisServo, ServoCycle
+from .servo_cycle import ServoCycle
 from .wave_generator import N_GENERATORS, N_WAVE_TABLES, WaveGenerator, WaveGenerators, WaveTable
 
 IDN = 'piezo_gcs, gcs_emulator (GCS 2.0 subset after E-727), 0, 0.1.0'
@@ -117,7 +117,7 @@ class EmulatedController(AxisCommands, WaveGenerators, DataRecorder, FaultInject
         self._fault: tuple[str, int, float, object] | None = None
         # axes
         self.servo_on = [False, False]
-        self.servo = [AxisServo(self.default_gains), AxisServo(self.default_gains)]
+        self.servo = [AxisPid(self.default_gains), AxisPid(self.default_gains)]
         self.target = [0.0, 0.0]          # closed-loop target [m]
         self.sva = [0.0, 0.0]             # open-loop base voltage [V]
         self.ff = [0.0, 0.0]              # held feedforward voltage [V]

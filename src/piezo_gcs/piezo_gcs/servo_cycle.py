@@ -1,10 +1,10 @@
 """The emulated controller's real-time servo cycle.
 
-:class:`AxisServo` is one axis's position PID. :class:`ServoCycle` is what
-:meth:`~piezo_gcs.device.EmulatedController.run_cycles` runs once per cycle (``1 / cycle_hz``
-of plant time): sample the sensor, advance the running wave generators
-(``piezo_gcs.wave_generator``), ramp the open-loop voltages to 0 V in the safe state, per axis
-the servo's output (servo on) or the wave point / ``SVA`` value (servo off) plus the
+:class:`ServoCycle` is what :meth:`~piezo_gcs.device.EmulatedController.run_cycles` runs
+once per cycle (``1 / cycle_hz`` of plant time): sample the sensor, advance the running wave
+generators (``piezo_gcs.wave_generator``), ramp the open-loop voltages to 0 V in the safe
+state, per axis the servo's output (servo on: ``piezo_stage_sim.servo.AxisPid``, the
+stage's own law) or the wave point / ``SVA`` value (servo off) plus the
 feedforward, clipped to VMI..VMA, the stage's step, and every ``RTR`` cycles one sample of the
 data recorder (``piezo_gcs.data_recorder``); and the safe state a host that went silent
 leaves the device in (error 73). The state it works on is the controller's
@@ -12,57 +12,7 @@ leaves the device in (error 73). The state it works on is the controller's
 """
 from __future__ import annotations
 
-from piezo_stage_sim.servo import PidGains
-
 from .protocol import AXES
-
-
-class AxisServo:
-    """The position PID of one axis: the law of :class:`piezo_stage_sim.servo.PositionPid`
-    (parallel form, filtered derivative on the measurement, output limits, conditional
-    integration) on plain floats, so each axis has its own gains (``SPA``) and a cycle costs
-    about a microsecond instead of a vectorised call's fifteen. SI: error [m], output [V].
-    """
-
-    __slots__ = ('gains', 'k_p', 'k_i', 'k_d', 'tau_d', 'u_min', 'u_max', 'integral',
-                 'd_term', 'y_last', 'output')
-
-    def __init__(self, gains: PidGains) -> None:
-        self.set_gains(gains)
-        self.reset()
-
-    def set_gains(self, gains: PidGains) -> None:
-        """Take new gains from the next cycle on (the integral is clipped to the limits)."""
-        self.gains = gains
-        self.k_p, self.k_i, self.k_d = gains.k_p, gains.k_i, gains.k_d
-        self.tau_d, self.u_min, self.u_max = gains.tau_d, gains.u_min, gains.u_max
-        if hasattr(self, 'integral'):
-            self.integral = min(max(self.integral, self.u_min), self.u_max)
-
-    def reset(self, integral: float = 0.0) -> None:
-        """Clear the derivative state; start the integral at ``integral`` [V] (bumpless
-        switch-on: the voltage the axis had)."""
-        self.integral = min(max(integral, self.u_min), self.u_max)
-        self.d_term = 0.0
-        self.y_last = None
-        self.output = self.integral
-
-    def step(self, reference: float, measured: float, dt: float) -> float:
-        """The PID voltage [V] for ``reference - measured`` [m] over ``dt`` [s] (> 0)."""
-        e = reference - measured
-        if self.y_last is not None and self.k_d > 0.0:
-            tau = self.tau_d
-            self.d_term = (tau / (tau + dt) * self.d_term
-                           - self.k_d * (measured - self.y_last) / (tau + dt))
-        self.y_last = measured
-        candidate = self.integral + self.k_i * e * dt
-        unsat = self.k_p * e + candidate + self.d_term
-        u_min, u_max = self.u_min, self.u_max
-        out = u_max if unsat > u_max else (u_min if unsat < u_min else unsat)
-        if not ((unsat > u_max and e > 0.0) or (unsat < u_min and e < 0.0)):
-            self.integral = candidate
-        self.output = out
-        return out
 
 
 class ServoCycle:

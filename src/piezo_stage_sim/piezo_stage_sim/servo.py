@@ -70,37 +70,89 @@ def gains_for_rate(rate_hz: float, gains: PidGains = PidGains()) -> PidGains:
     return replace(gains, k_p=gains.k_p * s, k_i=gains.k_i * s * s)
 
 
+class AxisPid:
+    """The position PID of one axis on plain floats (parallel form, filtered derivative on
+    the measurement, output limits, conditional integration): a period costs about a
+    microsecond instead of a vectorised call's fifteen. The stage's servo
+    (:class:`PositionPid`, one per axis) and the emulated controller's servo cycle
+    (``piezo_gcs.servo_cycle``, its own gains per axis) both run it. SI: error [m],
+    output [V]."""
+
+    __slots__ = ('gains', 'k_p', 'k_i', 'k_d', 'tau_d', 'u_min', 'u_max', 'integral',
+                 'd_term', 'y_last', 'output')
+
+    def __init__(self, gains: PidGains) -> None:
+        self.set_gains(gains)
+        self.reset()
+
+    def set_gains(self, gains: PidGains) -> None:
+        """Take new gains from the next period on (the integral is clipped to the limits)."""
+        self.gains = gains
+        self.k_p, self.k_i, self.k_d = gains.k_p, gains.k_i, gains.k_d
+        self.tau_d, self.u_min, self.u_max = gains.tau_d, gains.u_min, gains.u_max
+        if hasattr(self, 'integral'):
+            self.integral = min(max(self.integral, self.u_min), self.u_max)
+
+    def reset(self, integral: float = 0.0) -> None:
+        """Clear the derivative state; start the integral at ``integral`` [V] (bumpless
+        switch-on: the voltage the axis had)."""
+        self.integral = min(max(integral, self.u_min), self.u_max)
+        self.d_term = 0.0
+        self.y_last = None
+        self.output = self.integral
+
+    def step(self, reference: float, measured: float, dt: float) -> float:
+        """The PID voltage [V] for ``reference - measured`` [m] over ``dt`` [s] (> 0)."""
+        e = reference - measured
+        if self.y_last is not None and self.k_d > 0.0:
+            # derivative on the measurement, filtered: tau dD/dt + D = -k_d dy/dt
+            tau = self.tau_d
+            self.d_term = (tau / (tau + dt) * self.d_term
+                           - self.k_d * (measured - self.y_last) / (tau + dt))
+        self.y_last = measured
+        candidate = self.integral + self.k_i * e * dt
+        unsat = self.k_p * e + candidate + self.d_term
+        u_min, u_max = self.u_min, self.u_max
+        out = u_max if unsat > u_max else (u_min if unsat < u_min else unsat)
+        # conditional integration: keep the new integral unless it deepens a saturation
+        if not ((unsat > u_max and e > 0.0) or (unsat < u_min and e < 0.0)):
+            self.integral = candidate
+        self.output = out
+        return out
+
+
 class PositionPid:
-    """Discrete PID for ``n_axes`` axes; :meth:`step` once per command period."""
+    """Discrete PID for ``n_axes`` axes (an :class:`AxisPid` each, the same gains);
+    :meth:`step` once per command period."""
 
     def __init__(self, gains: PidGains = PidGains(), n_axes: int = 2) -> None:
         self.gains = gains
         self.n_axes = n_axes
-        self.reset()
+        self.axes = [AxisPid(gains) for _ in range(n_axes)]
 
     def reset(self) -> None:
         """Clear the integrator and derivative state."""
-        self._integral = [0.0] * self.n_axes
-        self._d_term = [0.0] * self.n_axes
-        self._y_last: list[float] | None = None
-        self._output = [0.0] * self.n_axes
+        for a in self.axes:
+            a.reset()
 
-    integral = property(lambda self: np.array(self._integral), doc='integrator state [V]')
-    d_term = property(lambda self: np.array(self._d_term), doc='filtered derivative term [V]')
-    output = property(lambda self: np.array(self._output), doc='last output [V]')
+    integral = property(lambda self: np.array([a.integral for a in self.axes]),
+                        doc='integrator state [V]')
+    d_term = property(lambda self: np.array([a.d_term for a in self.axes]),
+                      doc='filtered derivative term [V]')
+    output = property(lambda self: np.array([a.output for a in self.axes]),
+                      doc='last output [V]')
 
     def set_gains(self, gains: PidGains) -> None:
         """Take new gains from the next period on."""
         self.gains = gains
-        self._integral = [min(max(v, gains.u_min), gains.u_max) for v in self._integral]
+        for a in self.axes:
+            a.set_gains(gains)
 
     def step(self, reference: np.ndarray, measured: np.ndarray, dt: float) -> np.ndarray:
         """Return the PID voltage [V] for error ``reference - measured`` [m].
 
         ``dt == 0`` returns the last output; ``dt < 0`` or non-finite inputs raise
-        ValueError and leave the state unchanged. Computed axis by axis on floats (the
-        same IEEE operations as elementwise on arrays, without numpy's per-call cost: this
-        runs in the stage's fast loop).
+        ValueError and leave the state unchanged.
         """
         if not (math.isfinite(dt) and dt >= 0.0):
             raise ValueError(f'dt must be finite and >= 0, got {dt!r}')
@@ -111,24 +163,5 @@ class PositionPid:
         if not all(map(math.isfinite, r + y)):
             raise ValueError('reference and measured position must be finite')
         if dt == 0.0:
-            return np.array(self._output)
-        g = self.gains
-        derivative = self._y_last is not None and g.k_d > 0.0
-        if derivative:
-            # derivative on the measurement, filtered: tau dD/dt + D = -k_d dy/dt
-            alpha = g.tau_d / (g.tau_d + dt)
-        out = []
-        for i in range(self.n_axes):
-            e = r[i] - y[i]
-            if derivative:
-                self._d_term[i] = (alpha * self._d_term[i]
-                                   - g.k_d * (y[i] - self._y_last[i]) / (g.tau_d + dt))
-            candidate = self._integral[i] + g.k_i * e * dt
-            unsat = g.k_p * e + candidate + self._d_term[i]
-            out.append(min(max(unsat, g.u_min), g.u_max))
-            # conditional integration: keep the new integral unless it deepens a saturation
-            if not ((unsat > g.u_max and e > 0) or (unsat < g.u_min and e < 0)):
-                self._integral[i] = candidate
-        self._y_last = y
-        self._output = out
-        return np.array(out)
+            return self.output
+        return np.array([a.step(ri, yi, dt) for a, ri, yi in zip(self.axes, r, y)])
