@@ -86,7 +86,7 @@ class GraphNode(_node_base()):
 
     def take_paced(self) -> list['PacedCall']:
         """The :meth:`paced` calls, their timers destroyed: the caller runs them
-        (``runner.run_paced``) under :attr:`lock`."""
+        (``runner.PacedLoop``) under :attr:`lock`."""
         for call in self._paced:
             if call.timer is not None:
                 self.destroy_timer(call.timer)

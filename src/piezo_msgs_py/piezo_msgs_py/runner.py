@@ -131,7 +131,8 @@ def spin(nodes, poll: float = 0.1, executor: Callable[[Any], Any] | None = None)
         paced = nodes[0].take_paced() if hasattr(nodes[0], 'take_paced') else []
         if paced:  # alone in its process: its polls on a thread (scheduled there)
             import threading
-            fast = threading.Thread(target=run_paced, args=(nodes[0], paced, stop),
+            fast = threading.Thread(target=run_fast_loop,
+                                    args=(PacedLoop(nodes[0], paced), stop),
                                     name='paced', daemon=True)
             fast.start()
         else:
@@ -172,7 +173,8 @@ running a long callback yields the GIL to the waiting loop within this long."""
 
 
 def run_fast_loop(loop: Any, stop: list) -> None:
-    """The stage's fast loop, on its own thread until ``stop`` is non-empty: ``loop.due()``
+    """The stage's fast loop (or a controller's :class:`PacedLoop`), on its own thread until
+    ``stop`` is non-empty: ``loop.due()``
     is the monotonic time its next period is due (None: not started, or finished),
     ``loop.prepare()`` runs once on this thread first (scheduling, see
     ``realtime.realtime_setup``; ``loop.prepare_executor()``, if the loop has it, once on the
@@ -189,25 +191,34 @@ def run_fast_loop(loop: Any, stop: list) -> None:
             loop.step()
 
 
-def run_paced(node: Any, calls: Sequence[Any], stop: list) -> None:
-    """A node's paced calls (``GraphNode.take_paced``) on this thread until ``stop`` is
-    non-empty, each under ``node.lock``, every ``call.period`` seconds on absolute deadlines
-    (one that fell behind by a whole period skips ahead, it does not catch up in a burst).
-    ``node.prepare_executor()`` first: the node's scheduling is this thread's."""
-    from .realtime import wait_until
-    node.prepare_executor('poll')
-    now = time.monotonic()
-    due = [now + c.period for c in calls]
-    while not stop:
-        i = min(range(len(calls)), key=due.__getitem__)
-        if not wait_until(due[i], 0.0, max_sleep=0.05):
-            continue
-        with node.lock:
-            calls[i].callback()
-        due[i] += calls[i].period
+class PacedLoop:
+    """A node's paced calls (``GraphNode.take_paced``) as a loop for :func:`run_fast_loop`:
+    each under ``node.lock``, every ``call.period`` seconds on absolute deadlines (one that
+    fell behind by a whole period skips ahead, it does not catch up in a burst).
+    ``node.prepare_executor('poll')`` first: the node's scheduling is this thread's."""
+
+    spin_tail = 0.0  # they poll what came; a few tens of microseconds late cost nothing
+
+    def __init__(self, node: Any, calls: Sequence[Any]) -> None:
+        self.node, self.calls = node, list(calls)
+        self._due: list[float] = []
+
+    def prepare(self) -> None:
+        self.node.prepare_executor('poll')
         now = time.monotonic()
-        if due[i] < now:
-            due[i] = now + calls[i].period
+        self._due = [now + c.period for c in self.calls]
+
+    def due(self) -> float:
+        return min(self._due)
+
+    def step(self) -> None:
+        i = min(range(len(self.calls)), key=self._due.__getitem__)
+        with self.node.lock:
+            self.calls[i].callback()
+        self._due[i] += self.calls[i].period
+        now = time.monotonic()
+        if self._due[i] < now:
+            self._due[i] = now + self.calls[i].period
 
 
 def ignore_signals() -> None:
