@@ -268,3 +268,43 @@ def test_guard_parameters_cannot_be_widened_or_contradict(changes):
     specs, build = NODE_SPECS['dahl_plant']
     reason, config = judge(specs, build, changes)
     assert reason and config is None
+
+
+def _block(rows):
+    """A sample block as the nodes receive it: (k, position, velocity, effort) per sample,
+    serialized, then parsed by ``cdr``."""
+    from piezo_msgs_py.cdr import parse_trajectory
+    from piezo_msgs_py.packing import SampleBlock
+    from piezo_msgs_py.periods import Periods
+    block, periods = SampleBlock(), Periods(1e-3)
+    for k, position, velocity, effort in rows:
+        block.add(periods.stamp(k), position, velocity, effort)
+    return parse_trajectory(block.take())
+
+
+def test_sample_rows_judge_a_block_as_each_sample_is_judged():
+    from piezo_msgs_py.cdr import samples_of
+    good = [(k, [1e-6 * k, -1e-6], [0.0, 0.5], [0.1, 0.2]) for k in range(10)]
+    block = _block(good)
+    stamps, values, reasons = v.sample_rows(block, *v.SAMPLE_CHECKS['state'])
+    assert reasons == [] and stamps == [k * 1_000_000 for k in range(10)]
+    assert values.shape == (10, 2)
+    for m, ns, y in zip(samples_of(block), stamps, values):  # as check_state sees each
+        alone, reason = v.check_state(m)
+        assert reason is None and np.array_equal(alone, y)
+        assert m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec == ns
+    # a NaN (uniform layout) and an out-of-range sample: only those two are refused
+    bad = [*good[:3], (3, [math.nan, 0.0], [0.0, 0.5], [0.1, 0.2]), *good[4:6],
+           (6, [1.0, 0.0], [0.0, 0.5], [0.1, 0.2]), *good[7:]]
+    stamps, values, reasons = v.sample_rows(_block(bad), *v.SAMPLE_CHECKS['state'])
+    assert stamps == [k * 1_000_000 for k in range(10) if k not in (3, 6)]
+    assert np.array_equal(values, [g[1] for g in good if g[0] not in (3, 6)])
+    assert len(reasons) == 2 and 'finite' in reasons[0] and 'outside' in reasons[1]
+    # another layout in one sample (no velocity): judged sample by sample, all kept
+    mixed = [*good[:5], (5, [1e-6, 0.0], [], [0.1, 0.2]), *good[6:]]
+    stamps, values, reasons = v.sample_rows(_block(mixed), *v.SAMPLE_CHECKS['state'])
+    assert reasons == [] and len(stamps) == 10 and values[5].tolist() == [1e-6, 0.0]
+    # a dither amplitude must not be negative
+    _, values, reasons = v.sample_rows(_block([(0, [-1e-9, 0.0], [], [])]),
+                                       *v.SAMPLE_CHECKS['dither_amplitude'])
+    assert values.shape == (0, 2) and 'outside' in reasons[0]

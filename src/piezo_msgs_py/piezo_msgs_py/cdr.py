@@ -102,12 +102,17 @@ class PointArrays:
     def nanosec(self) -> tuple:
         return self.flat[self.width - 1::self.width]
 
-    def _values(self, name: str):
-        import numpy as np
+    @property
+    def array(self):
+        """``flat`` as an (n, width) float64 array (made when first read)."""
         if self._array is None:
+            import numpy as np
             self._array = np.array(self.flat, dtype=np.float64).reshape(self.n, self.width)
+        return self._array
+
+    def _values(self, name: str):
         a, b = _spans(self.sizes)[name]
-        return self._array[:, a:b]
+        return self.array[:, a:b]
 
     positions = property(lambda self: self._values('positions'))
     velocities = property(lambda self: self._values('velocities'))

@@ -177,7 +177,7 @@ class GraphNode(_node_base()):
                                      tp.qos_profile(topic, depth=depth))
 
     def topic_sub(self, topic: tp.Topic, callback: Callable, depth: int | None = None,
-                  skip: Callable[[int, int], bool] | None = None):
+                  skip: Callable[[int, int], bool] | None = None, rows: bool = False):
         """Create a subscription to a contract topic (``depth``: default the contract's, 1000
         for control topics: a node that falls behind in a burst loses nothing below that).
 
@@ -188,12 +188,15 @@ class GraphNode(_node_base()):
         spans (1; B for a reference of 2B + 1 points; n for a block of n samples) before
         anything is parsed; when it returns True the message is dropped there and counted in
         ``stale_inputs`` and ``stale.<topic>`` (a flood of stale duplicates then costs
-        little more than the middleware's delivery)."""
+        little more than the middleware's delivery). ``rows`` (a sample-block topic of
+        ``validation.SAMPLE_CHECKS``): the callback gets the block's valid samples at once,
+        ``callback(stamps_ns, values)`` (their stamps [ns], their checked field as an
+        (m, 2) array: ``validation.sample_rows``); the others are refused here."""
         parse = _parser(topic)
         if parse is None:
             return self.create_subscription(tp.message_type(topic), topic.name, callback,
                                             tp.qos_profile(topic, depth))
-        on_raw = self._raw_handler(topic, callback, skip)
+        on_raw = self._raw_handler(topic, callback, skip, rows=rows)
         # one argument: the EventsExecutor cannot pass the message info (SystemError)
         return self.create_subscription(tp.message_type(topic), topic.name,
                                         lambda buf: on_raw(buf, None),
@@ -202,7 +205,7 @@ class GraphNode(_node_base()):
     def polled_sub(self, topic: tp.Topic, callback: Callable, period: float | None = None,
                    skip: Callable[[int, int], bool] | None = None,
                    receive_time: bool = False, qos=None,
-                   last_sample: bool = False) -> 'PolledSubscription':
+                   last_sample: bool = False, rows: bool = False) -> 'PolledSubscription':
         """A subscription to a JointState/JointTrajectory contract topic that no executor
         wakes for: :meth:`PolledSubscription.poll` takes every waiting message and calls
         ``callback`` on each as :meth:`topic_sub` does (``receive_time``: also the
@@ -210,7 +213,7 @@ class GraphNode(_node_base()):
         (:meth:`paced`); None: the node polls it itself (the plant, at its period boundary).
         ``qos``: a QoS profile instead of the contract's (a viewer reads the newest sample,
         best effort). ``last_sample``: of a sample block, only its newest sample (a viewer's
-        decimation).
+        decimation). ``rows``: as :meth:`topic_sub`.
 
         The subscription lives on a hidden reader node (``_<name>_reader``, no global
         arguments) under the topic name this node resolves, remappings included. One wake-up
@@ -228,18 +231,19 @@ class GraphNode(_node_base()):
             tp.message_type(topic), self.resolve_topic_name(topic.name), _never_called,
             tp.qos_profile(topic) if qos is None else qos, raw=True)
         polled = PolledSubscription(sub, self._raw_handler(topic, callback, skip,
-                                                           receive_time, last_sample))
+                                                           receive_time, last_sample, rows))
         if period is not None:
             self.paced(period, polled.poll)
         return polled
 
     def _raw_handler(self, topic: tp.Topic, callback: Callable,
                      skip: Callable[[int, int], bool] | None, receive_time: bool = False,
-                     last_sample: bool = False):
+                     last_sample: bool = False, rows: bool = False):
         if skip is not None:
             self.counters.setdefault('stale_inputs', 0)
         from .cdr import parse_trajectory, raw_point_count, samples_of
-        from .validation import check_sample_block, reference_periods
+        from .validation import check_sample_block, reference_periods, SAMPLE_CHECKS, sample_rows
+        check = SAMPLE_CHECKS[topic.name] if rows else None
         parse = _parser(topic)
         trajectory = parse is parse_trajectory
         samples = topic.samples  # a sample block: checked whole, then one sample at a time
@@ -274,6 +278,13 @@ class GraphNode(_node_base()):
             if reason:
                 self.refuse(topic.name, reason)
                 return False
+            if check is not None:
+                stamps, values, reasons = sample_rows(block, *check)
+                for why in reasons:
+                    self.refuse(topic.name, why)
+                if last_sample:
+                    stamps, values = stamps[-1:], values[-1:]
+                return bool(stamps) and callback(stamps, values, *rx) is not False
             kept = False
             block = samples_of(block)
             for m in block[-1:] if last_sample else block:

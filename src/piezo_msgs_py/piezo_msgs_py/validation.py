@@ -183,6 +183,52 @@ def check_sample_block(msg) -> str | None:
     return None
 
 
+SAMPLE_CHECKS = {
+    'state': ('position', -STATE_LIMIT_M, STATE_LIMIT_M),
+    'command': ('effort', -math.inf, math.inf),
+    'feedback_command': ('effort', -VOLTAGE_RANGE_V, VOLTAGE_RANGE_V),
+    'dither_amplitude': ('position', 0.0, DITHER_MAX_M),
+}
+"""Per sample-block topic: the field its samples must carry and its range, as
+:func:`check_state`, :func:`check_command`, :func:`check_feedback`,
+:func:`check_dither_amplitude` judge it (:func:`sample_rows`)."""
+
+_POINT_FIELD = {'position': 'positions', 'velocity': 'velocities', 'effort': 'effort'}
+
+
+def sample_rows(block, required: str, low: float = -math.inf,
+                high: float = math.inf) -> tuple[list[int], np.ndarray, list[str]]:
+    """The samples of a sample block (already passed by :func:`check_sample_block`) that
+    :func:`check_joint_state` (``required``, ``low``, ``high``) passes: their stamps [ns],
+    their ``required`` values as an (m, 2) array, and the reasons of the others, in order.
+
+    A block read in one struct call (``cdr.PointArrays``) whose samples all pass is judged
+    as arrays, in a few numpy calls; any other sample by sample, as before."""
+    h = block.header.stamp
+    base = int(h.sec) * 1_000_000_000 + int(h.nanosec)
+    a = getattr(block, 'arrays', None)
+    if a is not None and list(block.joint_names) == list(AXES):
+        sizes = dict(zip(('positions', 'velocities', 'accelerations', 'effort'), a.sizes))
+        want = _POINT_FIELD[required]
+        if (sizes[want] == 2 and not sizes['accelerations']
+                and all(n in (0, 2) for n in sizes.values())
+                and np.isfinite(a.array).all()):
+            v = getattr(a, want)
+            if low <= v.min() and v.max() <= high:
+                return ([base + sec * 1_000_000_000 + nsec
+                         for sec, nsec in zip(a.sec, a.nanosec)], v, [])
+    from .cdr import samples_of
+    stamps, values, reasons = [], [], []
+    for m in samples_of(block):
+        v, reason = check_joint_state(m, required, low, high)
+        if reason:
+            reasons.append(reason)
+            continue
+        stamps.append(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
+        values.append(v)
+    return stamps, np.array(values, dtype=np.float64).reshape(-1, 2), reasons
+
+
 MAX_REFERENCE_PERIODS = 100
 """Most command periods one ``reference`` message may carry (2 * 100 + 1 points)."""
 

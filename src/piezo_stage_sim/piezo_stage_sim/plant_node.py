@@ -63,7 +63,7 @@ from piezo_msgs_py.periods import Periods
 from piezo_msgs_py.realtime import DeadlineClock, executor_setup, realtime_setup
 from piezo_msgs_py.runner import run_node
 from piezo_msgs_py.stats import Histogram
-from piezo_msgs_py.validation import check_command, check_reference, reference_rows, STAMP_AHEAD_S
+from piezo_msgs_py.validation import check_reference, reference_rows, STAMP_AHEAD_S
 
 from .model import PROFILES
 from .parameters import build_plant_config, plant_specs, PlantConfig
@@ -139,11 +139,11 @@ class DahlPlantNode(GraphNode):
         # realtime: the period step takes what came, as a DAC samples its input
         sub = (self.topic_sub if self.lockstep
                else lambda topic, cb, **kw: self.polled_sub(topic, cb, receive_time=True, **kw))
-        self._cmd_sub = sub(tp.COMMAND, self._on_command)
+        self._cmd_sub = sub(tp.COMMAND, self._on_commands, rows=True)
         # references are consumed by three nodes: a stale duplicate is dropped unparsed
         self._ref_sub = sub(tp.REFERENCE, self._on_reference, skip=self._stale_reference)
         self._amp_k = -1  # lockstep: the newest dither_amplitude period heard
-        self._amp_sub = (self.topic_sub(tp.DITHER_AMPLITUDE, self._on_amplitude)
+        self._amp_sub = (self.topic_sub(tp.DITHER_AMPLITUDE, self._on_amplitudes, rows=True)
                          if self.lockstep else None)
         self._ff: dict[int, np.ndarray] = {}  # command (u_ff) by period
         self._ref: dict[int, np.ndarray] = {}  # reference r(t_k) by period
@@ -194,22 +194,21 @@ class DahlPlantNode(GraphNode):
 
     # inputs -----------------------------------------------------------------------------
 
-    def _on_command(self, msg, rx_ns: int | None = None) -> bool:
-        """A command; False if it was not kept (refused or stale: a poll does not count it
-        against its per-period budget)."""
-        u, reason = check_command(msg)
-        if reason:
-            self.refuse('command', reason)
-            return False
-        k = self.periods.index(msg.header.stamp)
-        if not self._admit('command', k):
-            return False
-        if rx_ns is not None and self.clock.running:  # realtime: its lead on the deadline
-            due = self.clock.due() + (k - self.stage.k) * self.periods.period
-            self.lead.add(due - (rx_ns * 1e-9 + self._mono_offset))
-        self._ff[k] = u
-        self._maybe_advance(k)
-        return True
+    def _on_commands(self, stamps: list[int], us: np.ndarray, rx_ns: int | None = None) -> bool:
+        """A block's valid commands (``validation.sample_rows``); False if none was kept
+        (stale: a poll does not count it against its per-period budget)."""
+        kept = False
+        for ns, u in zip(stamps, us):
+            k = self.periods.index_ns(ns)
+            if not self._admit('command', k):
+                continue
+            if rx_ns is not None and self.clock.running:  # realtime: its lead on the deadline
+                due = self.clock.due() + (k - self.stage.k) * self.periods.period
+                self.lead.add(due - (rx_ns * 1e-9 + self._mono_offset))
+            self._ff[k] = u
+            kept = True
+            self._maybe_advance(k)
+        return kept
 
     def _on_reference(self, msg, rx_ns: int | None = None) -> bool:
         """A reference block; False if it was not kept (refused or not admitted: a poll
@@ -262,9 +261,10 @@ class DahlPlantNode(GraphNode):
             self._amp_sub is None or self._amp_k >= k - LOCKSTEP_SLACK
             or self._amp_sub.get_publisher_count() == 0)
 
-    def _on_amplitude(self, msg) -> None:
-        """Lockstep: how far ``dither_amplitude`` has come (its values are not used here)."""
-        k = self.periods.index(msg.header.stamp)
+    def _on_amplitudes(self, stamps: list[int], _values) -> None:
+        """Lockstep: how far ``dither_amplitude`` has come (its values are not used here;
+        a block's stamps increase)."""
+        k = self.periods.index_ns(stamps[-1])
         if k > self._amp_k:
             self._amp_k = k
             self._maybe_advance(self.stage.k)

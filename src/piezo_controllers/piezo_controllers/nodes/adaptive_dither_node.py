@@ -31,7 +31,6 @@ from piezo_msgs_py.periods import Periods
 from piezo_msgs_py.runner import run_node
 from piezo_msgs_py.validation import (
     check_reference,
-    check_state,
     prune_periods,
     reference_rows,
     StampWindow,
@@ -62,13 +61,13 @@ class AdaptiveDitherNode(GraphNode):
         # lockstep: every state wakes it (the plant's clock says what is current); realtime:
         # taken in blocks by a poll every publish_burst periods
         if self.cfg.mode == 'lockstep':
-            self._state_sub = self.topic_sub(tp.STATE, self._on_state)
+            self._state_sub = self.topic_sub(tp.STATE, self._on_states, rows=True)
             self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference,
                                            skip=self._already_used)
         else:
             self._ref_sub = self.polled_sub(tp.REFERENCE, self._on_reference,
                                             skip=self._already_used)
-            self._state_sub = self.polled_sub(tp.STATE, self._on_state)
+            self._state_sub = self.polled_sub(tp.STATE, self._on_states, rows=True)
             self.paced(self.cfg.period * self.cfg.publish_burst, self._poll)
         self._amp_out = SampleBlock()  # dither_amplitude samples not yet published
         self._amp_since = 0.0
@@ -92,14 +91,12 @@ class AdaptiveDitherNode(GraphNode):
             for law in self.stack.adaptive:
                 law.set_params(cfg.controller.adaptive)
 
-    def _on_state(self, msg) -> None:
-        y, reason = check_state(msg)
-        if reason:
-            self.refuse('state', reason)
-            return
-        k = self.periods.index(msg.header.stamp)
-        if self._admit(k, 'state'):
-            self._store(self._y, k, y)
+    def _on_states(self, stamps: list[int], ys: np.ndarray) -> None:
+        """A block's valid state samples (``validation.sample_rows``), in order."""
+        for ns, y in zip(stamps, ys):
+            k = self.periods.index_ns(ns)
+            if self._admit(k, 'state'):
+                self._store(self._y, k, y)
 
     def _already_used(self, stamp_ns: int, periods: int) -> bool:
         """A reference of periods already computed: dropped unparsed (``StampWindow``)."""

@@ -45,7 +45,6 @@ from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.periods import Periods
 from piezo_msgs_py.runner import run_node
 from piezo_msgs_py.validation import (
-    check_dither_amplitude,
     check_reference,
     prune_periods,
     reference_rows,
@@ -86,9 +85,9 @@ class FeedforwardNode(GraphNode):
         if self.cfg.mode == 'lockstep':  # every input wakes it: the plant waits for it
             self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference,
                                            skip=self._already_used)
-            self._amp_sub = self.topic_sub(tp.DITHER_AMPLITUDE, self._on_amplitude)
+            self._amp_sub = self.topic_sub(tp.DITHER_AMPLITUDE, self._on_amplitudes, rows=True)
         else:  # realtime: its inputs come ahead; taken every POLL_PERIODS in one wake-up
-            self._amp_sub = self.polled_sub(tp.DITHER_AMPLITUDE, self._on_amplitude)
+            self._amp_sub = self.polled_sub(tp.DITHER_AMPLITUDE, self._on_amplitudes, rows=True)
             self._ref_sub = self.polled_sub(tp.REFERENCE, self._on_reference,
                                             skip=self._already_used)
             self.paced(self.cfg.period * POLL_PERIODS, self._poll)
@@ -155,19 +154,17 @@ class FeedforwardNode(GraphNode):
             self.counters['late_inputs'] += prune_periods((self._ref,),
                                                           k - self.window.behind)
 
-    def _on_amplitude(self, msg) -> None:
-        v, reason = check_dither_amplitude(msg)
-        if reason:
-            self.refuse('dither_amplitude', reason)
-            return
-        k = self.periods.index(msg.header.stamp)
-        if not self._stamp_ok('dither_amplitude', k):
-            return
-        if k > self._latest_amp_k:
-            self._latest_amp_k, self._latest_amp = k, v
-        if k + self.stack.config.amplitude_delay <= self.last_k:
-            return
-        self._amp[k] = v
+    def _on_amplitudes(self, stamps: list[int], values: np.ndarray) -> None:
+        """A block's valid dither_amplitude samples (``validation.sample_rows``), in order;
+        then every period they complete is computed."""
+        for ns, v in zip(stamps, values):
+            k = self.periods.index_ns(ns)
+            if not self._stamp_ok('dither_amplitude', k):
+                continue
+            if k > self._latest_amp_k:
+                self._latest_amp_k, self._latest_amp = k, v
+            if k + self.stack.config.amplitude_delay > self.last_k:
+                self._amp[k] = v
         self._next()
 
     # one period ----------------------------------------------------------------------

@@ -36,7 +36,7 @@ from piezo_msgs_py.packing import trajectory_bytes
 from piezo_msgs_py.params import ParameterSet
 from piezo_msgs_py.periods import Periods
 from piezo_msgs_py.runner import run_node
-from piezo_msgs_py.validation import check_state, MAX_REFERENCE_PERIODS, StampWindow
+from piezo_msgs_py.validation import MAX_REFERENCE_PERIODS, StampWindow
 
 BURST_PERIODS = 10
 """Most periods per ``reference`` message in steady state (its consumers check a message
@@ -67,17 +67,18 @@ class TrajectoryNode(GraphNode):
         self._burst = max(1, min(self.cfg.lookahead // 4, BURST_PERIODS))
         # lockstep runs faster than real time: poll 4 times per burst of its wall time
         poll = self._burst if self.cfg.mode == 'realtime' else max(1, self._burst // 4)
-        self._sub = self.polled_sub(tp.STATE, self._on_state, period=self.cfg.period * poll)
+        self._sub = self.polled_sub(tp.STATE, self._on_states, period=self.cfg.period * poll,
+                                    rows=True)
 
     def _apply(self, cfg: TrajectoryConfig, changed: set[str]) -> None:
         self.cfg = cfg
 
-    def _on_state(self, msg) -> None:
-        _, reason = check_state(msg)
-        if reason:
-            self.refuse('state', reason)
-            return
-        k = self.periods.index(msg.header.stamp)
+    def _on_states(self, stamps: list[int], _positions) -> None:
+        """A block's valid state samples (``validation.sample_rows``): the plant's periods."""
+        for ns in stamps:
+            self._on_period(self.periods.index_ns(ns))
+
+    def _on_period(self, k: int) -> None:
         ok, reason, resync = self.window.check(k)
         if not ok:
             self.refuse('state', reason)
