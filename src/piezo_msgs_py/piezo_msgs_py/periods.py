@@ -34,6 +34,13 @@ class Periods:
         ns = int(k) * self.period_ns
         return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
+    def stamp_fields(self, k: int):
+        """:meth:`stamp` as a plain ``cdr.Stamp`` (sec, nanosec), without a message object:
+        what a ``SampleBlock`` row takes, at a fraction of the cost."""
+        from .cdr import Stamp
+        sec, nsec = divmod(int(k) * self.period_ns, 1_000_000_000)
+        return Stamp(sec, nsec)
+
     def index(self, stamp) -> int:
         """Return the period index k of a stamp (nearest period)."""
         return self.index_ns(int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec))

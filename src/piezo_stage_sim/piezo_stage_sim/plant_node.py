@@ -274,9 +274,9 @@ class DahlPlantNode(GraphNode):
     def _announce(self) -> None:
         """Sample the sensor and announce period k (/clock, then state)."""
         k = self.stage.k
-        stamp = self.periods.stamp(k)
+        stamp = self.periods.stamp_fields(k)
         if self._clock_pub is not None:
-            self._clock_pub.publish(tp.message_type(tp.CLOCK)(clock=stamp))
+            self._clock_pub.publish(tp.message_type(tp.CLOCK)(clock=self.periods.stamp(k)))
         self._y = self.stage.measure()
         self._wait_since = time.monotonic()
         self._state_out.add(stamp, self._y, self.stage.velocity, self.stage.hysteresis_force())
@@ -342,7 +342,7 @@ class DahlPlantNode(GraphNode):
         k = self.stage.k
         u, u_fb, complete = self._period_command()
         applied = self.stage.step(u)
-        stamp = self.periods.stamp(k)
+        stamp = self.periods.stamp_fields(k)
         self._applied_out.add(stamp, effort=applied)
         self._fb_out.add(stamp, effort=u_fb)
         self.periods_done.tick()

@@ -147,7 +147,7 @@ class AdaptiveDitherNode(GraphNode):
             self._r.pop(j, None)
         self.last_k = k
         a, a_eff = self.stack.dither_amplitude(r0 - y)
-        stamp = self.periods.stamp(k)
+        stamp = self.periods.stamp_fields(k)
         e_t = [law.e_t for law in self.stack.adaptive]
         if not self._amp_out:
             self._amp_since = time.monotonic()

@@ -235,7 +235,7 @@ class FeedforwardNode(GraphNode):
                                     np.array([rows[2] for _, rows, _ in run]),
                                     np.array([a for _, _, a in run]))
             for k, u_k in zip(ks, u):
-                self._out.add(self.periods.stamp(k), effort=u_k)
+                self._out.add(self.periods.stamp_fields(k), effort=u_k)
                 self.periods_done.tick()
                 if self.cfg.mode == 'lockstep' or len(self._out) >= tp.MAX_SAMPLE_POINTS:
                     self._flush()  # lockstep: the plant waits for this period's command
