@@ -807,9 +807,15 @@ def _chunks(plans: list[dict], size: int) -> list[list[dict]]:
     return chunks
 
 
-def _dump(jazzy, domain: int, node: str) -> dict:
+def _dump(jazzy, domain: int, node: str, proc=None) -> dict:
     res = jazzy.cli(domain, [['param', 'dump', f'/{node}', *DAEMON]])[0]
-    return _flat(yaml.safe_load(res['stdout'])[f'/{node}']['ros__parameters'])
+    dumped = yaml.safe_load(res['stdout'])
+    assert isinstance(dumped, dict) and f'/{node}' in dumped, (
+        f'ros2 param dump /{node}: rc {res["rc"]} after {res["seconds"]:.1f} s, stdout '
+        f'{res["stdout"][-500:]!r}, stderr {res["stderr"][-1500:]!r}; the node '
+        f'{"runs" if proc is None or proc.alive() else "has exited"}; its log ends: '
+        f'{proc.output()[-2000:] if proc is not None else "?"}')
+    return _flat(dumped[f'/{node}']['ros__parameters'])
 
 
 @pytest.fixture(scope='module')
@@ -858,12 +864,15 @@ def probed(jazzy, standalone, described):
         return out
     with ThreadPoolExecutor(DRIVERS) as pool:
         done = [r for rs in pool.map(run, work) for r in rs]
-        seconds = sorted(x['seconds'] for _, _, rs in done for x in rs)
+        calls = sorted((x for _, _, rs in done for x in rs), key=lambda x: x['seconds'])
+        seconds = [x['seconds'] for x in calls]
         (jazzy.tmp / 'probe-seconds.json').write_text(json.dumps(dict(
             chunks=len(work), calls=len(seconds), median=seconds[len(seconds) // 2],
-            max=seconds[-1], total=sum(seconds))))
+            max=seconds[-1], total=sum(seconds),
+            slowest=[{k: x[k] for k in ('argv', 'rc', 'seconds', 'stderr')}
+                     for x in calls[-5:]])))
         finals = dict(zip(described, pool.map(
-            lambda e: _dump(jazzy, standalone[e][0], e), described)))
+            lambda e: _dump(jazzy, standalone[e][0], e, standalone[e][1]), described)))
     return {exe: ([(p, r) for e, p, r in done if e == exe], finals[exe]) for exe in described}
 
 
