@@ -121,25 +121,36 @@ def check_joint_state(msg, required: str, low: float = -math.inf,
     return out, None
 
 
+SAMPLE_CHECKS = {
+    'state': ('position', -STATE_LIMIT_M, STATE_LIMIT_M),
+    'command': ('effort', -math.inf, math.inf),
+    'feedback_command': ('effort', -VOLTAGE_RANGE_V, VOLTAGE_RANGE_V),
+    'dither_amplitude': ('position', 0.0, DITHER_MAX_M),
+}
+"""Per sample-block topic: the field its samples must carry and its range, the one
+definition :func:`check_state`, :func:`check_command`, :func:`check_feedback`,
+:func:`check_dither_amplitude` and :func:`sample_rows` judge by."""
+
+
 def check_state(msg) -> Result:
     """``state``: measured positions, finite and within +-STATE_LIMIT_M (not the travel: a
     stage beyond its travel must still be measured to be brought back)."""
-    return check_joint_state(msg, 'position', -STATE_LIMIT_M, STATE_LIMIT_M)
+    return check_joint_state(msg, *SAMPLE_CHECKS['state'])
 
 
 def check_command(msg) -> Result:
     """``command``: voltages, finite (the plant's CommandGuard clips the range, counted)."""
-    return check_joint_state(msg, 'effort')
+    return check_joint_state(msg, *SAMPLE_CHECKS['command'])
 
 
 def check_feedback(msg) -> Result:
     """``feedback_command``: PID voltages within +-VOLTAGE_RANGE_V."""
-    return check_joint_state(msg, 'effort', -VOLTAGE_RANGE_V, VOLTAGE_RANGE_V)
+    return check_joint_state(msg, *SAMPLE_CHECKS['feedback_command'])
 
 
 def check_dither_amplitude(msg) -> Result:
     """``dither_amplitude``: A_eff in [0, DITHER_MAX_M]."""
-    return check_joint_state(msg, 'position', 0.0, DITHER_MAX_M)
+    return check_joint_state(msg, *SAMPLE_CHECKS['dither_amplitude'])
 
 
 def _duration_ns(d) -> int | None:
@@ -182,16 +193,6 @@ def check_sample_block(msg) -> str | None:
             return f'point {i}: accelerations in a sample block'
     return None
 
-
-SAMPLE_CHECKS = {
-    'state': ('position', -STATE_LIMIT_M, STATE_LIMIT_M),
-    'command': ('effort', -math.inf, math.inf),
-    'feedback_command': ('effort', -VOLTAGE_RANGE_V, VOLTAGE_RANGE_V),
-    'dither_amplitude': ('position', 0.0, DITHER_MAX_M),
-}
-"""Per sample-block topic: the field its samples must carry and its range, as
-:func:`check_state`, :func:`check_command`, :func:`check_feedback`,
-:func:`check_dither_amplitude` judge it (:func:`sample_rows`)."""
 
 _POINT_FIELD = {'position': 'positions', 'velocity': 'velocities', 'effort': 'effort'}
 
