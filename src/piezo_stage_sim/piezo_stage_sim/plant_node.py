@@ -84,10 +84,11 @@ LOCKSTEP_ACK_PERIODS = 5000
 """Lockstep: every this many periods the plant waits until every reliable reader of
 ``state`` (a recorder above all) has acknowledged all of it (``wait_for_all_acked``, at
 most ``lockstep_timeout``; 30-50 ms, a heartbeat's round). Nothing else in lockstep waits
-for a recorder: at 2000-3000 periods per second, a reader starved for half a second fell
-more than the writer's 1000 samples behind, and those were lost from the bag (the main job
-repeated the run). Lockstep's ``state`` writer keeps ``LOCKSTEP_STATE_DEPTH`` samples, so a
-reader within this many periods at every wait cannot lose one."""
+for a recorder: at 2000-3000 periods per second, a reader starved for half a second falls
+more than the writer's default 1000 samples behind and loses them (the likely cause of the
+main job's repeated runs at d436c30; not reproduced). Lockstep's ``state`` writer keeps
+``LOCKSTEP_STATE_DEPTH`` samples, so a reader within this many periods at every wait cannot
+lose one."""
 LOCKSTEP_STATE_DEPTH = 4 * LOCKSTEP_ACK_PERIODS
 POLL_COMMANDS = 8
 POLL_REFERENCES = 1
