@@ -7,7 +7,7 @@ import pytest
 
 from piezo_controllers import metrics as mt
 from piezo_controllers.adaptive_dither import AdaptiveDither, AdaptiveDitherParams, SlidingRms
-from piezo_controllers.closed_loop import ControllerConfig, run_closed_loop
+from piezo_controllers.closed_loop import ControllerConfig, ControlStack, run_closed_loop
 from piezo_controllers.dither import DitherGenerator, DitherParams, WAVEFORMS
 from piezo_controllers.trajectories import Sine
 from piezo_lab.experiments import run_experiment
@@ -139,6 +139,32 @@ def test_adaptive_step_guards_its_inputs():
     assert (law.integral, law.e_t, law.a) == state
     with pytest.raises(ValueError, match='a_min'):
         AdaptiveDitherParams(a_min=5, a_max=2)
+
+
+@pytest.mark.parametrize('name', ['adaptive', 'feedback'])
+def test_a_block_of_dither_amplitudes_equals_them_period_by_period(name):
+    """The adaptive node's one call per block of periods gives, bit for bit, the numbers
+    of the batch loop's one call per period: through window refreshes, clipping and
+    blocks of every size."""
+    rng = np.random.default_rng(3)
+    errors = rng.normal(0.0, 4e-9, (2600, 2))
+    errors[700:760] = 1e-6  # A clipped at a_min
+    errors[1500:2600] = 0.0  # e_t falls below c: A rises above a1
+    config = ControllerConfig(name=name, dither_amplitude=2e-9)
+    one, block = ControlStack(config, 1e-3), ControlStack(config, 1e-3)
+    want = []
+    for e in errors:
+        a, a_eff = one.dither_amplitude(e)
+        want.append(np.concatenate([a, a_eff, [law.e_t for law in one.adaptive]]))
+    got, i = [], 0
+    while i < len(errors):
+        n = int(rng.integers(1, 14))
+        got.append(np.hstack(block.dither_amplitudes(errors[i:i + n])))
+        i += n
+    want, got = np.array(want), np.vstack(got)
+    assert np.array_equal(got, want)
+    if name == 'adaptive':  # the law really moved: clipped, then above its a1 of 6
+        assert got[:, 0].min() == 1.0 and got[:, 0].max() > 7.0
 
 
 def test_pid_output_limits_and_anti_windup():

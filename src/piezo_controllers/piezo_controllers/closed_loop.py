@@ -108,12 +108,25 @@ class ControlStack:
         self.nodes = np.array([0.0, 0.5, 1.0]) * period
 
     def dither_amplitude(self, error: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Adaptive node's part: A (dimensionless) and A_eff [m] per axis for this period."""
-        if self.config.adaptive_on:
-            a = np.array([ad.step(float(e)) for ad, e in zip(self.adaptive, error)])
-            return a, a * self.config.adaptive.dither_unit
-        amp = self.config.constant_amplitude()
-        return np.zeros(2), np.full(2, amp)
+        """Adaptive node's part: A (dimensionless) and A_eff [m] per axis for this period
+        (:meth:`dither_amplitudes` of one period)."""
+        a, a_eff, _ = self.dither_amplitudes(np.asarray(error)[None])
+        return a[0], a_eff[0]
+
+    def dither_amplitudes(self, errors: np.ndarray) -> tuple[np.ndarray, ...]:
+        """:meth:`dither_amplitude` of consecutive periods: ``errors`` (n, 2) r - y [m] in
+        order; returns A, A_eff [m] and the law's e_t [m] after each period, (n, 2) each."""
+        n = len(errors)
+        if not self.config.adaptive_on:
+            e_t = np.tile([law.e_t for law in self.adaptive], (n, 1))
+            return (np.zeros((n, 2)), np.full((n, 2), self.config.constant_amplitude()),
+                    e_t)
+        a, e_t = np.empty((n, 2)), np.empty((n, 2))
+        for i, e in enumerate(np.asarray(errors, dtype=float).tolist()):
+            for j, law in enumerate(self.adaptive):
+                a[i, j] = law.step(e[j])
+                e_t[i, j] = law.e_t
+        return a, a * self.config.adaptive.dither_unit, e_t
 
     def feedback(self, r0: np.ndarray, y: np.ndarray) -> np.ndarray:
         """The stage's servo part (``dahl_plant`` runs the same ``PositionPid``): u_fb [V]."""

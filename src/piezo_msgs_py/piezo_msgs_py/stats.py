@@ -15,9 +15,9 @@ class RateMeter:
         self._last_count = 0
         self._last_time = time.monotonic()
 
-    def tick(self) -> None:
-        """Count one event."""
-        self.count += 1
+    def tick(self, n: int = 1) -> None:
+        """Count ``n`` events (default one)."""
+        self.count += n
 
     def rate(self) -> float:
         """Events per second since the previous call."""

@@ -12,8 +12,10 @@ period k + d (``amplitude_delay``), so nothing here is needed within the period 
 not per sample) and the amplitudes go out in one burst per block. The position servo (spec
 section 5) is not here: it runs in the stage's own period step (``dahl_plant``, ``servo.*``).
 
-Late inputs: if period k+1's state arrives while period k still lacks its reference, k is
-dropped (counted as a deadline miss); the law then steps once for k+1.
+The periods of a block whose state and reference are both in go through the law in one
+call, in order (``ControlStack.dither_amplitudes``). Late inputs: if period k+1 is complete
+while period k still lacks its reference, k is dropped (counted as a deadline miss); the law
+then steps once for k+1.
 """
 from __future__ import annotations
 
@@ -95,8 +97,9 @@ class AdaptiveDitherNode(GraphNode):
         """A block's valid state samples (``validation.sample_rows``), in order."""
         for ns, y in zip(stamps, ys):
             k = self.periods.index_ns(ns)
-            if self._admit(k, 'state'):
-                self._store(self._y, k, y)
+            if self._admit(k, 'state') and k > self.last_k:
+                self._y[k] = y
+        self._run_ready()
 
     def _already_used(self, stamp_ns: int, periods: int) -> bool:
         """A reference of periods already computed: dropped unparsed (``StampWindow``)."""
@@ -110,7 +113,9 @@ class AdaptiveDitherNode(GraphNode):
         k = self.periods.index(msg.header.stamp)
         if self._admit(k, 'reference'):  # the message's stamp (its first period) is judged
             for m, (r, _, _) in reference_rows(arrays):
-                self._store(self._r, k + m, r[0])
+                if k + m > self.last_k:
+                    self._r[k + m] = r[0]
+            self._run_ready()
 
     def _admit(self, k: int, topic: str) -> bool:
         """Judge a message's stamp period k (:class:`StampWindow`); follow a new time line."""
@@ -125,36 +130,33 @@ class AdaptiveDitherNode(GraphNode):
             self.last_k = -1
         return True
 
-    def _store(self, store: dict, k: int, value: np.ndarray) -> None:
-        """Keep y_k or r_k; run period k once both are in."""
-        if k <= self.last_k:
+    def _run_ready(self) -> None:
+        """Run, in order and in one call of the law, every period whose y_k and r_k are
+        both in; a period before the last of them that still lacks one is dropped (counted
+        as a deadline miss). Nothing ready: memory stays bounded if a partner is down."""
+        ready = sorted(k for k in self._y if k in self._r)
+        if not ready:
+            for store in (self._y, self._r):
+                if len(store) > self.window.span:
+                    n = prune_periods((self._y, self._r), max(store) - self.window.behind)
+                    self.counters['dropped_periods'] += n
+                    self.counters['deadline_misses'] += n
             return
-        store[k] = value
-        if k in self._y and k in self._r:
-            self._run(k)
-        elif len(store) > self.window.span:  # a partner is down: keep memory bounded
-            n = prune_periods((self._y, self._r), k - self.window.behind)
-            self.counters['dropped_periods'] += n
-            self.counters['deadline_misses'] += n
-
-    def _run(self, k: int) -> None:
-        dropped = [j for j in set(self._y) | set(self._r) if j < k]
-        self.counters['dropped_periods'] += len(set(dropped))
-        self.counters['deadline_misses'] += len(set(dropped))
-        y, r0 = self._y.pop(k), self._r.pop(k)
-        for j in dropped:
-            self._y.pop(j, None)
-            self._r.pop(j, None)
-        self.last_k = k
-        a, a_eff = self.stack.dither_amplitude(r0 - y)
-        stamp = self.periods.stamp_fields(k)
-        e_t = [law.e_t for law in self.stack.adaptive]
+        errors = np.array([self._r.pop(k) for k in ready]) - np.array(
+            [self._y.pop(k) for k in ready])
+        n = prune_periods((self._y, self._r), ready[-1])
+        self.counters['dropped_periods'] += n
+        self.counters['deadline_misses'] += n
+        self.last_k = ready[-1]
+        a, a_eff, e_t = self.stack.dither_amplitudes(errors)
         if not self._amp_out:
             self._amp_since = time.monotonic()
-        self._amp_out.add(stamp, a_eff, e_t, a)
-        if (k + 1) % self.cfg.publish_burst == 0:
-            self._flush()
-        self.periods_done.tick()
+        burst = self.cfg.publish_burst
+        for k, a_k, a_eff_k, e_t_k in zip(ready, a.tolist(), a_eff.tolist(), e_t.tolist()):
+            self._amp_out.add(self.periods.stamp_fields(k), a_eff_k, e_t_k, a_k)
+            if (k + 1) % burst == 0:
+                self._flush()
+        self.periods_done.tick(len(ready))
 
     def _flush(self) -> None:
         """Publish the buffered dither_amplitude samples, one sample block."""
