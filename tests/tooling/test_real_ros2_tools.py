@@ -808,7 +808,12 @@ def _chunks(plans: list[dict], size: int) -> list[list[dict]]:
 
 
 def _dump(jazzy, domain: int, node: str, proc=None) -> dict:
-    res = jazzy.cli(domain, [['param', 'dump', f'/{node}', *DAEMON]])[0]
+    for _ in range(3):  # ros2 param dump waits 5 s for the services of its new DirectNode
+        # (hard-coded in ros2param.api), then prints only 'Wait for service timed out' to
+        # stderr with status 0: the describe calls' discovery race (``described``)
+        res = jazzy.cli(domain, [['param', 'dump', f'/{node}', *DAEMON]])[0]
+        if 'Wait for service' not in res['stderr']:
+            break
     dumped = yaml.safe_load(res['stdout'])
     assert isinstance(dumped, dict) and f'/{node}' in dumped, (
         f'ros2 param dump /{node}: rc {res["rc"]} after {res["seconds"]:.1f} s, stdout '
