@@ -320,21 +320,23 @@ class PolledSubscription:
     """A subscription taken from by :meth:`poll` (see :meth:`GraphNode.polled_sub`)."""
 
     def __init__(self, sub, on_raw: Callable) -> None:
+        from rclpy.exceptions import InvalidHandle
         self.sub = sub
         self.on_raw = on_raw
+        self._invalid = InvalidHandle  # imported once: an import per poll was a third of an
+        # empty poll's cost (the stage polls twice per period)
 
     def poll(self, limit: int = 1000) -> int:
         """Take waiting messages in order and handle each, until ``limit`` were handled (a
         message dropped, unparsed as stale or expired or by the callback returning False,
         does not count: a flood of those is taken in full) or none is left; returns how many
         were taken."""
-        from rclpy.exceptions import InvalidHandle
         taken = handled = 0
         while handled < limit:
             try:
                 with self.sub.handle:
                     t = self.sub.handle.take_message(self.sub.msg_type, True)
-            except InvalidHandle:
+            except self._invalid:
                 return taken  # destroyed while shutting down
             if t is None:
                 break
