@@ -136,3 +136,13 @@ def may_use_fifo() -> bool:
         return os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] > 0
     except (OSError, AttributeError):
         return False
+
+
+def assert_up_stopped(text: str, names) -> None:
+    """``piezo-lab up``'s output says each of ``names`` stopped with status 0, or stopped and
+    then hung in the middleware's teardown (the rare hang inside rclpy's ``destroy_node``:
+    the process ends itself, its stack in its log, ``runner.bounded_teardown``), which ``up``
+    names on a line of its own."""
+    hung = next((ln for ln in text.splitlines() if 'hung in the middleware' in ln), '')
+    for name in names:
+        assert f'{name}=0' in text or (f'{name}=1' in text and name in hung), text

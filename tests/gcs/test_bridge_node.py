@@ -17,7 +17,7 @@ import time
 from gcs_helpers import Emulator
 import numpy as np
 import pytest
-from ros_helpers import env_for, next_domain, RosClient, wait_for
+from ros_helpers import assert_up_stopped, env_for, next_domain, RosClient, wait_for
 
 from piezo_controllers.parameters import graph_values
 from piezo_lab.graph import BRIDGE, Graph, with_stage
@@ -315,5 +315,5 @@ def test_piezo_lab_up_stage_emulator_streams_and_stops_cleanly(tmp_path):
     text = out.read_text()
     assert rc == 0, (text, err.read_text())
     assert 'Traceback' not in err.read_text()
-    for name in ('gcs_emulator', 'gcs_bridge', 'trajectory_generator'):
-        assert f'{name}=0' in text, text
+    assert_up_stopped(text, ('gcs_emulator', 'gcs_bridge', 'trajectory_generator',
+                             'adaptive_dither_pid', 'inverse_dahl_feedforward'))

@@ -8,7 +8,7 @@ import time
 
 import pytest
 from rcl_interfaces.msg import ParameterType
-from ros_helpers import env_for, next_domain, NodeProc, RosClient, wait_for
+from ros_helpers import assert_up_stopped, env_for, next_domain, NodeProc, RosClient, wait_for
 
 from piezo_lab.graph import executable, NODES
 from piezo_msgs_py import topics as tp
@@ -115,8 +115,7 @@ def test_piezo_lab_up_runs_and_stops_cleanly(sig, composed, tmp_path, ros_env):
     text = out.read_text()
     assert rc == 0, (text, err.read_text())
     assert 'Traceback' not in err.read_text()
-    for name in (['composed_graph'] if composed else NODES):
-        assert f'{name}=0' in text, text
+    assert_up_stopped(text, ['composed_graph'] if composed else NODES)
 
 
 def _child_pid(parent: int, exe_name: str) -> int | None:

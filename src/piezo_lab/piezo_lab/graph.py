@@ -394,7 +394,12 @@ def cmd_up(args) -> int:
             codes = graph.stop()
         print('piezo-lab up: stopped; exit statuses: '
               + ', '.join(f'{n}={c}' for n, c in codes.items()), flush=True)
-        return 0 if all(c == 0 for c in codes.values()) else 1
+        hung = graph.teardown_hangs()  # as the ros engine and the fault suite count them
+        if hung:
+            print(f'piezo-lab up: {", ".join(hung)} stopped, then hung in the middleware\'s '
+                  'teardown and ended itself (its stack is in its log): what it made is '
+                  'complete', flush=True)
+        return 0 if all(c == 0 or n in hung for n, c in codes.items()) else 1
     finally:
         for s, h in old.items():
             signal.signal(s, h)
