@@ -109,9 +109,12 @@ class ControlStack:
 
     def dither_amplitude(self, error: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Adaptive node's part: A (dimensionless) and A_eff [m] per axis for this period
-        (:meth:`dither_amplitudes` of one period)."""
-        a, a_eff, _ = self.dither_amplitudes(np.asarray(error)[None])
-        return a[0], a_eff[0]
+        (the batch loop's, once per period; :meth:`dither_amplitudes` steps the same laws
+        for a block)."""
+        if self.config.adaptive_on:
+            a = np.array([law.step(float(e)) for law, e in zip(self.adaptive, error)])
+            return a, a * self.config.adaptive.dither_unit
+        return np.zeros(2), np.full(2, self.config.constant_amplitude())
 
     def dither_amplitudes(self, errors: np.ndarray) -> tuple[np.ndarray, ...]:
         """:meth:`dither_amplitude` of consecutive periods: ``errors`` (n, 2) r - y [m] in
