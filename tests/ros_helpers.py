@@ -138,6 +138,17 @@ def may_use_fifo() -> bool:
         return False
 
 
+def assert_graph_stopped(g, codes: dict[str, int], log_of: str | None = None) -> None:
+    """Every process of ``g`` (a ``piezo_lab.graph.Graph``; ``codes`` from its ``stop()``)
+    exited with status 0, or did its stop work and then hung in the middleware's teardown
+    (``Graph.teardown_hangs``: the rare hang inside rclpy's ``destroy_node``, its stack in its
+    log), as the ros engine, the fault suite and ``piezo-lab up`` count it. ``log_of``: the
+    process whose log tail the failure shows."""
+    hung = g.teardown_hangs()
+    bad = {n: c for n, c in codes.items() if c != 0 and n not in hung}
+    assert not bad, (bad, codes, hung, g.log_tail(log_of, 30) if log_of else '')
+
+
 def assert_up_stopped(text: str, names) -> None:
     """``piezo-lab up``'s output says each of ``names`` stopped with status 0, or stopped and
     then hung in the middleware's teardown (the rare hang inside rclpy's ``destroy_node``:

@@ -17,7 +17,14 @@ import time
 from gcs_helpers import Emulator
 import numpy as np
 import pytest
-from ros_helpers import assert_up_stopped, env_for, next_domain, RosClient, wait_for
+from ros_helpers import (
+    assert_graph_stopped,
+    assert_up_stopped,
+    env_for,
+    next_domain,
+    RosClient,
+    wait_for,
+)
 
 from piezo_controllers.parameters import graph_values
 from piezo_lab.graph import BRIDGE, Graph, with_stage
@@ -126,7 +133,7 @@ def lab():
         codes = g.stop()
         client.close()
         emu.stop()
-    assert all(c == 0 for c in codes.values()), (codes, g.log_tail(BRIDGE, 30))
+    assert_graph_stopped(g, codes, BRIDGE)
 
 
 def test_controller_absent_at_start_is_retried_then_the_stage_streams(lab):

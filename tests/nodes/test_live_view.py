@@ -12,7 +12,7 @@ import socket
 import subprocess
 
 import pytest
-from ros_helpers import env_for, next_domain, RosClient, wait_for
+from ros_helpers import assert_graph_stopped, env_for, next_domain, RosClient, wait_for
 
 from piezo_controllers.parameters import graph_values
 from piezo_lab.graph import executable, free_port, Graph, LIVE_VIEW, with_live_view
@@ -54,7 +54,7 @@ def graph():
     finally:
         codes = g.stop()
         client.close()
-    assert all(c == 0 for c in codes.values()), codes
+    assert_graph_stopped(g, codes)
 
 
 def _connects(url: str) -> bool:

@@ -13,7 +13,7 @@ import re
 
 import pytest
 from rcl_interfaces.msg import ParameterType
-from ros_helpers import env_for, next_domain, RosClient, wait_for
+from ros_helpers import assert_graph_stopped, env_for, next_domain, RosClient, wait_for
 
 from piezo_controllers.closed_loop import ControllerConfig
 from piezo_controllers.parameters import graph_values, TRAJECTORY_SPECS
@@ -54,7 +54,7 @@ def graph():
     finally:
         codes = g.stop()
         client.close()
-    assert all(c == 0 for c in codes.values()), codes
+    assert_graph_stopped(g, codes)
 
 
 def _period_now(client) -> int:

@@ -11,7 +11,15 @@ import signal
 import time
 
 import pytest
-from ros_helpers import env_for, fifo_threads, may_use_fifo, next_domain, RosClient, wait_for
+from ros_helpers import (
+    assert_graph_stopped,
+    env_for,
+    fifo_threads,
+    may_use_fifo,
+    next_domain,
+    RosClient,
+    wait_for,
+)
 
 from piezo_controllers.parameters import graph_values, PRODUCER_PRIORITY
 from piezo_lab.graph import Graph
@@ -110,4 +118,4 @@ def test_stage_keeps_wall_time_and_counts_a_stall_it_could_not_step():
     finally:
         codes = g.stop()
         client.close()
-    assert all(c == 0 for c in codes.values()), codes
+    assert_graph_stopped(g, codes)

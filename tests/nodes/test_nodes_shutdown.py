@@ -8,7 +8,15 @@ import time
 
 import pytest
 from rcl_interfaces.msg import ParameterType
-from ros_helpers import assert_up_stopped, env_for, next_domain, NodeProc, RosClient, wait_for
+from ros_helpers import (
+    assert_graph_stopped,
+    assert_up_stopped,
+    env_for,
+    next_domain,
+    NodeProc,
+    RosClient,
+    wait_for,
+)
 
 from piezo_lab.graph import executable, NODES
 from piezo_msgs_py import topics as tp
@@ -222,3 +230,7 @@ def test_graph_tells_a_teardown_hang_from_a_crash(tmp_path):
     codes = g.stop()
     assert codes == {'hung': 1, 'crashed': 1, 'clean': 0}
     assert g.teardown_hangs() == ['hung']
+    # the helper every graph-stopping test uses: the hang passes, the crash does not
+    assert_graph_stopped(g, {'hung': 1, 'clean': 0})
+    with pytest.raises(AssertionError, match='crashed'):
+        assert_graph_stopped(g, codes)
