@@ -197,3 +197,70 @@ def test_sigterm_closes_the_bag_cleanly(tmp_path):
         # the topics asked for, plus the parameter snapshots (always on /parameter_events)
         assert {c.topic for c in reader.connections} == {'/diagnostics', '/parameter_events'}
         assert reader.message_count >= 1
+
+
+EXPIRING = textwrap.dedent('''
+    """N publishers of String "i k" on 'log_stream', transient local, lifespan 0.3 s, 100 Hz
+    each, for DURATION s (the QoS of rcl's /rosout writers, shorter)."""
+    import sys
+    import time
+
+    import rclpy
+    from rclpy.duration import Duration
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    n, duration = int(sys.argv[1]), float(sys.argv[2])
+    rclpy.init()
+    node = rclpy.create_node('expiring_publisher')
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                     reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     lifespan=Duration(seconds=0.3))
+    pubs = [node.create_publisher(String, 'log_stream', qos) for _ in range(n)]
+    print('publishing', flush=True)
+    t0 = time.monotonic()
+    k = 0
+    while time.monotonic() - t0 < duration:
+        for i, p in enumerate(pubs):
+            p.publish(String(data=f'{i} {k}'))
+        k += 1
+        time.sleep(0.01)
+    print('published', k, flush=True)
+    node.destroy_node()
+    rclpy.try_shutdown()
+''')
+
+
+def test_a_late_recorder_loses_nothing_of_a_history_that_expires(tmp_path):
+    """A recorder that joins publishers whose transient local history has a finite lifespan
+    (as /rosout's do) records them from its start: taking that history, Fast DDS reported
+    the samples that expired while it was replayed as lost (17 in 10 joins measured)."""
+    from piezo_msgs_py.bag_reader import dropped_by_topic
+
+    env = ros_env(74)
+    script = tmp_path / 'expiring.py'
+    script.write_text(EXPIRING)
+    publisher = subprocess.Popen([sys.executable, str(script), '8', '6'], env=env,
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert publisher.stdout.readline().startswith('publishing')
+    time.sleep(1.5)  # every history full, its oldest samples about to expire
+    bag = tmp_path / 'late'
+    recorder = start_recorder(bag, env, 'topics:=[log_stream]')
+    out, err = publisher.communicate(timeout=40)
+    assert publisher.returncode == 0, err
+    rc, _, rec_err = stop(recorder, signal.SIGINT)
+    assert rc == 0, rec_err
+    assert 'log_stream [std_msgs/msg/String] reliable/volatile' in rec_err, rec_err
+    assert bag_info(bag)['custom_data'][DROPPED_KEY] == '0', rec_err
+    assert dropped_by_topic(bag) == {}
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    seen: dict[int, list[int]] = {}
+    with AnyReader([bag], default_typestore=typestore) as reader:
+        conns = [c for c in reader.connections if c.topic == '/log_stream']
+        for conn, _, raw in reader.messages(connections=conns):
+            i, k = map(int, reader.deserialize(raw, conn.msgtype).data.split())
+            seen.setdefault(i, []).append(k)
+    assert sorted(seen) == list(range(8))
+    for ks in seen.values():  # each publisher's samples from the recorder's start, every one
+        assert len(ks) > 100 and ks == list(range(ks[0], ks[0] + len(ks))), ks[:5]

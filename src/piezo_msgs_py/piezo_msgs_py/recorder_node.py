@@ -17,7 +17,8 @@ queue_limit : messages waiting for the writer thread before new ones are counted
 Every message is written as the exact CDR bytes rclpy received from a raw subscription, with
 log_time = receive time and publish_time = source time of the sample. Each topic's QoS
 follows its publishers (reliable unless a publisher is best effort, transient local only if
-all publishers are), depth ``SUBSCRIPTION_DEPTH``. Each wake-up of a subscription takes
+all publishers are and none offers a finite lifespan: :func:`replays_history`), depth
+``SUBSCRIPTION_DEPTH``. Each wake-up of a subscription takes
 every message waiting on it (up to ``DRAIN_MAX``), not one per executor cycle: measured with
 ``piezo-lab bench``, no drop up to 30000 msg/s where one message per cycle dropped from
 about 6000-10000 msg/s.
@@ -63,6 +64,7 @@ from rcl_interfaces.msg import (
 )
 from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.duration import Infinite
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidHandle
 from rclpy.expand_topic_name import expand_topic_name
@@ -99,6 +101,16 @@ TRAJECTORY_TYPE = 'trajectory_msgs/msg/JointTrajectory'
 """Its points are counted per topic (``points.<topic>`` in /diagnostics): for a sample block
 (``topics.Topic.samples``), the periods it carries."""
 EVENT_TOPICS = frozenset({'/rosout', PARAMETER_EVENTS, '/diagnostics'})
+
+
+def replays_history(infos: list[Any]) -> bool:
+    """Whether the recorder takes a topic's history on joining (transient local): only if
+    every publisher (``TopicEndpointInfo``) keeps one and offers no finite lifespan. Else
+    (/rosout: rcl's writers keep 10 s) it records from its start: Fast DDS reports a replayed
+    sample that expires before delivery as lost, a loss of a sample published before the
+    recorder existed (docs/measurements.md, 2026-12-20)."""
+    return all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+               and i.qos_profile.lifespan == Infinite for i in infos)
 """Topics of events, not streams: no gap markers there."""
 PARAMETER_EVENT_TYPE = 'rcl_interfaces/msg/ParameterEvent'
 SUBSCRIPTION_DEPTH = 10000
@@ -294,8 +306,7 @@ class BagRecorder(Node):
             return
         best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
                           for i in infos)
-        latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
-                      for i in infos)
+        latched = replays_history(infos)
         qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=SUBSCRIPTION_DEPTH,
             reliability=(ReliabilityPolicy.BEST_EFFORT if best_effort
