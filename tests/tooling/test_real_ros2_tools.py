@@ -815,11 +815,17 @@ def _dump(jazzy, domain: int, node: str, proc=None) -> dict:
         if 'Wait for service' not in res['stderr']:
             break
     dumped = yaml.safe_load(res['stdout'])
-    assert isinstance(dumped, dict) and f'/{node}' in dumped, (
-        f'ros2 param dump /{node}: rc {res["rc"]} after {res["seconds"]:.1f} s, stdout '
-        f'{res["stdout"][-500:]!r}, stderr {res["stderr"][-1500:]!r}; the node '
-        f'{"runs" if proc is None or proc.alive() else "has exited"}; its log ends: '
-        f'{proc.output()[-2000:] if proc is not None else "?"}')
+    if not (isinstance(dumped, dict) and f'/{node}' in dumped):
+        # which view lost the node (seen twice: 'Node not found' for 30 s from the domain's
+        # ros2 daemon while the node ran and had just answered parameter calls)
+        daemon_view = jazzy.ros2(['node', 'list'], domain).stdout.split()
+        direct_view = sorted(jazzy.nodes(domain))
+        raise AssertionError(
+            f'ros2 param dump /{node}: rc {res["rc"]} after {res["seconds"]:.1f} s, stdout '
+            f'{res["stdout"][-500:]!r}, stderr {res["stderr"][-1500:]!r}; ros2 node list '
+            f'now: the daemon {daemon_view}, --no-daemon {direct_view}; the node '
+            f'{"runs" if proc is None or proc.alive() else "has exited"}; its log ends: '
+            f'{proc.output()[-2000:] if proc is not None else "?"}')
     return _flat(dumped[f'/{node}']['ros__parameters'])
 
 

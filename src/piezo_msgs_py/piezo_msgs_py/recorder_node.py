@@ -101,16 +101,6 @@ TRAJECTORY_TYPE = 'trajectory_msgs/msg/JointTrajectory'
 """Its points are counted per topic (``points.<topic>`` in /diagnostics): for a sample block
 (``topics.Topic.samples``), the periods it carries."""
 EVENT_TOPICS = frozenset({'/rosout', PARAMETER_EVENTS, '/diagnostics'})
-
-
-def replays_history(infos: list[Any]) -> bool:
-    """Whether the recorder takes a topic's history on joining (transient local): only if
-    every publisher (``TopicEndpointInfo``) keeps one and offers no finite lifespan. Else
-    (/rosout: rcl's writers keep 10 s) it records from its start: Fast DDS reports a replayed
-    sample that expires before delivery as lost, a loss of a sample published before the
-    recorder existed (docs/measurements.md, 2026-12-20)."""
-    return all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
-               and i.qos_profile.lifespan == Infinite for i in infos)
 """Topics of events, not streams: no gap markers there."""
 PARAMETER_EVENT_TYPE = 'rcl_interfaces/msg/ParameterEvent'
 SUBSCRIPTION_DEPTH = 10000
@@ -195,6 +185,16 @@ class _Snapshot:
                                       callback_group=group)
         self.state = 'waiting'
         self.first_seen = time.monotonic()
+
+
+def replays_history(infos: list[Any]) -> bool:
+    """Whether the recorder takes a topic's history on joining (transient local): only if
+    every publisher (``TopicEndpointInfo``) keeps one and offers no finite lifespan. Else
+    (/rosout: rcl's writers keep 10 s) it records from its start: Fast DDS reports a replayed
+    sample that expires before delivery as lost, a loss of a sample published before the
+    recorder existed (docs/measurements.md, 2026-12-20)."""
+    return all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+               and i.qos_profile.lifespan == Infinite for i in infos)
 
 
 class BagRecorder(Node):
