@@ -160,8 +160,11 @@ def fault_flood(ctx: FaultContext, topic: str) -> dict:
     every flooded message) compete for the same cores."""
     inj = ctx.inj
     from piezo_msgs_py.packing import sample_block_bytes, trajectory_bytes
+    from piezo_msgs_py.realtime import StealMeter
     pids = {p.name: p.popen.pid for p in ctx.graph.procs}
+    steal = StealMeter()  # the VM host's share of each window: a miss it made is not ours
     base_misses, base_periods = plant_misses(ctx, ctx.cfg.flood_s + 1.0)  # baseline
+    base_steal = steal.fraction()
     inj.fresh_diag(['dahl_plant'])
     misses0 = inj.value('dahl_plant', 'deadline_misses')
     inputs0 = inj.value('dahl_plant', 'input_misses')
@@ -174,6 +177,7 @@ def fault_flood(ctx: FaultContext, topic: str) -> dict:
     z = np.zeros((3, 2))
     rate = ctx.cfg.flood_factor * ctx.cfg.rate_hz
     n = int(rate * ctx.cfg.flood_s)
+    steal.start()
     t0 = time.monotonic()
     raw, k_raw = b'', -1
     for i in range(n):  # stale duplicates of a recent period: valid, already used
@@ -196,7 +200,10 @@ def fault_flood(ctx: FaultContext, topic: str) -> dict:
     periods = max(1.0, inj.value('dahl_plant', 'periods') - periods0)
     skipped = inj.value('dahl_plant', 'skipped_periods') - skipped0
     plant_wall = inj.value('dahl_plant', 'run_wall_time_s') - plant_wall0
+    flood_steal = steal.fraction()
+    steal.start()
     after_misses, after_periods = plant_misses(ctx, 2.0)
+    after_steal = steal.fraction()
     growth = {k: rss_mb(pids[k]) - rss0[k] for k in pids}
     worst = max(v for v in growth.values() if not math.isnan(v))
     base = base_misses / base_periods
@@ -219,7 +226,9 @@ def fault_flood(ctx: FaultContext, topic: str) -> dict:
                 miss_fraction=round(misses / periods, 4),
                 baseline_miss_fraction=round(base, 4),
                 after_miss_fraction=round(after_misses / after_periods, 4),
-                recovered=recovered)
+                recovered=recovered,
+                steal_fraction=dict(baseline=round(base_steal, 4), flood=round(flood_steal, 4),
+                                    after=round(after_steal, 4)))
 
 
 def fault_watchdog(ctx: FaultContext) -> dict:
