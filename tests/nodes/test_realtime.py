@@ -50,6 +50,22 @@ def test_a_long_stall_skips_periods_counts_them_and_re_anchors():
     assert c.wall_periods(1.001) == pytest.approx(1001)
 
 
+def test_a_block_is_due_at_its_last_period_and_judged_late_against_it():
+    c = DeadlineClock(1e-3, max_lag=200)
+    c.start(0.0)
+    assert c.due(10) == pytest.approx(0.009)  # periods 0-9, stepped at period 9's deadline
+    assert c.take(0.0094, 10) == 0  # 0.4 ms after it: on time
+    assert (c.counters.steps, c.counters.late) == (10, 0)
+    assert c.due() == pytest.approx(0.010) and c.due(10) == pytest.approx(0.019)
+    c.take(0.0196, 10)  # 0.6 ms after the block's deadline: its ten periods are late
+    assert (c.counters.steps, c.counters.late) == (20, 10)
+    assert c.counters.max_late_s == pytest.approx(0.0006)
+    # a long stall skips whole periods up to now; the block after them is on the grid
+    assert c.take(1.0292, 10) == 1000
+    assert (c.counters.steps, c.counters.late, c.counters.skipped) == (30, 10, 1000)
+    assert c.due(10) == pytest.approx(1.039)
+
+
 def test_wait_reaches_each_deadline_and_never_returns_early():
     c = DeadlineClock(2e-3)
     c.start(time.monotonic() + 2e-3)

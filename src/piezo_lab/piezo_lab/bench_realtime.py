@@ -61,12 +61,13 @@ def _emulator_counters(port: int) -> dict[str, int]:
 def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
                  controller: str = 'adaptive', record: bool | None = None,
                  rate_hz: float = 1000.0, composed: bool = False, stage: str = 'sim',
-                 live: bool = False) -> dict:
+                 live: bool = False, plant_values: dict | None = None) -> dict:
     """The graph in realtime mode at ``rate_hz`` for ``duration`` s: the plant's final timing
     figures, each process's peak RSS and CPU time per period (``composed``: the four nodes
     in one ``composed_graph`` process; ``stage`` 'emulator': gcs_emulator + gcs_bridge;
     ``live``: with ``live_view`` as one more process, and a Foxglove protocol client in this
-    process subscribed to every channel it serves, as the Foxglove app would be)."""
+    process subscribed to every channel it serves, as the Foxglove app would be;
+    ``plant_values``: parameters of ``dahl_plant`` set on top)."""
     from piezo_controllers.parameters import graph_values
     from piezo_msgs_py import topics as tp
     from piezo_stage_sim.model import stage_profile
@@ -83,7 +84,8 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
     record = recorder_available() if record is None else record
     values['dahl_plant'].update({'max_steps': n, 'start_subscribers': 2 + int(record),
                                  'start.reference': 3 + int(record),
-                                 'start.applied_command': int(record)})
+                                 'start.applied_command': int(record),
+                                 **(plant_values or {})})
     from pathlib import Path
     import tempfile
     workdir = Path(tempfile.mkdtemp(prefix='piezo-bench-graph-'))

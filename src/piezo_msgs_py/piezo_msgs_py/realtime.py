@@ -85,29 +85,31 @@ class DeadlineClock:
         """True once started."""
         return self.t0 is not None
 
-    def due(self) -> float | None:
-        """Monotonic time the next period is due (None before start)."""
+    def due(self, periods: int = 1) -> float | None:
+        """Monotonic time the next ``periods`` periods are due: the deadline of the last of
+        them (None before start)."""
         if self.t0 is None:
             return None
-        return self.t0 + self.k * self.period
+        return self.t0 + (self.k + periods - 1) * self.period
 
-    def take(self, now: float | None = None) -> int:
-        """The next period starts now: count it (late if more than Ts/2 after its
-        deadline); returns how many clock periods were skipped before it (0 normally)."""
+    def take(self, now: float | None = None, periods: int = 1) -> int:
+        """The next ``periods`` periods (a block, stepped in one wake) start now: count
+        them, all late if the wake is more than Ts/2 after the block's deadline (its last
+        period's); returns how many clock periods were skipped before them (0 normally)."""
         now = time.monotonic() if now is None else now
-        late = now - self.due()
+        late = now - self.due(periods)
         skipped = 0
         if late > self.max_lag * self.period:  # did not run for long: skip, do not race
             skipped = int(late / self.period)
             self.k += skipped
             self.counters.skipped += skipped
-            late = now - self.due()
+            late = now - self.due(periods)
         c = self.counters
-        c.steps += 1
+        c.steps += periods
         if late > 0.5 * self.period:
-            c.late += 1
+            c.late += periods
         c.max_late_s = max(c.max_late_s, late)
-        self.k += 1
+        self.k += periods
         return skipped
 
     def wall_periods(self, now: float | None = None) -> float:

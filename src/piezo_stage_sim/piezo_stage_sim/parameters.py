@@ -76,6 +76,7 @@ class PlantConfig:
     servo, servo_enabled : the position servo's gains and limits, and whether it runs
     rt_priority : realtime: SCHED_FIFO priority of the fast loop, 0 = normal scheduling
     rt_cpu : realtime: CPU the fast loop is pinned to, -1 = any, -2 = the last one
+    rt_block : realtime: periods stepped per wake of the fast loop
     """
 
     stage: StageParams
@@ -90,6 +91,7 @@ class PlantConfig:
     servo_enabled: bool = False
     rt_priority: int = 0
     rt_cpu: int = -1
+    rt_block: int = 10
     guard: GuardLimits = GuardLimits()
     watchdog_periods: float = 5.0
     watchdog_action: str = 'ramp'
@@ -172,6 +174,9 @@ def plant_specs(profile: str = 'paper') -> tuple[ParamSpec, ...]:
         ParamSpec('realtime.cpu', -2, 'realtime: CPU the fast loop is pinned to (used where '
                   'the process may), -1 = any, -2 = the last one [index]', -2, 1023,
                   read_only=ro),
+        ParamSpec('realtime.block_periods', 10, 'realtime: periods the fast loop steps per '
+                  "wake, at the last one's deadline; a period's inputs count only if they "
+                  'came before its own deadline [periods]', 1, 100, read_only=ro),
         *servo_specs(profile, 1.0 / sp.command_period),
         *guard_specs(hardware_limits(sp)),
     ])
@@ -260,7 +265,8 @@ def build_plant_config(values: dict[str, Value]) -> PlantConfig:
                        start_lead=float(values['start_lead']), servo=servo,
                        servo_enabled=bool(values['servo.enabled']),
                        rt_priority=int(values['realtime.priority']),
-                       rt_cpu=int(values['realtime.cpu']))
+                       rt_cpu=int(values['realtime.cpu']),
+                       rt_block=int(values['realtime.block_periods']))
 
 
 def plant_values(stage: StageParams, profile: str = 'paper') -> dict[str, Value]:

@@ -16,14 +16,20 @@ published on ``feedback_command`` (in bursts, for the record).
 
 Modes (read-only parameter ``mode``):
 
-- ``realtime``: the period step runs on absolute deadlines t_start + k Ts of the monotonic
+- ``realtime``: the fast loop keeps absolute deadlines t_start + k Ts of the monotonic
   clock (``piezo_msgs_py.realtime.DeadlineClock``; the spin loop sleeps in the executor, then
   busy-waits the last ``SPIN_TAIL_S``), with the garbage collector frozen and, where the
-  process may, SCHED_FIFO and a CPU (``realtime.priority``, ``realtime.cpu``). Each period
-  takes whatever inputs arrived before it (one poll, no wake-up per message). A period whose
-  command (or, servo on, reference) is not there is an input miss: the last feedforward is
-  held and the servo follows the last reference. A period stepped more than Ts/2 after its
-  deadline is late; periods the loop had to skip (it did not run for ``MAX_LAG_PERIODS``)
+  process may, SCHED_FIFO and a CPU (``realtime.priority``, ``realtime.cpu``). It wakes
+  once per block of ``realtime.block_periods`` periods, at the deadline of the block's last
+  period, takes the inputs that arrived (one poll per input, no wake-up per message) and
+  steps the block's periods in order; their samples go out in blocks of ``OUT_BURST``, as
+  they would from a period-by-period loop. A simulated stage loses nothing by it (its time
+  is the model's), and the wake's fixed cost is paid once per block instead of per period.
+  A period's input counts only if it arrived (DDS receive time) before the period's own
+  deadline, as if each period were stepped at its deadline. A period whose command (or,
+  servo on, reference) is not there is an input miss: the last feedforward is held and the
+  servo follows the last reference. The periods of a wake more than Ts/2 after its block's
+  deadline are late; periods the loop had to skip (it did not run for ``MAX_LAG_PERIODS``)
   are skipped. ``deadline_misses`` counts all three; ``realtime_factor`` (periods stepped per
   period of wall time, last report window) shows a stage that runs slower than real time.
 - ``lockstep``: the plant advances as soon as period k's inputs are there, so the graph runs
@@ -149,7 +155,7 @@ class DahlPlantNode(GraphNode):
         self._ff: dict[int, np.ndarray] = {}  # command (u_ff) by period
         self._ref: dict[int, np.ndarray] = {}  # reference r(t_k) by period
         self.lead = Histogram(limit=1.0, resolution=1e-4)  # a command's lead on its deadline
-        self.jitter = Histogram()  # realtime: how late each period step started
+        self.jitter = Histogram()  # realtime: how late each block's wake started
         self._state_out = SampleBlock()  # realtime: state samples not yet published
         self._applied_out = SampleBlock()  # applied_command samples not yet published
         self._fb_out = SampleBlock()  # feedback_command samples not yet published
@@ -204,8 +210,11 @@ class DahlPlantNode(GraphNode):
             if not self._admit('command', k):
                 continue
             if rx_ns is not None and self.clock.running:  # realtime: its lead on the deadline
-                due = self.clock.due() + (k - self.stage.k) * self.periods.period
-                self.lead.add(due - (rx_ns * 1e-9 + self._mono_offset))
+                lead = self._deadline(k) - (rx_ns * 1e-9 + self._mono_offset)
+                if lead < 0.0:  # it came after its period's deadline: as if stepped already
+                    self.counters['stale_commands'] += 1
+                    continue
+                self.lead.add(lead)
             self._ff[k] = u
             kept = True
             self._maybe_advance(k)
@@ -222,8 +231,13 @@ class DahlPlantNode(GraphNode):
         k = self.periods.index(msg.header.stamp)
         if not self._admit('reference', k):
             return False
+        first = self.stage.k
+        if rx_ns is not None and self.clock.running:  # realtime: periods not yet due
+            rx = rx_ns * 1e-9 + self._mono_offset
+            first = max(first, self.stage.k + int(np.ceil(
+                (rx - self._deadline(self.stage.k)) / self.periods.period)))
         for m, (r, _, _) in reference_rows(arrays):
-            if k + m >= self.stage.k:
+            if k + m >= first:
                 self._ref[k + m] = r[0]
         self._maybe_advance(self.stage.k)
         return True
@@ -367,33 +381,49 @@ class DahlPlantNode(GraphNode):
             self._announce()
             self._maybe_advance(self.stage.k)  # its inputs may all be here already
 
+    def _deadline(self, k: int) -> float:
+        """Realtime: monotonic deadline of period k (after the periods skipped so far)."""
+        return self.clock.t0 + (k + self.counters['skipped_periods']) * self.periods.period
+
+    def _block_periods(self) -> int:
+        """Periods the next wake steps: ``realtime.block_periods``, fewer at ``max_steps``."""
+        n = self.cfg.rt_block
+        return min(n, self.cfg.max_steps - self.stage.k) if self.cfg.max_steps else n
+
     def due(self) -> float | None:
-        """Realtime: monotonic time the next period step is due (``runner.spin``)."""
-        return self.clock.due() if self.clock.running and not self.finished else None
+        """Realtime: monotonic time the next block is due, its last period's deadline
+        (``runner.spin``)."""
+        return (self.clock.due(self._block_periods())
+                if self.clock.running and not self.finished else None)
 
     def step(self) -> None:
-        """Realtime: the period step at its deadline (``runner.spin`` calls it)."""
+        """Realtime: step the block of periods due (``runner.spin`` calls it at the
+        deadline of its last period)."""
+        n = self._block_periods()
         now = time.monotonic()
-        late = now - self.clock.due()
-        skipped = self.clock.take(now)
+        late = now - self.clock.due(n)
+        skipped = self.clock.take(now, n)
         if skipped:  # the process did not run for a long time: those periods are lost
             self.counters['skipped_periods'] += skipped
             self.counters['deadline_misses'] += skipped
             self.get_logger().warning(f'{skipped} periods skipped (the process did not run '
                                       f'for {skipped * self.periods.period:.3f} s)')
         self.jitter.add(max(0.0, late) if not skipped else 0.0)
-        # what came during the period, a bounded amount per period: a burst is spread over
-        # the next periods (it came a lookahead ahead), not paid for in one
-        self._cmd_sub.poll(POLL_COMMANDS)
-        self._ref_sub.poll(POLL_REFERENCES)
-        if self._announced < self.stage.k:
-            self._announce()
-        complete = self._step()
+        # what came meanwhile, a bounded amount per period: a burst is spread over the next
+        # blocks (it came a lookahead ahead), not paid for in one
+        self._cmd_sub.poll(POLL_COMMANDS * n)
+        self._ref_sub.poll(POLL_REFERENCES * n)
         is_late = late > 0.5 * self.periods.period and not skipped
-        if is_late:
-            self.counters['late_periods'] += 1
-        if is_late or not complete:
-            self.counters['deadline_misses'] += 1
+        for _ in range(n):
+            if self._announced < self.stage.k:
+                self._announce()
+            complete = self._step()
+            if is_late:
+                self.counters['late_periods'] += 1
+            if is_late or not complete:
+                self.counters['deadline_misses'] += 1
+            if self.finished:
+                break
 
     def _flush_out(self) -> None:
         """Publish the sample blocks gathered (state first)."""
@@ -513,6 +543,7 @@ class DahlPlantNode(GraphNode):
                                                 else 'nan')
                 extra['realtime_setup'] = f'{self.realtime_setup}; {self.executor_setup}'
                 extra['max_late_ms'] = f'{1e3 * self.clock.counters.max_late_s:.3f}'
+                extra['block_periods'] = self.cfg.rt_block
         extra.update(self.lead.summary('command_lead'))
         extra.update(self.jitter.summary('period_jitter'))
         if self.watchdog_active:
