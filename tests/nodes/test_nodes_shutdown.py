@@ -114,7 +114,7 @@ def test_piezo_lab_up_runs_and_stops_cleanly(sig, composed, tmp_path, ros_env):
                               '--status-period', '1', *(['--composed'] if composed else [])],
                              env=env, stdout=fo, stderr=fe)
         try:
-            # every node reports its rate (the composed process runs all four)
+            # every node reports its rate (composed: the controllers in one process)
             assert wait_for(lambda: all(f'{n} ' in out.read_text() for n in NODES)
                             and 'rate_hz=' in out.read_text(), 30), out.read_text()
         finally:
@@ -123,7 +123,7 @@ def test_piezo_lab_up_runs_and_stops_cleanly(sig, composed, tmp_path, ros_env):
     text = out.read_text()
     assert rc == 0, (text, err.read_text())
     assert 'Traceback' not in err.read_text()
-    assert_up_stopped(text, ['composed_graph'] if composed else NODES)
+    assert_up_stopped(text, ['dahl_plant', 'composed_graph'] if composed else NODES)
 
 
 def _child_pid(parent: int, exe_name: str) -> int | None:

@@ -467,13 +467,14 @@ def test_ros2_launch_lab_starts_the_graph_and_ctrl_c_stops_it(jazzy, case):
         argv = Path(f'/proc/{pid}/cmdline').read_bytes().decode().split('\0')
         files = [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == '--params-file']
         want = {'dahl_plant': [share['piezo_stage_sim']], 'bag_recorder': [],
-                'composed_graph': [share['piezo_stage_sim'], share['piezo_controllers']]}.get(
+                'composed_graph': [share['piezo_controllers']]}.get(
                     exe, [share['piezo_controllers']])
         assert [f for f in files if f.startswith(str(jazzy.install))] == want, (exe, argv)
     out = _clean_exit(proc, f'ros2 launch {case}')
     started = len(re.findall(r'process started with pid', out))
     cleanly = len(re.findall(r'process has finished cleanly', out))
-    assert started == cleanly == (1 if case['composed'] == 'true' else 4) + (
+    # composed: the stage and one composed_graph process of the three controllers
+    assert started == cleanly == (2 if case['composed'] == 'true' else 4) + (
         case['record'] == 'true'), out[-4000:]
     assert 'process has died' not in out
     if case['record'] == 'true':

@@ -3,8 +3,8 @@
 Arguments: ``profile`` (paper | lab: the parameter files config/<profile>.yaml of
 piezo_stage_sim and piezo_controllers), ``mode`` (realtime | lockstep; lockstep nodes other
 than the plant use sim time from the plant's /clock), ``record`` (true: also run
-bag_recorder), ``composed`` (true: the four nodes in one ``composed_graph`` process, one
-executor: what keeps up at 1 kHz on a small machine; its nodes keep the wall clock),
+bag_recorder), ``composed`` (true: the three controllers in one ``composed_graph`` process,
+one executor, its nodes on the wall clock; the stage keeps a process of its own),
 ``stage`` (sim: ``dahl_plant``; emulator: ``gcs_emulator`` on ``port`` and ``gcs_bridge`` to
 it, real time only; hardware: ``gcs_bridge`` to a real controller at ``host``:``port``).
 This is the ROS-install twin of ``piezo-lab up`` (which runs without ros2 launch).
@@ -15,6 +15,8 @@ from launch.conditions import IfCondition, UnlessCondition
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution, PythonExpression
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
+
+CONTROLLERS = ('trajectory_generator', 'adaptive_dither_pid', 'inverse_dahl_feedforward')
 
 
 def generate_launch_description():
@@ -36,7 +38,7 @@ def generate_launch_description():
 
     controllers = params('piezo_controllers')
     separate = UnlessCondition(composed)
-    sim = PythonExpression(["'", stage, "' == 'sim' and '", composed, "' != 'true'"])
+    sim = PythonExpression(["'", stage, "' == 'sim'"])
     gcs = PythonExpression(["'", stage, "' != 'sim'"])
     emulated = PythonExpression(["'", stage, "' == 'emulator'"])
     nodes = [
@@ -51,14 +53,14 @@ def generate_launch_description():
              parameters=[params('piezo_gcs'), {'host': host, 'port': port}],
              condition=IfCondition(gcs)),
     ]
-    for executable in ('trajectory_generator', 'adaptive_dither_pid',
-                       'inverse_dahl_feedforward'):
+    for executable in CONTROLLERS:
         nodes.append(Node(package='piezo_controllers', executable=executable, name=executable,
                           output='screen', condition=separate,
                           parameters=[controllers, {'mode': mode, 'use_sim_time': sim_time}]))
     # no name=: it would rename every node of the process; the files' sections are per node
     nodes.append(Node(package='piezo_controllers', executable='composed_graph', output='screen',
-                      parameters=[params('piezo_stage_sim'), controllers, {'mode': mode}],
+                      arguments=['--nodes', ','.join(CONTROLLERS)],
+                      parameters=[controllers, {'mode': mode}],
                       condition=IfCondition(composed)))
     nodes.append(Node(package='piezo_msgs_py', executable='bag_recorder', name='bag_recorder',
                       output='screen', condition=IfCondition(record)))
@@ -72,8 +74,8 @@ def generate_launch_description():
         DeclareLaunchArgument('record', default_value='false', choices=['true', 'false'],
                               description='also record a bag with bag_recorder'),
         DeclareLaunchArgument('composed', default_value='false', choices=['true', 'false'],
-                              description='run the four nodes in one composed_graph process '
-                                          '(its stage is dahl_plant: stage sim only)'),
+                              description='run the three controllers in one composed_graph '
+                                          'process (the stage keeps its own)'),
         DeclareLaunchArgument('stage', default_value='sim',
                               choices=['sim', 'emulator', 'hardware'],
                               description='sim: dahl_plant; emulator: gcs_emulator + '

@@ -9,10 +9,11 @@ Ts/2), and a bare rclpy node whose 1 kHz timer publishes one JointState per tick
 ``graph``: the node graph in realtime at 1 kHz (:func:`piezo_lab.bench_realtime.realtime_run`),
 lab profile, feedback controller, tracking, recorder on, 60 s (10 s ``--quick``), as separate
 processes (``realtime_separate``), the same with ``live_view`` and a Foxglove protocol client
-(``realtime_separate_live``), and with the four nodes composed in one ``composed_graph``
-process (``realtime_composed``): ``deadline_miss_fraction`` (late, skipped or input-missing
-periods), ``watchdog_trips``, ``period_jitter_p99_us`` (how late each period step started
-against its absolute deadline), ``rms_error_nm`` (from the recorded bag, after ``settling_s``)
+(``realtime_separate_live``), and with the three controllers composed in one
+``composed_graph`` process beside the stage's own (``realtime_composed``):
+``deadline_miss_fraction`` (late, skipped or input-missing periods), ``watchdog_trips``,
+``period_jitter_p99_us`` (how late each wake of the stage's loop started against its
+absolute deadline), ``rms_error_nm`` (from the recorded bag, after ``settling_s``)
 beside ``lockstep_rms_error_nm`` (the same experiment and duration in lockstep; lockstep equals
 batch bit for bit, so the batch engine computes it), ``cpu_us_per_period`` per process and
 ``cpu_us_per_period_total``; ``targets_met`` judges each against the floors

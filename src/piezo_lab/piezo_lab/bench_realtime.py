@@ -63,8 +63,9 @@ def realtime_run(duration: float, domain_id: int, profile: str = 'paper',
                  rate_hz: float = 1000.0, composed: bool = False, stage: str = 'sim',
                  live: bool = False, plant_values: dict | None = None) -> dict:
     """The graph in realtime mode at ``rate_hz`` for ``duration`` s: the plant's final timing
-    figures, each process's peak RSS and CPU time per period (``composed``: the four nodes
-    in one ``composed_graph`` process; ``stage`` 'emulator': gcs_emulator + gcs_bridge;
+    figures, each process's peak RSS and CPU time per period (``composed``: the three
+    controllers in one ``composed_graph`` process, the stage in its own; ``stage``
+    'emulator': gcs_emulator + gcs_bridge;
     ``live``: with ``live_view`` as one more process, and a Foxglove protocol client in this
     process subscribed to every channel it serves, as the Foxglove app would be;
     ``plant_values``: parameters of ``dahl_plant`` set on top)."""

@@ -27,6 +27,8 @@ from piezo_controllers.nodes import NODES  # executables (= node names), in star
 
 RECORDER = 'bag_recorder'
 COMPOSED = 'composed_graph'
+PLANT = 'dahl_plant'
+"""The simulated stage: a process of its own also in a composed graph (its fast loop)."""
 EMULATOR = 'gcs_emulator'
 """The GCS controller emulator (not a ROS node: its values are its command-line options)."""
 BRIDGE = 'gcs_bridge'
@@ -119,8 +121,10 @@ class Graph:
         it has an entry (``bag_recorder`` included)
     env : environment of every process (see :func:`ros_env`)
     workdir : directory for the YAML and the logs (default: a new temporary directory)
-    composed : True: the graph's nodes run in one ``composed_graph`` process (one executor;
-        the recorder stays a process of its own); False: one process per node
+    composed : True: the controllers run in one ``composed_graph`` process (one executor);
+        the stage (``dahl_plant`` or ``gcs_bridge``), the recorder and the live view keep
+        processes of their own, so the stage's fast loop shares its GIL with no callback of
+        theirs; False: one process per node
     """
 
     values: dict[str, dict[str, Any]]
@@ -138,11 +142,11 @@ class Graph:
         params = self.workdir / 'graph.yaml'
         params.write_text(graph_yaml({n: v for n, v in self.values.items() if n != EMULATOR}))
         nodes = [n for n in NODES if n in self.values]
-        if self.composed and BRIDGE in self.values:
-            raise ValueError('the GCS bridge runs as a process of its own (no --composed)')
+        controllers = [n for n in nodes if n != PLANT]
         starts: list[tuple[str, tuple[str, ...]]] = (
-            [(COMPOSED, ('--nodes', ','.join(nodes)))] if self.composed and nodes
-            else [(n, ()) for n in nodes])
+            [(n, ()) for n in nodes if n == PLANT]
+            + [(COMPOSED, ('--nodes', ','.join(controllers)))]
+            if self.composed and controllers else [(n, ()) for n in nodes])
         starts = [(BRIDGE, ())] * (BRIDGE in self.values) + starts
         starts += [(RECORDER, ())] if RECORDER in self.values else []
         starts += [(LIVE_VIEW, ())] if LIVE_VIEW in self.values else []
@@ -434,8 +438,9 @@ def add_up_parser(sub, profiles) -> None:
                    help="the live view's WebSocket port")
     u.add_argument('--status-period', type=float, default=2.0, help='seconds between status')
     u.add_argument('--composed', action='store_true',
-                   help='run the four nodes in one composed_graph process (one executor): '
-                        'what keeps up at 1 kHz on a small machine; the recorder stays apart')
+                   help='run the three controllers in one composed_graph process (one '
+                        'executor, fewer processes and messages between them stay inside '
+                        'it); the stage and the recorder keep processes of their own')
     u.add_argument('--keep-going', action='store_true',
                    help='keep the others running when a process exits')
     u.add_argument('--restart', action='store_true',

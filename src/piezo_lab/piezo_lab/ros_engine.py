@@ -186,7 +186,8 @@ def run_closed_loop_ros(stage_params, trajectory, controller: ControllerConfig,
     workdir : where the params YAML, the logs and the bag go (default: a temporary dir)
     allow_lockstep_faults : return a run in which the plant held a command past
         ``lockstep_timeout`` (default: raise GraphFailed, the run is not the experiment's)
-    composed : the four nodes in one ``composed_graph`` process (the recorder apart)
+    composed : the three controllers in one ``composed_graph`` process (the stage and the
+        recorder apart)
     mode : 'lockstep' (the plant is the graph's clock: bit-equal to the batch loop) or
         'realtime' (1 period per Ts of wall time)
     stage : 'sim' (``dahl_plant``) or 'emulator' (``gcs_emulator`` + ``gcs_bridge``; real

@@ -77,8 +77,9 @@ class GraphNode(_node_base()):
 
     def paced(self, period: float, callback: Callable[[], Any]) -> None:
         """Call ``callback`` every ``period`` seconds of steady time: by a steady timer of
-        this node's executor, or, in a process this node has alone, on a thread of its own
-        (``runner.spin`` takes them: :meth:`take_paced`). A wake-up through rclpy's
+        this node's executor, or, in a process without a fast loop (this node alone, or the
+        composed controllers), on a thread of the process's own (``runner.spin`` takes them:
+        :meth:`take_paced`). A wake-up through rclpy's
         EventsExecutor cost about 130 us of CPU here, one of a sleeping thread about 20."""
         from rclpy.clock import Clock, ClockType
         timer = self.create_timer(period, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))

@@ -127,15 +127,15 @@ def spin(nodes, poll: float = 0.1, executor: Callable[[Any], Any] | None = None)
         setup = getattr(loops[0], 'prepare_executor', None)
         if setup is not None:
             setup()  # on this thread, the executor's (``realtime.executor_setup``)
-    elif not loops and len(nodes) == 1 and hasattr(nodes[0], 'prepare_executor'):
-        paced = nodes[0].take_paced() if hasattr(nodes[0], 'take_paced') else []
-        if paced:  # alone in its process: its polls on a thread (scheduled there)
+    elif not loops:
+        # no fast loop in the process: every node's polls on one thread (scheduled there)
+        paced = [(n, c) for n in nodes if hasattr(n, 'take_paced') for c in n.take_paced()]
+        if paced:
             import threading
-            fast = threading.Thread(target=run_fast_loop,
-                                    args=(PacedLoop(nodes[0], paced), stop),
+            fast = threading.Thread(target=run_fast_loop, args=(PacedLoop(paced), stop),
                                     name='paced', daemon=True)
             fast.start()
-        else:
+        elif len(nodes) == 1 and hasattr(nodes[0], 'prepare_executor'):
             nodes[0].prepare_executor()  # alone in its process: its thread's scheduling
     if loop is not None:
         loop.prepare()
@@ -192,33 +192,37 @@ def run_fast_loop(loop: Any, stop: list) -> None:
 
 
 class PacedLoop:
-    """A node's paced calls (``GraphNode.take_paced``) as a loop for :func:`run_fast_loop`:
-    each under ``node.lock``, every ``call.period`` seconds on absolute deadlines (one that
-    fell behind by a whole period skips ahead, it does not catch up in a burst).
-    ``node.prepare_executor('poll')`` first: the node's scheduling is this thread's."""
+    """The paced calls (``GraphNode.take_paced``) of a process's nodes as one loop for
+    :func:`run_fast_loop`, given as (node, call) pairs: each under its ``node.lock``, every
+    ``call.period`` seconds on absolute deadlines (one that fell behind by a whole period
+    skips ahead, it does not catch up in a burst). Each node's ``prepare_executor('poll')``
+    first: the nodes' scheduling is this thread's. Composed controllers share the thread:
+    a wake of it costs about 20 us of CPU, one through rclpy's EventsExecutor about 130."""
 
     spin_tail = 0.0  # they poll what came; a few tens of microseconds late cost nothing
 
-    def __init__(self, node: Any, calls: Sequence[Any]) -> None:
-        self.node, self.calls = node, list(calls)
+    def __init__(self, calls: Sequence[tuple[Any, Any]]) -> None:
+        self.calls = list(calls)
         self._due: list[float] = []
 
     def prepare(self) -> None:
-        self.node.prepare_executor('poll')
+        for node in dict.fromkeys(n for n, _ in self.calls):
+            node.prepare_executor('poll')
         now = time.monotonic()
-        self._due = [now + c.period for c in self.calls]
+        self._due = [now + c.period for _, c in self.calls]
 
     def due(self) -> float:
         return min(self._due)
 
     def step(self) -> None:
         i = min(range(len(self.calls)), key=self._due.__getitem__)
-        with self.node.lock:
-            self.calls[i].callback()
-        self._due[i] += self.calls[i].period
+        node, call = self.calls[i]
+        with node.lock:
+            call.callback()
+        self._due[i] += call.period
         now = time.monotonic()
         if self._due[i] < now:
-            self._due[i] = now + self.calls[i].period
+            self._due[i] = now + call.period
 
 
 def ignore_signals() -> None:
