@@ -164,7 +164,8 @@ class DahlPlantNode(GraphNode):
         self._gate_since: float | None = None
         self._u_ff: np.ndarray | None = None  # the last complete feedforward (held)
         self._r_last: np.ndarray | None = None  # the last reference the servo had
-        self._y = np.zeros(2)  # y_k, measured when state(t_k) went out
+        self._y = (0.0, 0.0)  # y_k [m], measured when state(t_k) went out
+        self._stamp = self.periods.stamp_fields(0)  # t_k of the period announced last
         self._announced = -1  # last period whose state is out
         self._wait_since = 0.0
         self._mono_offset = 0.0
@@ -289,12 +290,13 @@ class DahlPlantNode(GraphNode):
     def _announce(self) -> None:
         """Sample the sensor and announce period k (/clock, then state)."""
         k = self.stage.k
-        stamp = self.periods.stamp_fields(k)
+        self._stamp = stamp = self.periods.stamp_fields(k)
         if self._clock_pub is not None:
             self._clock_pub.publish(tp.message_type(tp.CLOCK)(clock=self.periods.stamp(k)))
-        self._y = self.stage.measure()
+        self._y = self.stage.measure_xy()
         self._wait_since = time.monotonic()
-        self._state_out.add(stamp, self._y, self.stage.velocity, self.stage.hysteresis_force())
+        self._state_out.add(stamp, self._y, self.stage.state[:, 1],
+                            self.stage.hysteresis_force())
         if self.lockstep:
             self._state_pub.publish(self._state_out.take())
             if k and k % LOCKSTEP_ACK_PERIODS == 0:
@@ -313,8 +315,9 @@ class DahlPlantNode(GraphNode):
                 throttle_duration_sec=1.0)
         self._ack_wait_s += time.monotonic() - t0
 
-    def _period_command(self) -> tuple[np.ndarray, np.ndarray, bool]:
-        """(u_k, u_fb,k, complete) for the current period; drops its and older inputs."""
+    def _period_command(self) -> tuple[tuple[float, float], tuple[float, float], bool]:
+        """(u_k, u_fb,k, complete) for the current period [V]; drops its and older inputs.
+        On Python floats: a period's two values cost less so than numpy's calls."""
         k = self.stage.k
         complete = self._complete(k)
         if complete:
@@ -338,28 +341,29 @@ class DahlPlantNode(GraphNode):
                 self.get_logger().warning(
                     f'watchdog: no command for {self._missing - 1} periods: safe state '
                     f'({self.cfg.watchdog_action})')
-            return self._safe_command(), np.zeros(2), False
+            safe = self._safe_command()
+            return (float(safe[0]), float(safe[1])), (0.0, 0.0), False
         if self.watchdog_active:
             self.watchdog_active = False
             self.servo.reset()
             self.get_logger().info('commands are back: watchdog released')
         u_ff = self._u_ff if self._u_ff is not None else self.stage.last_command
-        u_fb = np.zeros(2)
-        if self.cfg.servo_enabled and self._r_last is not None:
-            u_fb = self.servo.step(self._r_last, self._y, self.periods.period)
-            g = self.cfg.servo
-            self.counters['servo_clips'] += int(np.count_nonzero(
-                (u_fb <= g.u_min) | (u_fb >= g.u_max)))
-        return u_ff + u_fb, u_fb, complete
+        u0, u1 = float(u_ff[0]), float(u_ff[1])
+        if not (self.cfg.servo_enabled and self._r_last is not None):
+            return (u0, u1), (0.0, 0.0), complete
+        r = self._r_last
+        f0, f1 = self.servo.step_xy(float(r[0]), float(r[1]), *self._y, self.periods.period)
+        g = self.cfg.servo
+        self.counters['servo_clips'] += ((f0 <= g.u_min or f0 >= g.u_max)
+                                         + (f1 <= g.u_min or f1 >= g.u_max))
+        return (u0 + f0, u1 + f1), (f0, f1), complete
 
     def _step(self) -> bool:
         """Step the current period; False if it was incomplete."""
-        k = self.stage.k
         u, u_fb, complete = self._period_command()
-        applied = self.stage.step(u)
-        stamp = self.periods.stamp_fields(k)
-        self._applied_out.add(stamp, effort=applied)
-        self._fb_out.add(stamp, effort=u_fb)
+        applied = self.stage.step_xy(*u)
+        self._applied_out.add(self._stamp, effort=applied)
+        self._fb_out.add(self._stamp, effort=u_fb)
         self.periods_done.tick()
         if not complete:
             self.counters['input_misses'] += 1

@@ -148,6 +148,14 @@ class PositionPid:
         for a in self.axes:
             a.set_gains(gains)
 
+    def step_xy(self, r0: float, r1: float, y0: float, y1: float,
+                dt: float) -> tuple[float, float]:
+        """:meth:`step` of two axes on Python floats, without its checks: for the stage's
+        period step, whose references passed validation, whose measurements are its own
+        sensor's and whose ``dt`` is its period (> 0). The same arithmetic, bit for bit."""
+        a0, a1 = self.axes
+        return a0.step(r0, y0, dt), a1.step(r1, y1, dt)
+
     def step(self, reference: np.ndarray, measured: np.ndarray, dt: float) -> np.ndarray:
         """Return the PID voltage [V] for error ``reference - measured`` [m].
 
