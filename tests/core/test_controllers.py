@@ -192,6 +192,22 @@ def test_pid_matches_pi_law_inside_limits_and_filters_derivative():
     assert abs(later[-1]) < 1e-3 * abs(first)  # decays with tau_d
 
 
+def test_pid_step_xy_is_step_on_floats_bit_for_bit():
+    """The stage's period step runs ``step_xy``; the batch loop and the bridge ``step``."""
+    g = PidGains(k_p=3e7, k_i=8e9, k_d=2e2, tau_d=1e-4, u_min=-2.0, u_max=3.0)
+    a, b = PositionPid(g), PositionPid(g)
+    rng = np.random.default_rng(4)
+    outs = []
+    for r, y in zip(rng.normal(0, 1e-7, (300, 2)), rng.normal(0, 1e-7, (300, 2))):
+        want = a.step(r, y, 1e-3)
+        got = b.step_xy(float(r[0]), float(r[1]), float(y[0]), float(y[1]), 1e-3)
+        assert want.tolist() == list(got)
+        outs.extend(got)
+    assert np.array_equal(a.integral, b.integral) and np.array_equal(a.d_term, b.d_term)
+    at_limit = sum(v in (-2.0, 3.0) for v in outs)
+    assert 0 < at_limit < len(outs)  # both the saturated and the linear paths ran
+
+
 def test_pid_step_guards_its_inputs():
     pid = PositionPid()
     out = pid.step([1e-9, 0], [0, 0], 1e-3)
