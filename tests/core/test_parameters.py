@@ -186,3 +186,12 @@ def test_shipped_bridge_yaml_is_generated_and_has_the_graphs_stage_contract(prof
     assert cfg.servo_enabled == plant['servo.enabled']
     for key in ('servo.k_p', 'servo.k_i', 'servo.u_max', 'command_rate_hz'):
         assert values[key] == plant[key], key
+
+
+def test_the_stage_block_is_10_ms_of_periods_unless_set():
+    from piezo_stage_sim.parameters import block_periods, MAX_BLOCK_PERIODS
+    assert [block_periods(0, ts) for ts in (1e-3, 5e-3, 1e-4, 0.5)] == [10, 2, 100, 1]
+    assert block_periods(0, 1e-5) == MAX_BLOCK_PERIODS
+    assert block_periods(7, 1e-3) == 7
+    values = {s.name: s.default for s in plant_specs('lab')}
+    assert build_plant_config({**values, 'command_rate_hz': 200.0}).rt_block == 2

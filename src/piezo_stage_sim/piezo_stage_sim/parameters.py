@@ -44,6 +44,9 @@ START_COUNTS = (
 OWN_INPUTS = ('command', 'reference_publishers')
 """Start counts taken from the plant's own readers (matched publishers), not the graph."""
 BIG = 1e12
+BLOCK_S = 0.01
+"""Realtime: the wall time the fast loop steps per wake by default [s]."""
+MAX_BLOCK_PERIODS = 100
 
 AXIS_DOC = dict(
     M=('equivalent mass [kg]', 1e-6, 1e3),
@@ -76,7 +79,7 @@ class PlantConfig:
     servo, servo_enabled : the position servo's gains and limits, and whether it runs
     rt_priority : realtime: SCHED_FIFO priority of the fast loop, 0 = normal scheduling
     rt_cpu : realtime: CPU the fast loop is pinned to, -1 = any, -2 = the last one
-    rt_block : realtime: periods stepped per wake of the fast loop
+    rt_block : realtime: periods stepped per wake of the fast loop (:func:`block_periods`)
     """
 
     stage: StageParams
@@ -174,9 +177,10 @@ def plant_specs(profile: str = 'paper') -> tuple[ParamSpec, ...]:
         ParamSpec('realtime.cpu', -2, 'realtime: CPU the fast loop is pinned to (used where '
                   'the process may), -1 = any, -2 = the last one [index]', -2, 1023,
                   read_only=ro),
-        ParamSpec('realtime.block_periods', 10, 'realtime: periods the fast loop steps per '
-                  "wake, at the last one's deadline; a period's inputs count only if they "
-                  'came before its own deadline [periods]', 1, 100, read_only=ro),
+        ParamSpec('realtime.block_periods', 0, 'realtime: periods the fast loop steps per '
+                  "wake, at the last one's deadline (a period's inputs count only if they "
+                  'came before its own deadline); 0 = those of BLOCK_S = 10 ms, at least 1 '
+                  '(10 at 1 kHz) [periods]', 0, MAX_BLOCK_PERIODS, read_only=ro),
         *servo_specs(profile, 1.0 / sp.command_period),
         *guard_specs(hardware_limits(sp)),
     ])
@@ -244,6 +248,16 @@ def stage_params_from(values: dict[str, Value]) -> StageParams:
                        max_substep=values['max_substep'])
 
 
+def block_periods(value: int, period: float) -> int:
+    """Periods per wake of the realtime fast loop: ``value``, or for 0 those of
+    :data:`BLOCK_S` at ``period`` [s] (at least 1, at most :data:`MAX_BLOCK_PERIODS`). A
+    wake's lateness counts for each of its periods, so a block of fixed wall time keeps a
+    late wake worth the same share of a window at any command rate."""
+    if value:
+        return value
+    return max(1, min(MAX_BLOCK_PERIODS, int(round(BLOCK_S / period))))
+
+
 def build_plant_config(values: dict[str, Value]) -> PlantConfig:
     """The plant node's one validation: build its PlantConfig (ValueError if invalid)."""
     if values['mode'] not in MODES:
@@ -266,7 +280,8 @@ def build_plant_config(values: dict[str, Value]) -> PlantConfig:
                        servo_enabled=bool(values['servo.enabled']),
                        rt_priority=int(values['realtime.priority']),
                        rt_cpu=int(values['realtime.cpu']),
-                       rt_block=int(values['realtime.block_periods']))
+                       rt_block=block_periods(int(values['realtime.block_periods']),
+                                              stage.command_period))
 
 
 def plant_values(stage: StageParams, profile: str = 'paper') -> dict[str, Value]:

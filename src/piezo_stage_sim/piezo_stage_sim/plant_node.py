@@ -20,11 +20,12 @@ Modes (read-only parameter ``mode``):
   clock (``piezo_msgs_py.realtime.DeadlineClock``; the spin loop sleeps in the executor, then
   busy-waits the last ``SPIN_TAIL_S``), with the garbage collector frozen and, where the
   process may, SCHED_FIFO and a CPU (``realtime.priority``, ``realtime.cpu``). It wakes
-  once per block of ``realtime.block_periods`` periods, at the deadline of the block's last
-  period, takes the inputs that arrived (one poll per input, no wake-up per message) and
-  steps the block's periods in order; their samples go out in blocks of ``OUT_BURST``, as
-  they would from a period-by-period loop. A simulated stage loses nothing by it (its time
-  is the model's), and the wake's fixed cost is paid once per block instead of per period.
+  once per block of ``realtime.block_periods`` periods (default: those of 10 ms), at the
+  deadline of the block's last period, takes the inputs that arrived (one poll per input,
+  no wake-up per message) and steps the block's periods in order; their samples go out in
+  blocks of ``OUT_BURST``, as they would from a period-by-period loop. A simulated stage
+  loses nothing by it (its time is the model's), and the wake's fixed cost is paid once per
+  block instead of per period.
   A period's input counts only if it arrived (DDS receive time) before the period's own
   deadline, as if each period were stepped at its deadline. A period whose command (or,
   servo on, reference) is not there is an input miss: the last feedforward is held and the
