@@ -109,6 +109,8 @@ if not os.environ.get('_ROS_WHEELS_BOOTSTRAP_COMPLETE'):
     os.execve(sys.executable, sys.orig_argv, env)
 sys.path.append(sp)  # its .pth files (the suite's editable installs) are not processed
 '''
+DRIVER_EXIT_S = 10.0
+"""How long a driver that answered every command is given to exit by itself [s]."""
 DRIVER = '''"""Run ros2cli commands (JSON list of argv lists on stdin) in this process, one after
 another, through ros2cli's own entry point; print one JSON result per command."""
 import contextlib, io, json, sys, time
@@ -339,6 +341,11 @@ class Jazzy:
             lines: queue.Queue = queue.Queue()
             threading.Thread(target=lambda lines=lines, driver=driver: [
                 lines.put(x) for x in driver.stdout] + [lines.put(None)], daemon=True).start()
+            errs: list[str] = []  # read meanwhile: a full stderr pipe must not stall its exit
+            err_reader = threading.Thread(
+                target=lambda errs=errs, driver=driver: errs.append(driver.stderr.read()),
+                daemon=True)
+            err_reader.start()
             driver.stdin.write(json.dumps(todo))
             driver.stdin.close()
             stuck = False
@@ -352,12 +359,22 @@ class Jazzy:
                     break
                 if line.startswith('{'):
                     results.append(json.loads(line))
-            try:
-                os.killpg(driver.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            err = driver.stderr.read()
+            # a driver that answered everything exits by itself (stdin is closed): it is
+            # let finish, so Fast DDS removes its participant and shared-memory ports as a
+            # normal exit does. SIGKILLed the moment it answered (as before), it could die
+            # inside that teardown; a ros2 daemon then kept a stale graph for good (twice
+            # 'Node not found' for a running node, 30 s long; ros2/ros2cli#582: processes
+            # that did not exit cleanly, Fast DDS's shared memory, a daemon that stops
+            # updating its node list). Only a stuck driver is killed.
+            if not stuck:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    driver.wait(DRIVER_EXIT_S)
+            if driver.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(driver.pid, signal.SIGKILL)
             driver.wait()
+            err_reader.join(10.0)
+            err = ''.join(errs)
             if len(results) < len(commands):
                 retries += 1
                 assert stuck and retries <= 2, (
