@@ -20,6 +20,7 @@ from dataclasses import dataclass, fields, replace
 import math
 
 from piezo_msgs_py.params import ParamSpec, Value
+from piezo_msgs_py.topics import burst_periods, MAX_SAMPLE_POINTS
 from piezo_msgs_py.validation import DITHER_MAX_M, TRAVEL_M
 from piezo_stage_sim.model import AxisParams, DAHL_FORMS
 from piezo_stage_sim.parameters import AXIS_DOC, MODES
@@ -81,9 +82,10 @@ TRAJECTORY_SPECS = COMMON + (
               constraint=PEAK_RULE),
     ParamSpec('enabled', True, 'true: the reference moves; false: it holds its last '
               'position (zero rate) and the trajectory time stops [bool]'),
-    ParamSpec('lookahead', 100, "periods the reference is published ahead of the plant's "
-              'state (3/4 to all of it, in bursts of a quarter; the feedforward and the stage '
-              'get it about that far ahead of its deadline) [count]', 1, 1000, read_only=True),
+    ParamSpec('lookahead', 120, "periods the reference is published ahead of the plant's "
+              'state (in bursts of a quarter of it, at most those of 20 ms; the '
+              'feedforward and the stage get it about that far ahead of its deadline, less a '
+              'burst per hop) [count]', 1, 1000, read_only=True),
 )
 
 ADAPTIVE_DOC = dict(
@@ -114,8 +116,9 @@ def _dataclass_specs(prefix: str, default, doc: dict) -> tuple[ParamSpec, ...]:
 
 
 ADAPTIVE_SPECS = COMMON + _dataclass_specs('', AdaptiveDitherParams(), ADAPTIVE_DOC) + (
-    ParamSpec('publish_burst', 5, 'state is taken, and dither_amplitude published, in '
-              'blocks of this many periods [count]', 1, 100, read_only=True),)
+    ParamSpec('publish_burst', 0, 'state is taken, and dither_amplitude published, in '
+              'blocks of this many periods; 0 = those of 20 ms (20 at 1 kHz) [count]', 0,
+              MAX_SAMPLE_POINTS, read_only=True),)
 
 
 def _model_specs(axis: str) -> tuple[ParamSpec, ...]:
@@ -155,7 +158,7 @@ class TrajectoryConfig:
     period: float
     mode: str
     enabled: bool
-    lookahead: int = 100
+    lookahead: int = 120
 
 
 @dataclass(frozen=True)
@@ -165,7 +168,7 @@ class AdaptiveConfig:
     controller: ControllerConfig
     period: float
     mode: str
-    publish_burst: int = 5
+    publish_burst: int = 20
 
 
 @dataclass(frozen=True)
@@ -208,8 +211,9 @@ def build_adaptive_config(values: dict[str, Value]) -> AdaptiveConfig:
     # this node runs no dither waveform; a valid one keeps ControlStack's check quiet
     dither = DitherParams(frequency=values['command_rate_hz'] / 4)
     controller = ControllerConfig(name='adaptive', adaptive=adaptive, dither=dither)
-    return AdaptiveConfig(controller, _period(values), values['mode'],
-                          int(values['publish_burst']))
+    period = _period(values)
+    return AdaptiveConfig(controller, period, values['mode'],
+                          int(values['publish_burst']) or burst_periods(period))
 
 
 def build_feedforward_config(values: dict[str, Value]) -> FeedforwardConfig:

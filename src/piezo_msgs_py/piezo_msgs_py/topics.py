@@ -72,6 +72,26 @@ SAMPLE_BLOCK = (
 """The fields every sample-block topic shares (``Topic.samples``)."""
 MAX_SAMPLE_POINTS = 200
 """Most samples a sample block may carry (a larger one is refused whole)."""
+BURST_S = 0.02
+"""Realtime: the wall time of the periods one message carries in steady state on every
+per-period topic (the stage's sample blocks, the reference bursts, the feedforward's
+commands, the amplitudes), and how often their consumers poll: :func:`burst_periods`.
+Each message costs its publisher, every subscriber and the recorder a fixed amount more than
+the numbers in it, so the graph's CPU follows its messages per second: from 10 to 20 periods
+a message at 1 kHz, about a quarter less CPU per period (docs/measurements.md, session 17).
+A fixed wall time keeps that rate, and the live view's 50 updates a second, at any command
+rate. The inputs stay ahead: the reference goes out ``lookahead`` (120) periods ahead, so
+the wait for a burst (up to one per hop: state to trajectory to feedforward to stage) costs
+some of that lead, not a deadline."""
+
+
+def burst_periods(period: float) -> int:
+    """Periods a realtime per-period message carries at command period ``period`` [s]:
+    those of :data:`BURST_S` (20 at 1 kHz, 4 at 200 Hz), at least 1, at most
+    :data:`MAX_SAMPLE_POINTS`."""
+    if not period > 0:
+        raise ValueError(f'period must be > 0 s, got {period!r}')
+    return max(1, min(MAX_SAMPLE_POINTS, int(round(BURST_S / period))))
 
 
 STATE = Topic(

@@ -23,7 +23,8 @@ Modes (read-only parameter ``mode``):
   once per block of ``realtime.block_periods`` periods (default: those of 10 ms), at the
   deadline of the block's last period, takes the inputs that arrived (one poll per input,
   no wake-up per message) and steps the block's periods in order; their samples go out in
-  blocks of ``OUT_BURST``, as they would from a period-by-period loop. A simulated stage
+  blocks of ``topics.burst_periods`` (20 at 1 kHz; the last, incomplete one when the run
+  ends), as they would from a period-by-period loop. A simulated stage
   loses nothing by it (its time is the model's), and the wake's fixed cost is paid once per
   block instead of per period.
   A period's input counts only if it arrived (DDS receive time) before the period's own
@@ -77,11 +78,6 @@ from .parameters import build_plant_config, plant_specs, PlantConfig
 from .servo import PositionPid
 from .stage import DahlStage
 
-OUT_BURST = 10
-"""state (realtime), applied_command and feedback_command go out in sample blocks of this
-many periods (their subscribers, recorders, take one message per block); the last,
-incomplete one when the run ends. Lockstep: state goes out one sample per period, at once
-(the graph waits for it)."""
 LOCKSTEP_SLACK = 200
 """Lockstep: period k is stepped only once ``dither_amplitude`` has reached period
 k - LOCKSTEP_SLACK, while it has a publisher. Nothing in the loop waits for it with the
@@ -160,6 +156,9 @@ class DahlPlantNode(GraphNode):
         self._state_out = SampleBlock()  # realtime: state samples not yet published
         self._applied_out = SampleBlock()  # applied_command samples not yet published
         self._fb_out = SampleBlock()  # feedback_command samples not yet published
+        # applied_command, feedback_command (and realtime state) per message; lockstep
+        # state goes out one sample per period, at once (the graph waits for it)
+        self._out_burst = tp.burst_periods(self.periods.period)
         self.started = False
         self.finished = False
         self._gate_since: float | None = None
@@ -212,7 +211,7 @@ class DahlPlantNode(GraphNode):
             if not self._admit('command', k):
                 continue
             if rx_ns is not None and self.clock.running:  # realtime: its lead on the deadline
-                lead = self._deadline(k) - (rx_ns * 1e-9 + self._mono_offset)
+                lead = self._deadline(k) - self._received_at(rx_ns)
                 if lead < 0.0:  # it came after its period's deadline: as if stepped already
                     self.counters['stale_commands'] += 1
                     continue
@@ -235,14 +234,17 @@ class DahlPlantNode(GraphNode):
             return False
         first = self.stage.k
         if rx_ns is not None and self.clock.running:  # realtime: periods not yet due
-            rx = rx_ns * 1e-9 + self._mono_offset
-            first = max(first, self.stage.k + int(np.ceil(
-                (rx - self._deadline(self.stage.k)) / self.periods.period)))
+            late = self._received_at(rx_ns) - self._deadline(self.stage.k)
+            first = max(first, self.stage.k + int(np.ceil(late / self.periods.period)))
         for m, (r, _, _) in reference_rows(arrays):
             if k + m >= first:
                 self._ref[k + m] = r[0]
         self._maybe_advance(self.stage.k)
         return True
+
+    def _received_at(self, rx_ns: int) -> float:
+        """The monotonic time [s] of a DDS receive time ``rx_ns`` [ns, system clock]."""
+        return rx_ns * 1e-9 + self._mono_offset
 
     def _stale_reference(self, stamp_ns: int, periods: int) -> bool:
         """A reference whose periods were all stepped already (recently: an old stamp is
@@ -375,7 +377,7 @@ class DahlPlantNode(GraphNode):
             self._t_end = time.monotonic()
             self.get_logger().info(f'finished after {self.stage.k} periods')
             self.publish_diagnostics()  # the final counters, at once
-        elif len(self._applied_out) >= OUT_BURST:
+        elif len(self._applied_out) >= self._out_burst:
             self._flush_out()
         return complete
 

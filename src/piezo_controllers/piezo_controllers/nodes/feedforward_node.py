@@ -13,8 +13,10 @@ u_fb,k (``feedback_command``) is added at the plant, so nothing here waits for y
 reference published ahead, command(t_k) is out before the plant publishes state(t_k), and the
 per-period critical path is plant -> adaptive_dither_pid -> plant.
 
-Realtime: the inputs are polled every ``POLL_PERIODS`` periods (one wake-up for all that
-came, a stale duplicate dropped unparsed); lockstep: every message wakes the node.
+Realtime: the inputs are polled every ``topics.burst_periods`` periods (20 at 1 kHz; they
+come ahead, the reference ``lookahead`` periods before the plant needs the command; one
+wake-up for all that came, a stale duplicate dropped unparsed); lockstep: every message
+wakes the node.
 
 New time line (a restarted trajectory generator or plant): the references that count toward
 it (``StampWindow``, ``RESYNC_AFTER`` messages) are refused at first but held, and used once the
@@ -51,10 +53,6 @@ from piezo_msgs_py.validation import (
     StampWindow,
 )
 
-POLL_PERIODS = 10
-"""Realtime: the inputs are taken every this many command periods (they come ahead: the
-reference ``lookahead`` periods before the plant needs the command)."""
-
 
 class FeedforwardNode(GraphNode):
     """``reference`` (+ ``dither_amplitude`` of the previous period) in, ``command`` out."""
@@ -86,11 +84,11 @@ class FeedforwardNode(GraphNode):
             self._ref_sub = self.topic_sub(tp.REFERENCE, self._on_reference,
                                            skip=self._already_used)
             self._amp_sub = self.topic_sub(tp.DITHER_AMPLITUDE, self._on_amplitudes, rows=True)
-        else:  # realtime: its inputs come ahead; taken every POLL_PERIODS in one wake-up
+        else:  # realtime: its inputs come ahead; taken every burst_periods in one wake-up
             self._amp_sub = self.polled_sub(tp.DITHER_AMPLITUDE, self._on_amplitudes, rows=True)
             self._ref_sub = self.polled_sub(tp.REFERENCE, self._on_reference,
                                             skip=self._already_used)
-            self.paced(self.cfg.period * POLL_PERIODS, self._poll)
+            self.paced(self.cfg.period * tp.burst_periods(self.cfg.period), self._poll)
 
     def _poll(self) -> None:
         """Realtime: take every amplitude, then every reference, that came; the commands

@@ -3,7 +3,7 @@
 Driven by the plant's ``state`` stamps in both modes (reliable QoS, unlike the best-effort
 /clock, so no period is skipped), taken by a poll every burst of periods of wall time
 (one wake-up per poll, not per sample): on state(t_k), when fewer than ``lookahead`` minus
-one burst (a quarter of it, at most ``BURST_PERIODS``) periods ahead are out, it publishes
+one burst (a quarter of it, at most ``topics.burst_periods``) periods ahead are out, it publishes
 ``reference`` for every period up to k + ``lookahead``
 not yet published (at period 0: periods 0 .. lookahead) in one message: stamped with the first
 period t_j, with 2B + 1 points at t_j, t_j + Ts/2, t_{j+1}, ..., t_{j+B} for its B periods
@@ -38,10 +38,6 @@ from piezo_msgs_py.periods import Periods
 from piezo_msgs_py.runner import run_node
 from piezo_msgs_py.validation import MAX_REFERENCE_PERIODS, StampWindow
 
-BURST_PERIODS = 10
-"""Most periods per ``reference`` message in steady state (its consumers check a message
-in one go: about 13 us per period it carries)."""
-
 
 class TrajectoryNode(GraphNode):
     """``state`` stamps in, ``reference`` out."""
@@ -64,7 +60,8 @@ class TrajectoryNode(GraphNode):
         self._pub = self.topic_pub(tp.REFERENCE)
         # state is polled (every lookahead/4 periods, at least every period): the node only
         # has to stay ahead of the plant, not to wake for each of its samples
-        self._burst = max(1, min(self.cfg.lookahead // 4, BURST_PERIODS))
+        # (its consumers check a message in one go: about 13 us per period it carries)
+        self._burst = max(1, min(self.cfg.lookahead // 4, tp.burst_periods(self.cfg.period)))
         # lockstep runs faster than real time: poll 4 times per burst of its wall time
         poll = self._burst if self.cfg.mode == 'realtime' else max(1, self._burst // 4)
         self._sub = self.polled_sub(tp.STATE, self._on_states, period=self.cfg.period * poll,
@@ -90,7 +87,7 @@ class TrajectoryNode(GraphNode):
             self.counters['duplicate_periods'] += 1
             return
         self.last_k = k
-        # in bursts of a quarter of the lookahead (at most BURST_PERIODS; one per poll): what
+        # in bursts of a quarter of the lookahead (at most burst_periods; one per poll): what
         # is out stays within a burst of the whole lookahead ahead of the plant
         if self.published - k < self.cfg.lookahead - self._burst:
             self._publish(range(max(self.published + 1, k), k + self.cfg.lookahead + 1))
