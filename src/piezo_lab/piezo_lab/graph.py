@@ -267,7 +267,7 @@ def with_stage(values: dict[str, dict[str, Any]], stage: str,
         return values
     from piezo_gcs.parameters import bridge_values
     values = dict(values)
-    plant = values.pop('dahl_plant')
+    plant = values.pop(PLANT)
     port = free_port() if port is None else port
     values[BRIDGE] = bridge_values(plant, port=port)
     values[EMULATOR] = {'port': port, 'profile': plant.get('profile', 'paper'),
@@ -285,7 +285,7 @@ def with_live_view(values: dict[str, dict[str, Any]], port: int,
     if not port_free(host, port):
         return (f'--live-port {port} on {host} is already in use (another live view or '
                 'foxglove_bridge?); choose another with --live-port')
-    stage = values.get('dahl_plant', values.get(BRIDGE))
+    stage = values.get(PLANT, values.get(BRIDGE))
     rate = float(stage.get('command_rate_hz', 1000.0)) if stage else 1000.0
     if stage is not None:
         stage['start_subscribers'] = int(stage.get('start_subscribers', 2)) + 1
