@@ -181,6 +181,33 @@ def test_only_the_clock_input_starts_a_new_time_line():
     assert w.latest == 4 and w.check(5)[0]
 
 
+def test_too_old_is_what_the_window_refuses_whatever_it_carries():
+    w = v.StampWindow(ahead=100, behind=100, resync_after=5)
+    assert not w.too_old(0)  # nothing heard yet
+    w.check(5000)
+    assert not w.too_old(4900) and not w.too_old(4900, clock=False)  # inside the window
+    assert w.too_old(4899, clock=False) and w.too_old(3000, clock=False)
+    # the clock input: a past stamp a restart's run from near 0 may reach is judged
+    assert w.too_old(501) and w.too_old(4899)
+    assert not w.too_old(500) and not w.too_old(0)
+    # a stale one is dropped unparsed: already used, or too old
+    assert w.stale(4950, last_used=4960) and not w.stale(4970, last_used=4960)
+    assert w.stale(3000, last_used=4960, clock=False) and not w.stale(10**6, last_used=4960)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.integers(-10**6, 10**6), st.booleans()), max_size=40),
+       st.integers(-10**6, 10**6), st.booleans())
+def test_a_stamp_too_old_is_refused_and_never_starts_a_time_line(history, k, clock):
+    import copy
+    w = v.StampWindow(ahead=50, behind=50, resync_after=3)
+    for j, c in history:
+        w.check(j, clock=c)
+    if w.too_old(k, clock):  # dropped unparsed: check would have refused it
+        ok, reason, resync = copy.deepcopy(w).check(k, clock=clock)
+        assert not ok and not resync and 'past' in reason
+
+
 def test_prune_periods_drops_old_pending_inputs_of_every_store():
     y = {k: k for k in range(0, 50)}
     r = {k: k for k in range(40, 60)}

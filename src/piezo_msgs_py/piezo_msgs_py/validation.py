@@ -359,6 +359,22 @@ class StampWindow:
         return (self.latest is not None
                 and self.latest - self.behind <= k and k + periods - 1 <= last_used)
 
+    def too_old(self, k: int, clock: bool = True) -> bool:
+        """True if :meth:`check` would refuse stamp period ``k`` whatever its message
+        carries, as before the window, and ``k`` cannot count toward a new time line
+        (``clock``: a past stamp may only if a restart's run of ``resync_after`` stamps,
+        each within ``ahead`` of the one before, starting near period 0, can reach it): a
+        node may drop it unparsed, as a stale duplicate. A flood of old messages (a
+        badly late backlog, a replayed bag) then costs no more than one of duplicates."""
+        if self.latest is None or k >= self.latest - self.behind:
+            return False
+        return not (clock and self.resync_after) or k > self.resync_after * self.ahead
+
+    def stale(self, k: int, last_used: int, periods: int = 1, clock: bool = True) -> bool:
+        """A message of periods ``k`` .. ``k + periods - 1`` a node drops unparsed (counted
+        as stale): :meth:`already_used` or :meth:`too_old`."""
+        return self.already_used(k, last_used, periods) or self.too_old(k, clock)
+
     def check(self, k: int, clock: bool = True,
               payload: Any = None) -> tuple[bool, str | None, bool]:
         """Judge period index ``k``: (accepted, reason if refused, True if this started a

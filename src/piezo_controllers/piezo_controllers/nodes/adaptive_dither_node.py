@@ -102,8 +102,10 @@ class AdaptiveDitherNode(GraphNode):
         self._run_ready()
 
     def _already_used(self, stamp_ns: int, periods: int) -> bool:
-        """A reference of periods already computed: dropped unparsed (``StampWindow``)."""
-        return self.window.already_used(self.periods.index_ns(stamp_ns), self.last_k, periods)
+        """A reference of periods already computed, or older than the window: dropped
+        unparsed (``StampWindow.stale``; reference is not this node's clock)."""
+        return self.window.stale(self.periods.index_ns(stamp_ns), self.last_k, periods,
+                                 clock=False)
 
     def _on_reference(self, msg) -> None:
         arrays, reason = check_reference(msg, period=self.periods.period)

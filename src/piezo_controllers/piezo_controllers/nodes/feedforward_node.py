@@ -133,8 +133,9 @@ class FeedforwardNode(GraphNode):
         return True
 
     def _already_used(self, stamp_ns: int, periods: int) -> bool:
-        """A reference of periods already computed: dropped unparsed (``StampWindow``)."""
-        return self.window.already_used(self.periods.index_ns(stamp_ns), self.last_k, periods)
+        """A reference of periods already computed, or older than the window and unable to
+        start a new time line: dropped unparsed (``StampWindow.stale``)."""
+        return self.window.stale(self.periods.index_ns(stamp_ns), self.last_k, periods)
 
     def _on_reference(self, msg) -> None:
         arrays, reason = check_reference(msg, period=self.periods.period)
