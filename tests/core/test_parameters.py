@@ -195,3 +195,30 @@ def test_the_stage_block_is_10_ms_of_periods_unless_set():
     assert block_periods(7, 1e-3) == 7
     values = {s.name: s.default for s in plant_specs('lab')}
     assert build_plant_config({**values, 'command_rate_hz': 200.0}).rt_block == 2
+
+
+def test_a_message_carries_20_ms_of_periods():
+    from piezo_msgs_py.topics import burst_periods, MAX_SAMPLE_POINTS
+    assert [burst_periods(ts) for ts in (1e-3, 5e-3, 1e-4, 0.5)] == [20, 4, 200, 1]
+    assert burst_periods(1e-6) == MAX_SAMPLE_POINTS
+    with pytest.raises(ValueError):
+        burst_periods(0.0)
+
+
+def test_lockstep_amplitudes_come_before_the_feedforward_waits_for_them():
+    # with the adaptive law the feedforward computes period k once the amplitude of
+    # k - amplitude_delay is in, and lockstep steps no period before its command: a burst
+    # of amplitudes longer than the delay stalls the graph until the burst's flush timer
+    from piezo_controllers.parameters import (
+        ADAPTIVE_SPECS,
+        build_adaptive_config,
+        FEEDFORWARD_SPECS,
+    )
+    delay = defaults(FEEDFORWARD_SPECS)['amplitude_delay']
+    for rate in (200.0, 1000.0, 10000.0):
+        values = {**defaults(ADAPTIVE_SPECS), 'command_rate_hz': rate}
+        lock = build_adaptive_config({**values, 'mode': 'lockstep'})
+        assert lock.publish_burst < delay
+        real = build_adaptive_config({**values, 'mode': 'realtime'})
+        assert real.publish_burst == round(0.02 * rate)
+        assert build_adaptive_config({**values, 'publish_burst': 3}).publish_burst == 3

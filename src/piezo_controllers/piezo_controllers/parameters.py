@@ -115,10 +115,18 @@ def _dataclass_specs(prefix: str, default, doc: dict) -> tuple[ParamSpec, ...]:
                  for f in fields(default) for d, lo, hi in [doc[f.name]])
 
 
+LOCKSTEP_AMPLITUDE_BURST = 5
+"""Lockstep: ``publish_burst`` 0 means this many periods. With the adaptive law the
+feedforward waits for the amplitude of period k - amplitude_delay (10) before it computes
+period k, and lockstep steps no period before its command: a burst longer than the delay
+holds the graph until the node's stale-burst flush (20 ms), and the bench's lockstep graph
+ran at 500 periods per second with bursts of 20 instead of about 3000."""
+
 ADAPTIVE_SPECS = COMMON + _dataclass_specs('', AdaptiveDitherParams(), ADAPTIVE_DOC) + (
     ParamSpec('publish_burst', 0, 'state is taken, and dither_amplitude published, in '
-              'blocks of this many periods; 0 = those of 20 ms (20 at 1 kHz) [count]', 0,
-              MAX_SAMPLE_POINTS, read_only=True),)
+              'blocks of this many periods; 0 = realtime: those of 20 ms (20 at 1 kHz), '
+              f'lockstep: {LOCKSTEP_AMPLITUDE_BURST} [count]', 0, MAX_SAMPLE_POINTS,
+              read_only=True),)
 
 
 def _model_specs(axis: str) -> tuple[ParamSpec, ...]:
@@ -212,8 +220,9 @@ def build_adaptive_config(values: dict[str, Value]) -> AdaptiveConfig:
     dither = DitherParams(frequency=values['command_rate_hz'] / 4)
     controller = ControllerConfig(name='adaptive', adaptive=adaptive, dither=dither)
     period = _period(values)
-    return AdaptiveConfig(controller, period, values['mode'],
-                          int(values['publish_burst']) or burst_periods(period))
+    burst = int(values['publish_burst']) or (burst_periods(period) if values['mode'] == 'realtime'
+                                             else LOCKSTEP_AMPLITUDE_BURST)
+    return AdaptiveConfig(controller, period, values['mode'], burst)
 
 
 def build_feedforward_config(values: dict[str, Value]) -> FeedforwardConfig:
