@@ -119,3 +119,48 @@ def test_stage_keeps_wall_time_and_counts_a_stall_it_could_not_step():
         codes = g.stop()
         client.close()
     assert_graph_stopped(g, codes)
+
+
+def test_the_adaptive_law_in_realtime_sends_its_amplitudes_ahead():
+    """With ``adaptive_amplitude`` on, the feedforward takes the newest amplitude that came
+    instead of waiting for that of period k - amplitude_delay, which comes only after the stage
+    ran that period: the stage gets its commands ahead, and the amplitude in use is a recent
+    one. (Waiting, the commands came 2 periods ahead here, 29 % of the periods missed theirs
+    and the watchdog tripped; at 1 kHz 99.9 % missed.)"""
+    from piezo_controllers.parameters import TRAJECTORY_SPECS
+    from piezo_lab.experiments import controller_config
+    domain = next_domain()
+    stage = stage_profile('lab', command_period=1.0 / RATE)
+    controller = controller_config('adaptive')
+    assert controller.adaptive_on and controller.amplitude_delay >= 1
+    values = graph_values('lab', 'realtime', controller=controller, stage=stage)
+    values['inverse_dahl_feedforward']['dither.frequency'] = RATE / 4
+    values['dahl_plant'].update({'start_subscribers': 2, 'start.reference': 3})  # no client
+    lookahead = next(s.default for s in TRAJECTORY_SPECS if s.name == 'lookahead')
+    client = RosClient(domain)
+    client.listen(tp.DIAGNOSTICS)
+    g = Graph(values, env_for(domain)).start()
+    try:
+        assert wait_for(lambda: int(_plant(client).get('periods', 0)) > 2 * RATE, 60), \
+            ('graph did not start', g.failed())
+        d0 = _fresh(client, time.monotonic())
+        ages = []
+        for _ in range(5):  # the feedforward reports about once a second
+            _fresh(client, time.monotonic() + 0.6)
+            ages.append(int(_node(client, 'inverse_dahl_feedforward').get('amplitude_age', -1)))
+        d1 = _plant(client)
+        periods = int(d1['periods']) - int(d0['periods'])
+        missed = int(d1['input_misses']) - int(d0['input_misses'])
+        assert periods > 2 * RATE and missed < 0.1 * periods, (d0, d1)
+        # the commands come about a lookahead ahead (waiting: 2 periods, 10 ms, here)
+        assert float(d1['command_lead_p50_us']) > 1e6 * lookahead / 2 / RATE, d1
+        # an amplitude of the adaptive node is in use, at least amplitude_delay old, and about
+        # lookahead + a few bursts (its state block, its poll and its burst) old
+        age = sorted(ages)[len(ages) // 2]
+        burst = tp.burst_periods(1.0 / RATE)
+        assert controller.amplitude_delay <= age <= lookahead + 20 * burst, ages
+        assert g.alive(), g.failed()
+    finally:
+        codes = g.stop()
+        client.close()
+    assert_graph_stopped(g, codes)

@@ -150,8 +150,8 @@ FEEDFORWARD_SPECS = COMMON + _model_specs('x') + _model_specs('y') + (
     ParamSpec('dither_amplitude', 0.0, 'constant dither amplitude A_eff, used when '
               'adaptive_amplitude is false [m]', 0.0, 1e-3),
     ParamSpec('adaptive_amplitude', False, 'take A_eff of each period k from dither_amplitude '
-              'of period k - amplitude_delay (adaptive_dither_pid, eqs (8)-(10)) and wait for '
-              'it [bool]'),
+              '(adaptive_dither_pid, eqs (8)-(10)): lockstep waits for that of period k - '
+              'amplitude_delay; realtime takes the newest received at or before it [bool]'),
     ParamSpec('amplitude_delay', 10, 'periods d between the adaptive amplitude and the '
               'feedforward that uses it (off the critical path, in bursts) [count]', 1, 1000,
               read_only=True),

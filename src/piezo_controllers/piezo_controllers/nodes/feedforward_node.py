@@ -24,10 +24,19 @@ new line is followed. They cover the whole ``lookahead``; dropped, the stage wou
 command for that long after a restart and stay in its safe state (0.4-0.7 s at 200 Hz, the
 restart faults measured).
 
-Late inputs (realtime): when the amplitude of a later period arrives while period k still
+The adaptive amplitude in realtime: A_eff of period k is the newest ``dither_amplitude``
+received of a period at or before k - d, never waited for. The amplitude of period k - d comes
+only after the stage has run that period (its state block, the adaptive node's poll and burst:
+about three bursts), while the command of period k must be at the stage before k: waiting for
+it, every command would come late. The delay actually used, k - j, is ``amplitude_age`` in the
+node's diagnostics: about the trajectory's ``lookahead`` (115-120 periods at 200 Hz here, so
+0.12 s at 1 kHz), against the adaptive law's 1 s window. Lockstep waits for A_eff,k-d exactly,
+as the batch loop uses it.
+
+Late inputs (lockstep): when the amplitude of a later period arrives while period k still
 waits for A_eff,k-d, k is computed with the latest amplitude received (counted in
-``late_inputs``); a reference that never came is skipped (counted too), so the inverse model's
-Dahl state keeps following the reference path.
+``late_inputs``); a reference that never came is skipped (counted too, in both modes), so the
+inverse model's Dahl state keeps following the reference path.
 """
 from __future__ import annotations
 
@@ -73,6 +82,7 @@ class FeedforwardNode(GraphNode):
         self._amp: dict[int, np.ndarray] = {}
         self._latest_amp = np.zeros(2)
         self._latest_amp_k = -1
+        self._held_amp: tuple[int, np.ndarray] | None = None  # realtime: (j, A_eff,j) in use
         self.window = StampWindow.for_period(self.cfg.period)
         self._pub = self.topic_pub(tp.COMMAND)
         self._out = SampleBlock()  # commands computed, not yet published (one block)
@@ -125,6 +135,7 @@ class FeedforwardNode(GraphNode):
             for store in (self._ref, self._amp):
                 store.clear()
             self.last_k = self._latest_amp_k = -1
+            self._held_amp = None
             # a new stage starts at rest: so do the inverse model and the dither (as at start)
             self.stack = ControlStack(self.cfg.controller, self.cfg.period)
             for j, held in self.window.joined[:-1]:  # what started the line (this message
@@ -164,6 +175,9 @@ class FeedforwardNode(GraphNode):
                 self._latest_amp_k, self._latest_amp = k, v
             if k + self.stack.config.amplitude_delay > self.last_k:
                 self._amp[k] = v
+            elif self.cfg.mode == 'realtime' and (self._held_amp is None
+                                                  or k > self._held_amp[0]):
+                self._held_amp = (k, v)  # the newest, for the coming periods
         self._next()
 
     # one period ----------------------------------------------------------------------
@@ -179,6 +193,7 @@ class FeedforwardNode(GraphNode):
     def _take(self) -> None:
         """Take every period whose inputs are there, in order (:meth:`_run` each)."""
         d = self.stack.config.amplitude_delay
+        waits = self.cfg.adaptive_amplitude and self.cfg.mode == 'lockstep'
         while self._ref:
             k = self.last_k + 1
             if k not in self._ref:
@@ -188,7 +203,7 @@ class FeedforwardNode(GraphNode):
                     continue
                 if self.last_k < 0:
                     k = later  # the first period this node hears
-                elif not self.cfg.adaptive_amplitude or self._latest_amp_k >= later - d:
+                elif not waits or self._latest_amp_k >= later - d:
                     self.counters['late_inputs'] += later - k  # references that never came
                     k = later
                 else:
@@ -196,6 +211,8 @@ class FeedforwardNode(GraphNode):
             late = False
             if not self.cfg.adaptive_amplitude:
                 a_eff = self.stack.initial_amplitude()  # the constant A_eff
+            elif not waits:
+                a_eff = self._newest_amplitude(k - d)
             elif k < d or (self.last_k < 0 and k - d not in self._amp):
                 a_eff = self.stack.initial_amplitude()  # before period 0 (or before us)
             elif k - d in self._amp:
@@ -205,6 +222,17 @@ class FeedforwardNode(GraphNode):
             else:
                 return  # wait for A_eff,k-d
             self._run(k, a_eff, late)
+
+    def _newest_amplitude(self, j: int) -> np.ndarray:
+        """Realtime: the newest amplitude received of a period at or before ``j`` (held
+        until a newer one comes); the initial A_eff before the first."""
+        ready = [i for i in self._amp if i <= j]
+        if ready:
+            i = max(ready)
+            self._held_amp = (i, self._amp[i])
+        if self._held_amp is None:
+            return self.stack.initial_amplitude()
+        return self._held_amp[1]
 
     def _run(self, k: int, a_eff: np.ndarray, late: bool) -> None:
         """Take period k (its inputs leave the stores); its command is computed with the
@@ -241,9 +269,13 @@ class FeedforwardNode(GraphNode):
 
     def health(self):
         """Which inputs the node waits for."""
+        held = self._held_amp
         return 0, 'ok', dict(adaptive_amplitude=self.cfg.adaptive_amplitude,
                              dither_waveform=self.cfg.controller.dither.waveform,
-                             last_period=self.last_k)
+                             last_period=self.last_k,
+                             # realtime: periods between the amplitude in use and the last
+                             # period computed (-1: none received yet, or lockstep)
+                             amplitude_age=self.last_k - held[0] if held else -1)
 
 
 def main(args=None) -> int:
