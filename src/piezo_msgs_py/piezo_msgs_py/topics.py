@@ -106,7 +106,7 @@ COMMAND = Topic(
     'command', 'trajectory_msgs/msg/JointTrajectory', 'control',
     SAMPLE_BLOCK + (
      ('points[i].effort', 'feedforward voltage u_ff for period t_k (with A_eff of period '
-      'k - amplitude_delay), sent ahead; the plant holds u_ff + u_fb over [t_k, t_k + Ts) '
+      'k - amplitude_delay; realtime: the newest A_eff come by then), sent ahead; the plant holds u_ff + u_fb over [t_k, t_k + Ts) '
       '[V]'),),
     'inverse_dahl_feedforward', samples=True)
 APPLIED_COMMAND = Topic(
@@ -136,7 +136,8 @@ DITHER_AMPLITUDE = Topic(
     'dither_amplitude', 'trajectory_msgs/msg/JointTrajectory', 'control',
     SAMPLE_BLOCK + (
      ('points[i].positions', 'effective dither amplitude A_eff = A * dither_unit of period '
-      't_k [m]; the feedforward of t_{k+d} uses it (d = amplitude_delay)'),
+      't_k [m]; the feedforward of t_{k+d} uses it (d = amplitude_delay; realtime: of the '
+      'periods it computes until a newer one comes)'),
      ('points[i].velocities', 'tracking error measure e_t (sliding RMS of r - x_m) [m]'),
      ('points[i].effort', 'dimensionless dither level A, in [A_min, A_max]')),
     'adaptive_dither_pid', samples=True)
