@@ -176,7 +176,7 @@ class AdaptiveConfig:
     controller: ControllerConfig
     period: float
     mode: str
-    publish_burst: int = 20
+    publish_burst: int  # periods per state block taken and amplitude burst published
 
 
 @dataclass(frozen=True)
