@@ -106,8 +106,8 @@ COMMAND = Topic(
     'command', 'trajectory_msgs/msg/JointTrajectory', 'control',
     SAMPLE_BLOCK + (
      ('points[i].effort', 'feedforward voltage u_ff for period t_k (with A_eff of period '
-      'k - amplitude_delay; realtime: the newest A_eff come by then), sent ahead; the plant holds u_ff + u_fb over [t_k, t_k + Ts) '
-      '[V]'),),
+      'k - amplitude_delay; realtime: the newest A_eff come by then), sent ahead; the plant '
+      'holds u_ff + u_fb over [t_k, t_k + Ts) [V]'),),
     'inverse_dahl_feedforward', samples=True)
 APPLIED_COMMAND = Topic(
     'applied_command', 'trajectory_msgs/msg/JointTrajectory', 'control',
