@@ -29,11 +29,6 @@ from piezo_stage_sim.servo import PidGains
 from .protocol import AXES, DEFAULT_PORT
 from .stream import StreamConfig
 
-CONTRACT_KEYS = ('command_rate_hz', 'mode', 'start_subscribers', 'start_delay', 'start_lead',
-                 'max_steps')
-"""Keys of a ``dahl_plant`` parameter set the bridge takes as they are (plus ``servo.*``,
-``safety.*``, ``watchdog.*``, ``start.*``)."""
-
 
 @dataclass(frozen=True)
 class BridgeConfig:
@@ -184,13 +179,11 @@ def build_bridge_config(values: dict[str, Value]) -> BridgeConfig:
 def bridge_values(plant: dict[str, Value], host: str = '127.0.0.1',
                   port: int = DEFAULT_PORT) -> dict[str, Value]:
     """The bridge's parameter values for a graph whose ``dahl_plant`` would have ``plant``:
-    the stage contract's keys as they are (those the bridge declares: not the simulated
-    stage's ``realtime.block_periods``), plus the controller's address."""
+    the stage contract's keys as they are (every key the bridge declares too: the rate, mode
+    and start, ``servo.*``, ``safety.*``, ``watchdog.*``, ``realtime.*``, not the simulated
+    stage's own ``dac.*`` or ``realtime.block_periods``), plus the controller's address."""
     declared = {s.name for s in bridge_specs()}
-    keep = {k: v for k, v in plant.items()
-            if (k in CONTRACT_KEYS or k.split('.')[0] in ('servo', 'safety', 'watchdog',
-                                                        'start', 'realtime'))
-            and k in declared}
+    keep = {k: v for k, v in plant.items() if k in declared}
     keep['mode'] = 'realtime'
     dac_lo, dac_hi = plant.get('dac.u_min'), plant.get('dac.u_max')
     if plant.get('dac.enabled') and dac_lo is not None:
