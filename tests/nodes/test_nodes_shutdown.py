@@ -234,3 +234,30 @@ def test_graph_tells_a_teardown_hang_from_a_crash(tmp_path):
     assert_graph_stopped(g, {'hung': 1, 'clean': 0})
     with pytest.raises(AssertionError, match='crashed'):
         assert_graph_stopped(g, codes)
+
+
+def test_a_node_started_without_the_graph_profile_still_has_its_short_lease():
+    """A node started as ``ros2 run`` starts it (no FASTRTPS_DEFAULT_PROFILES_FILE in its
+    environment) takes the suite's Fast DDS profile itself: SIGKILLed, it is gone from the
+    others' graph within the profile's 3 s lease, not Fast DDS's default 20 s."""
+    from piezo_msgs_py.ros_util import FASTDDS_PROFILE_ENV, participant_lease_s
+    domain = next_domain()
+    env = env_for(domain)
+    env.pop(FASTDDS_PROFILE_ENV)
+    lease = participant_lease_s({})
+    assert lease < 10.0
+    client = RosClient(domain)
+    node = NodeProc('trajectory_generator', [], env)
+    try:
+        def listed():
+            return 'trajectory_generator' in client.node.get_node_names()
+        assert wait_for(listed, 60), node.output()
+        node.popen.kill()  # no goodbye: only the lease removes it
+        node.popen.wait()
+        t0 = time.monotonic()
+        assert wait_for(lambda: not listed(), 20.0), 'still listed after 20 s'
+        gone = time.monotonic() - t0
+        assert gone < lease + 4.0, (gone, lease)
+    finally:
+        node.stop()
+        client.close()

@@ -1,6 +1,11 @@
 <?xml version="1.0" encoding="UTF-8" ?>
 <!-- Fast DDS participant profile of the piezo stage graph (piezo_msgs_py.ros_util.fastdds_profile).
-     Used by every process piezo-lab starts unless FASTRTPS_DEFAULT_PROFILES_FILE is already set.
+     Used by every process piezo-lab starts and by every node of the suite however it is started
+     (runner.run_nodes sets it before rclpy starts), unless FASTRTPS_DEFAULT_PROFILES_FILE is set.
+     With Fast DDS's defaults a node started by `ros2 run` lost the response to about 1 in 100
+     parameter calls on a busy machine (8 clients at once calling set_parameters, each from a new
+     participant as `ros2 param set` makes one: 8 of 720 calls unanswered after 15 s; with this
+     profile 0 of 960); the client then waits for it forever.
      Why: a node killed with SIGKILL sends no goodbye; with the default 20 s lease the others keep
      it (and keep sending it data) for 20 s, and a restarted node's participant is announced only
      5 times at 100 ms. Here: lease 3 s, announced every 0.5 s, 20 initial announcements at 50 ms.

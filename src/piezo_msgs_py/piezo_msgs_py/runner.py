@@ -247,8 +247,9 @@ def run_node(node_name: str, make_node: Callable[[], Any], args=None,
 
 def run_nodes(nodes: Sequence[tuple[str, Callable[[], Any], Callable[[Any], None] | None]],
               args=None, executor: Callable[[Any], Any] | None = None) -> int:
-    """Run one or more nodes in this process: init rclpy (without its signal handlers),
-    build each node (``(name, make_node, on_exit or None)``, in order), freeze what start-up
+    """Run one or more nodes in this process: put the suite's Fast DDS profile in place
+    (:func:`ros_util.use_graph_profile`), init rclpy (without its signal handlers), build
+    each node (``(name, make_node, on_exit or None)``, in order), freeze what start-up
     loaded out of the garbage collector's reach (``realtime.freeze_startup``), spin them all on one
     executor (:func:`spin`; ``executor`` as there) until Ctrl-C or SIGTERM, call each
     ``on_exit(node)``, shut down cleanly (status 0).
@@ -260,6 +261,10 @@ def run_nodes(nodes: Sequence[tuple[str, Callable[[], Any], Callable[[Any], None
     from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
+    from .ros_util import use_graph_profile
+    # every node has the suite's middleware settings however it was started (ros2 run, ros2
+    # launch, piezo-lab): read by Fast DDS when the first participant is made, below
+    use_graph_profile()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     interrupt_on_signals()
     built: list[tuple[Any, Callable[[Any], None] | None]] = []
