@@ -173,11 +173,9 @@ class FeedforwardNode(GraphNode):
                 continue
             if k > self._latest_amp_k:
                 self._latest_amp_k, self._latest_amp = k, v
-            if k + self.stack.config.amplitude_delay > self.last_k:
+            # realtime keeps every one: a late amplitude is still the newest for what comes
+            if self.cfg.mode == 'realtime' or k + self.stack.config.amplitude_delay > self.last_k:
                 self._amp[k] = v
-            elif self.cfg.mode == 'realtime' and (self._held_amp is None
-                                                  or k > self._held_amp[0]):
-                self._held_amp = (k, v)  # the newest, for the coming periods
         self._next()
 
     # one period ----------------------------------------------------------------------
@@ -226,9 +224,8 @@ class FeedforwardNode(GraphNode):
     def _newest_amplitude(self, j: int) -> np.ndarray:
         """Realtime: the newest amplitude received of a period at or before ``j`` (held
         until a newer one comes); the initial A_eff before the first."""
-        ready = [i for i in self._amp if i <= j]
-        if ready:
-            i = max(ready)
+        i = max((i for i in self._amp if i <= j), default=-1)
+        if i >= 0 and (self._held_amp is None or i > self._held_amp[0]):
             self._held_amp = (i, self._amp[i])
         if self._held_amp is None:
             return self.stack.initial_amplitude()
