@@ -164,3 +164,59 @@ def test_the_adaptive_law_in_realtime_sends_its_amplitudes_ahead():
         codes = g.stop()
         client.close()
     assert_graph_stopped(g, codes)
+
+
+def test_a_restarted_stage_is_followed_however_late_its_first_references_come():
+    """The plant is killed and started again; the feedforward is stopped (SIGSTOP, 2 s) as
+    the new time line's first reference appears, as a busy host may hold it. The first new
+    references it then takes are too old to use (dropped by age), the rest start hundreds of
+    periods past period 0: the new line must still be followed, since the old one has been
+    quiet longer than that. (Before, a past line had to start within the 1 s window of period
+    0: the feedforward refused every new reference and the stage got no command again.)"""
+    from piezo_msgs_py.periods import Periods
+    domain = next_domain()
+    stage = stage_profile('lab', command_period=1.0 / RATE)
+    values = graph_values('lab', 'realtime', stage=stage)
+    values['inverse_dahl_feedforward']['dither.frequency'] = RATE / 4
+    values['dahl_plant'].update({'start_subscribers': 2, 'start.reference': 3})
+    periods = Periods(1.0 / RATE)
+    client = RosClient(domain)
+    for topic in (tp.DIAGNOSTICS, tp.REFERENCE):
+        client.listen(topic)
+    g = Graph(values, env_for(domain)).start()
+    try:
+        # 8 s: the new line's stamps stay far behind the old line's while it is followed
+        assert wait_for(lambda: int(_plant(client).get('periods', 0)) > 8 * RATE, 60), \
+            ('graph did not start', g.failed())
+        plant = next(p for p in g.procs if p.name == 'dahl_plant')
+        plant.popen.kill()
+        plant.popen.wait()
+        with client.lock:
+            old = max(periods.index(m.header.stamp) for m in client.messages[tp.REFERENCE.name])
+            seen = len(client.messages[tp.REFERENCE.name])
+        time.sleep(1.0)
+        ff = next(p for p in g.procs if p.name == 'inverse_dahl_feedforward')
+        g.restart('dahl_plant')
+
+        def new_line() -> bool:
+            with client.lock:
+                return any(periods.index(m.header.stamp) < old - 2 * RATE
+                           for m in client.messages[tp.REFERENCE.name][seen:])
+        assert wait_for(new_line, 60, interval=0.002), g.log_tail('dahl_plant')
+        os.kill(ff.popen.pid, signal.SIGSTOP)
+        time.sleep(2.0)  # below the 3 s lease: the graph keeps the node
+        os.kill(ff.popen.pid, signal.SIGCONT)
+        d0 = _fresh(client, time.monotonic() + 3.0)
+        d1 = _fresh(client, time.monotonic() + 1.5)
+        ran = int(d1['periods']) - int(d0['periods'])
+        missed = int(d1['input_misses']) - int(d0['input_misses'])
+        ffd = _node(client, 'inverse_dahl_feedforward')
+        assert ran > 0.5 * RATE and missed < 0.1 * ran, (d0, d1, ffd)
+        # it computes the new line's periods (its report and the stage's: up to 1 s apart)
+        assert abs(int(ffd['last_period']) - int(d1['period_index'])) <= 2 * RATE, (d1, ffd)
+        assert 'new time line' in g.log_tail('inverse_dahl_feedforward', 200), ffd
+        assert g.alive(), g.failed()
+    finally:
+        codes = g.stop()
+        client.close()
+    assert_graph_stopped(g, codes)

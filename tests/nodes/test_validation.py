@@ -181,6 +181,42 @@ def test_only_the_clock_input_starts_a_new_time_line():
     assert w.latest == 4 and w.check(5)[0]
 
 
+def test_a_restart_first_heard_late_is_followed_as_far_as_the_old_line_was_quiet():
+    # realtime, 200 Hz: the old line stops at 14011; the restarted plant's first references
+    # reach the node 3.5 s later, from period 685 (its first 0.5 s were lost on the way):
+    # 685 periods are within the 700 of silence, so the node follows; without a wall clock
+    # (lockstep) a past line must start within `ahead` of period 0, so it does not
+    now = [100.0]
+    w = v.StampWindow(ahead=200, behind=200, resync_after=5, period=0.005,
+                      wall_clock=lambda: now[0])
+    lockstep = v.StampWindow(ahead=200, behind=200, resync_after=5)
+    for k in range(13000, 14012, 20):
+        now[0] += 0.1
+        assert w.check(k)[0] and lockstep.check(k)[0]
+    now[0] += 3.5
+    assert w.restart_reach() == 200 + 700
+    assert not w.too_old(685) and lockstep.too_old(1685)
+    out = [w.check(685 + 20 * i) for i in range(5)]
+    assert [ok for ok, _, _ in out] == [False] * 4 + [True] and out[-1][2]
+    assert w.latest == 765 and w.resyncs == 1
+    assert not any(lockstep.check(685 + 20 * i)[0] for i in range(5))
+    # once followed, the line is live again: the reach is back to `ahead`
+    now[0] += 0.1
+    assert w.check(785)[0] and w.restart_reach() == 200
+
+
+def test_a_live_line_keeps_a_backlog_out_however_long_the_node_ran():
+    # the clock line never went quiet: the reach stays `ahead`, as without a wall clock
+    now = [0.0]
+    w = v.StampWindow(ahead=100, behind=100, resync_after=5, period=0.001,
+                      wall_clock=lambda: now[0])
+    for k in range(0, 60000, 20):
+        now[0] += 0.02
+        w.check(k)
+    assert w.restart_reach() == 100 and w.too_old(501)
+    assert not any(w.check(k)[0] for k in range(300, 500, 20)) and w.resyncs == 0
+
+
 def test_too_old_is_what_the_window_refuses_whatever_it_carries():
     w = v.StampWindow(ahead=100, behind=100, resync_after=5)
     assert not w.too_old(0)  # nothing heard yet
@@ -197,11 +233,14 @@ def test_too_old_is_what_the_window_refuses_whatever_it_carries():
 
 @settings(max_examples=300, deadline=None)
 @given(st.lists(st.tuples(st.integers(-10**6, 10**6), st.booleans()), max_size=40),
-       st.integers(-10**6, 10**6), st.booleans())
-def test_a_stamp_too_old_is_refused_and_never_starts_a_time_line(history, k, clock):
+       st.integers(-10**6, 10**6), st.booleans(), st.booleans())
+def test_a_stamp_too_old_is_refused_and_never_starts_a_time_line(history, k, clock, wall):
     import copy
-    w = v.StampWindow(ahead=50, behind=50, resync_after=3)
+    now = [0.0]
+    w = v.StampWindow(ahead=50, behind=50, resync_after=3, period=0.001,
+                      wall_clock=(lambda: now[0]) if wall else None)
     for j, c in history:
+        now[0] += 0.01 * (abs(j) % 7)  # quiet spells of 0 .. 60 periods
         w.check(j, clock=c)
     if w.too_old(k, clock):  # dropped unparsed: check would have refused it
         ok, reason, resync = copy.deepcopy(w).check(k, clock=clock)

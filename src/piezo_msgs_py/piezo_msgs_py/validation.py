@@ -17,7 +17,10 @@ What is refused (issue 5):
   only after ``resync_after`` consecutive out-of-window stamps that are consistent with each
   other, and then only forward (inputs back after an outage) or to a time line that starts
   near period 0 again (a restarted plant counts from 0): never back to an old time line, which
-  is what a stale backlog looks like.
+  is what a stale backlog looks like. In realtime (a window with a wall clock) "near period 0"
+  also covers the time the clock input has been quiet: a plant restarted during that silence
+  cannot have run longer, but its first stamps may reach a node late (discovery on a busy
+  host, a consumer that itself followed late), well past period 0.
 
 Apart from these refusals, realtime nodes drop (count, do not refuse) messages published more
 than ``MAX_INPUT_AGE_S`` before they take them: the backlog a (re)started node finds in its
@@ -29,7 +32,7 @@ plain objects (``types.SimpleNamespace``) without ROS.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -325,12 +328,21 @@ class StampWindow:
     ahead, behind : accepted window [periods] around the newest accepted index
     resync_after : consecutive mutually consistent out-of-window indices that start a new
         time line (0: never)
+    period : the input's period [s]; with ``wall_clock``, lets a new time line in the past
+        start as late as the clock input has been quiet (see :meth:`restart_reach`)
+    wall_clock : monotonic time [s] (realtime: ``time.monotonic``); None in lockstep, where
+        time is the graph's own and a restart's stamps come from period 0 on
     """
 
-    def __init__(self, ahead: int, behind: int, resync_after: int = RESYNC_AFTER) -> None:
+    def __init__(self, ahead: int, behind: int, resync_after: int = RESYNC_AFTER,
+                 period: float | None = None,
+                 wall_clock: Callable[[], float] | None = None) -> None:
         self.ahead = int(ahead)
         self.behind = int(behind)
         self.resync_after = int(resync_after)
+        self.period = period
+        self.wall_clock = wall_clock if period else None
+        self._clock_heard: float | None = None  # wall time of the last in-window clock stamp
         self.latest: int | None = None
         self.resyncs = 0
         self.joined: tuple[tuple[int, Any], ...] = ()
@@ -341,9 +353,24 @@ class StampWindow:
 
     @classmethod
     def for_period(cls, period: float, ahead_s: float = STAMP_AHEAD_S,
-                   behind_s: float = STAMP_BEHIND_S) -> 'StampWindow':
-        """Window of ``ahead_s`` / ``behind_s`` seconds at command period ``period``."""
-        return cls(max(10, math.ceil(ahead_s / period)), max(10, math.ceil(behind_s / period)))
+                   behind_s: float = STAMP_BEHIND_S,
+                   wall_clock: Callable[[], float] | None = None) -> 'StampWindow':
+        """Window of ``ahead_s`` / ``behind_s`` seconds at command period ``period``
+        (``wall_clock``: a realtime node's, see the class)."""
+        return cls(max(10, math.ceil(ahead_s / period)), max(10, math.ceil(behind_s / period)),
+                   period=period, wall_clock=wall_clock)
+
+    def restart_reach(self) -> int:
+        """The latest period a restarted clock input's new time line may start at: ``ahead``
+        (it counts from 0; its first stamps may be that far ahead, as references are), plus,
+        with a wall clock, the periods of wall time since the clock input's last stamp inside
+        the window: the plant cannot have run longer than its old line has been quiet. While
+        the old line goes on the reach stays about ``ahead``, so a stale backlog of it never
+        starts one; realtime nodes also drop such a backlog by its age (``MAX_INPUT_AGE_S``)."""
+        if self.wall_clock is None or self._clock_heard is None:
+            return self.ahead
+        quiet = max(0.0, self.wall_clock() - self._clock_heard)
+        return self.ahead + int(quiet / self.period)
 
     @property
     def span(self) -> int:
@@ -368,7 +395,8 @@ class StampWindow:
         badly late backlog, a replayed bag) then costs no more than one of duplicates."""
         if self.latest is None or k >= self.latest - self.behind:
             return False
-        return not (clock and self.resync_after) or k > self.resync_after * self.ahead
+        return (not (clock and self.resync_after)
+                or k > self.restart_reach() + (self.resync_after - 1) * self.ahead)
 
     def stale(self, k: int, last_used: int, periods: int = 1, clock: bool = True) -> bool:
         """A message of periods ``k`` .. ``k + periods - 1`` a node drops unparsed (counted
@@ -386,13 +414,12 @@ class StampWindow:
         inputs are only judged against the window: after a plant restart, the old time line's
         messages still in flight from nodes that have not followed yet must not pull the
         node back, nor interrupt the clock's run of consistent stamps."""
-        if self.latest is None:
-            self.latest = k
-            return True, None, False
-        if self.latest - self.behind <= k <= self.latest + self.ahead:
+        if self.latest is None or self.latest - self.behind <= k <= self.latest + self.ahead:
             if clock:
                 self._candidates.clear()
-            self.latest = max(self.latest, k)
+                if self.wall_clock is not None:
+                    self._clock_heard = self.wall_clock()
+            self.latest = k if self.latest is None else max(self.latest, k)
             return True, None, False
         if not clock:
             return False, self._outside(k), False
@@ -404,8 +431,10 @@ class StampWindow:
         # a new time line ahead (inputs back after an outage), or one that starts again
         # near period 0 (a restarted plant); never back to an old one (a stale backlog)
         if (self.resync_after and len(c) >= self.resync_after
-                and (k > self.latest or c[0][0] <= self.ahead)):
+                and (k > self.latest or c[0][0] <= self.restart_reach())):
             self.latest = k
+            if self.wall_clock is not None:
+                self._clock_heard = self.wall_clock()
             self.resyncs += 1
             self.joined = tuple(c)
             c.clear()
