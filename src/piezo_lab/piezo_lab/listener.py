@@ -67,17 +67,25 @@ class GraphListener(BackgroundNode):
         self.diag: dict[str, dict[str, str]] = {}
         self.listen(tp.DIAGNOSTICS, self._on_diagnostics, diagnostics_depth)
 
-    def listen(self, topic: tp.Topic, callback: Callable, depth: int | None = 1000):
+    def listen(self, topic: tp.Topic, callback: Callable, depth: int | None = 1000,
+               on_info: Callable[[dict], None] | None = None):
         """Subscribe to a contract topic (its QoS, history ``depth``); a sample-block topic's
         callback gets each sample of a block in turn (``cdr.samples_of``: JointState
-        fields)."""
+        fields). ``on_info``: called after each message with its rmw message info
+        (``source_timestamp``: when the publisher wrote it [ns, system clock])."""
         if topic.samples:
             from piezo_msgs_py.cdr import samples_of
-            inner = callback
+            each_sample = callback
 
             def callback(msg) -> None:
                 for m in samples_of(msg):
-                    inner(m)
+                    each_sample(m)
+        if on_info is not None:
+            message_only = callback
+
+            def callback(msg, info) -> None:  # two arguments: rclpy passes the info
+                message_only(msg)
+                on_info(info)
         return self.node.create_subscription(tp.message_type(topic), topic.name, callback,
                                              tp.qos_profile(topic, depth=depth))
 

@@ -15,12 +15,12 @@ def _lookahead() -> int:
 LOOKAHEAD = _lookahead()
 """Periods the graph's inputs run ahead of the stage (the trajectory's ``lookahead``)."""
 BAD_AHEAD = LOOKAHEAD + 60
-"""Bad references are stamped this many periods after the newest state the injector has
-seen: later than any period a consumer has computed (the reference is published
-``lookahead`` periods ahead of the plant, and the injector may lag the plant by up to 60
-periods under load: with + 30, 19 of 60 were dropped unparsed as already used by the
-feedforward in one loaded run), so they are validated and refused; and inside every node's
-stamp window (the plant's is 1 s = 200 periods ahead at 200 Hz)."""
+"""Bad references are stamped this many periods after the plant's period now
+(``Injector.k_live``, by the wall clock): later than any period a consumer has computed (the
+reference is published ``lookahead`` periods, plus at most a burst, ahead of the plant), so
+they are validated and refused; and inside every node's stamp window (the plant's is 1 s =
+200 periods ahead at 200 Hz). Stamped after the newest state this process had taken, 60
+periods of margin were not enough under load: it lagged the plant by up to 230."""
 
 
 @dataclass

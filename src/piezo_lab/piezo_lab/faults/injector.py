@@ -24,7 +24,10 @@ class Injector(GraphListener):
         self.first_k: dict[str, int] = {}  # stamp period of that first message
         self.min_k: dict[str, int] = {}  # a first message must be of this period or later
         self.last_cmd = (-1, 0.0)
-        subs = [(tp.STATE, self._on_state), (tp.REFERENCE, self._on_ref),
+        self._state_written: tuple[int, int] | None = None  # (top, source time [ns])
+        self._top_before = None
+        self.listen(tp.STATE, self._on_state, on_info=self._on_state_info)
+        subs = [(tp.REFERENCE, self._on_ref),
                 (tp.APPLIED_COMMAND, self._on_applied), (tp.COMMAND, self._on_cmd),
                 (tp.FEEDBACK_COMMAND, self._seen('feedback_command')),
                 (tp.DITHER_AMPLITUDE, self._seen('dither_amplitude'))]
@@ -95,8 +98,33 @@ class Injector(GraphListener):
                 self.last_cmd = (self.k(msg), time.monotonic())
 
     def k_now(self) -> int:
+        """The newest period of the plant's state this process has taken (0 before any)."""
         with self.lock:
             return self.state.top if self.state.top is not None else 0
+
+    def k_live(self) -> int:
+        """The plant's period now, by the wall clock: the newest state period plus the
+        periods since the plant wrote it (its source timestamp; at most 2 s of them).
+        :meth:`k_now` lags the plant by however late this process takes its state: under
+        load, hundreds of periods (230 seen), so that messages stamped relative to it
+        landed among periods the consumers had already computed and were dropped as stale
+        duplicates instead of being checked."""
+        with self.lock:
+            written = self._state_written
+        if written is None:
+            return self.k_now()
+        top, source_ns = written
+        since = min(2.0, max(0.0, (time.time_ns() - source_ns) * 1e-9))
+        return top + int(since / self.periods.period)
+
+    def _on_state_info(self, info: dict) -> None:
+        """After each state message: if its samples moved the newest period, keep when the
+        plant wrote it (our own hostile state messages do not move it)."""
+        with self.lock:
+            top = self.state.top
+            if top is not None and top != self._top_before:
+                self._state_written = (top, int(info['source_timestamp']))
+            self._top_before = top
 
     def tracking_error_periods(self, k0: int) -> list[tuple[int, float]]:
         """(period k, |r - y|) of the periods k >= k0 with both state and reference, in

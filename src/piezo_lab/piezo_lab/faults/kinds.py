@@ -34,11 +34,12 @@ def fault_bad(ctx: FaultContext, topic: str) -> dict:
     inj = ctx.inj
     inj.fresh_diag(subscribers)
     before = {n: refused(inj, n, topic) for n in subscribers}
+    dropped0 = {n: _dropped(inj, n, topic) for n in subscribers}
     t0 = time.monotonic()
     kinds: dict[str, int] = {}
     n = ctx.cfg.bad_per_topic
     for i in range(n):
-        k = inj.k_now()
+        k = inj.k_live()
         if field is None:
             msg, what = bad_reference(ctx.rng, k, inj.periods)
         else:
@@ -51,6 +52,8 @@ def fault_bad(ctx: FaultContext, topic: str) -> dict:
     time.sleep(1.5)
     inj.fresh_diag(subscribers)
     counted = {s: refused(inj, s, topic) - before[s] for s in subscribers}
+    # not refused, not used either: dropped unparsed as stale or by age (a failure's clue)
+    dropped = {s: _dropped(inj, s, topic) - dropped0[s] for s in subscribers}
     expected = n * len(subscribers)
     missing = expected - sum(counted.values())
     ctx.bad_inputs += n
@@ -59,7 +62,14 @@ def fault_bad(ctx: FaultContext, topic: str) -> dict:
     alive = ctx.graph.alive()
     passed = missing <= 0 and ok_u and alive
     return dict(kind=f'bad_{topic}', passed=passed, sent=n, kinds=kinds,
-                refused=counted, expected_refusals=expected, alive=alive, applied=why)
+                refused=counted, expected_refusals=expected, dropped_unchecked=dropped,
+                alive=alive, applied=why)
+
+
+def _dropped(inj, node: str, topic: str) -> int:
+    """Messages ``node`` dropped without checking them: stale duplicates of ``topic`` and
+    inputs of any topic too old when taken (``expired_inputs``)."""
+    return int(inj.value(node, f'stale.{topic}') + inj.value(node, 'expired_inputs'))
 
 
 def fault_overvoltage(ctx: FaultContext) -> dict:
@@ -69,7 +79,7 @@ def fault_overvoltage(ctx: FaultContext) -> dict:
     clips0 = inj.value('dahl_plant', 'guard_voltage_clips')
     t0 = time.monotonic()
     for i in range(40):
-        k = inj.k_now()
+        k = inj.k_live()
         u = 1000.0 if i % 2 else -1000.0
         for j in range(1, 4):
             inj.pubs['command'].publish(sample_block_bytes(inj.periods.stamp(k + j),
@@ -181,7 +191,7 @@ def fault_flood(ctx: FaultContext, topic: str) -> dict:
     t0 = time.monotonic()
     raw, k_raw = b'', -1
     for i in range(n):  # stale duplicates of a recent period: valid, already used
-        k = max(0, inj.k_now() - 2)
+        k = max(0, inj.k_live() - 2)
         if k != k_raw:  # serialized once per period: the injector's own cost stays small
             stamp = inj.periods.stamp(k)
             raw = (trajectory_bytes(stamp, (0, ts / 2, ts), z, z, z) if topic == 'reference'
