@@ -165,9 +165,11 @@ def fault_flood(ctx: FaultContext, topic: str) -> dict:
     stepped at least 80 % of the periods its own clock allowed between two reports; the
     ticks it dropped are reported as ``skipped_periods``), the graph recovered
     (deadline-miss fraction in the 2 s after the flood within 2 points of the same-run
-    baseline) and every node is alive. The miss fraction during the flood is reported
-    beside the baseline: on a small machine the injector and the recorder (which writes
-    every flooded message) compete for the same cores."""
+    baseline; a window in which the VM's host took more CPU than in the baseline's is
+    measured again, up to 3: :func:`_after_flood`) and every node is alive. The miss
+    fraction during the flood is reported beside the baseline: on a small machine the
+    injector and the recorder (which writes every flooded message) compete for the same
+    cores."""
     inj = ctx.inj
     from piezo_msgs_py.packing import sample_block_bytes, trajectory_bytes
     from piezo_msgs_py.realtime import StealMeter
@@ -211,12 +213,11 @@ def fault_flood(ctx: FaultContext, topic: str) -> dict:
     skipped = inj.value('dahl_plant', 'skipped_periods') - skipped0
     plant_wall = inj.value('dahl_plant', 'run_wall_time_s') - plant_wall0
     flood_steal = steal.fraction()
-    steal.start()
-    after_misses, after_periods = plant_misses(ctx, 2.0)
-    after_steal = steal.fraction()
+    base = base_misses / base_periods
+    after = _after_flood(ctx, steal, base, base_steal)
+    after_fraction, after_steal = after[-1]
     growth = {k: rss_mb(pids[k]) - rss0[k] for k in pids}
     worst = max(v for v in growth.values() if not math.isnan(v))
-    base = base_misses / base_periods
     # the periods the wall time allowed between the two reports, on the plant's clock
     # (the reports come once a second: the injector's own flood time is not their span)
     expected = plant_wall * ctx.cfg.rate_hz
@@ -224,7 +225,7 @@ def fault_flood(ctx: FaultContext, topic: str) -> dict:
     # miss) at least 80 % of the periods its own clock allowed; the rest it reports as
     # skipped_periods (timer ticks dropped while the process did not run), never silent
     kept_period = periods >= 0.8 * expected
-    recovered = after_misses / after_periods <= base + 0.02
+    recovered = after_fraction <= base + 0.02
     passed = (worst < ctx.cfg.rss_limit_mb and kept_period and recovered
               and ctx.graph.alive())
     return dict(kind=f'flood_{topic}', passed=passed, messages=n, rate_hz=round(achieved),
@@ -235,10 +236,32 @@ def fault_flood(ctx: FaultContext, topic: str) -> dict:
                 input_misses=input_misses, late_periods=late,
                 miss_fraction=round(misses / periods, 4),
                 baseline_miss_fraction=round(base, 4),
-                after_miss_fraction=round(after_misses / after_periods, 4),
+                after_miss_fraction=round(after_fraction, 4),
+                after_windows=[dict(miss_fraction=round(f, 4), steal_fraction=round(st, 4))
+                               for f, st in after],
                 recovered=recovered,
                 steal_fraction=dict(baseline=round(base_steal, 4), flood=round(flood_steal, 4),
                                     after=round(after_steal, 4)))
+
+
+def _after_flood(ctx: FaultContext, steal, base: float, base_steal: float,
+                 windows: int = 3) -> list[tuple[float, float]]:
+    """The plant's deadline-miss fraction and the CPU steal of 2 s windows after a flood:
+    another window only while the last one missed more than ``base`` + 2 points and the
+    VM's host took more of the CPU in it than in the baseline's (+ 2 points). Steal comes in
+    bursts (up to 23 % of a second seen here): one of 0.1 s misses 20 periods at 200 Hz,
+    5 % of a window, whatever the graph does. Of 12 such windows beside a hog (6 floods of
+    each topic), the 8 that missed 3-21 % had 2.5-10 % steal, 3 of the 4 that missed none
+    at most 2.6 %. A graph that has not recovered misses in a window the machine was there
+    for too, and fails; so does one that misses in all of them."""
+    out = []
+    for _ in range(windows):
+        steal.start()
+        misses, periods = plant_misses(ctx, 2.0)
+        out.append((misses / periods, steal.fraction()))
+        if out[-1][0] <= base + 0.02 or out[-1][1] <= base_steal + 0.02:
+            break
+    return out
 
 
 def fault_watchdog(ctx: FaultContext) -> dict:
