@@ -32,6 +32,7 @@ plain objects (``types.SimpleNamespace``) without ROS.
 from __future__ import annotations
 
 import math
+import time
 from typing import Any, Callable
 
 import numpy as np
@@ -354,11 +355,12 @@ class StampWindow:
     @classmethod
     def for_period(cls, period: float, ahead_s: float = STAMP_AHEAD_S,
                    behind_s: float = STAMP_BEHIND_S,
-                   wall_clock: Callable[[], float] | None = None) -> 'StampWindow':
-        """Window of ``ahead_s`` / ``behind_s`` seconds at command period ``period``
-        (``wall_clock``: a realtime node's, see the class)."""
+                   realtime: bool = False) -> 'StampWindow':
+        """Window of ``ahead_s`` / ``behind_s`` seconds at command period ``period``;
+        ``realtime``: on ``time.monotonic``, so a restarted plant's line may start as late as
+        the old one went quiet (see the class)."""
         return cls(max(10, math.ceil(ahead_s / period)), max(10, math.ceil(behind_s / period)),
-                   period=period, wall_clock=wall_clock)
+                   period=period, wall_clock=time.monotonic if realtime else None)
 
     def restart_reach(self) -> int:
         """The latest period a restarted clock input's new time line may start at: ``ahead``

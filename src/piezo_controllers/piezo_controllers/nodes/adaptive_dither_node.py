@@ -58,9 +58,8 @@ class AdaptiveDitherNode(GraphNode):
         self.last_k = -1
         self._y: dict[int, np.ndarray] = {}
         self._r: dict[int, np.ndarray] = {}
-        # realtime: a restarted plant's line may start as late as the old one went quiet
-        self.window = StampWindow.for_period(
-            self.cfg.period, wall_clock=time.monotonic if self.cfg.mode == 'realtime' else None)
+        self.window = StampWindow.for_period(self.cfg.period,
+                                             realtime=self.cfg.mode == 'realtime')
         self._amp_pub = self.topic_pub(tp.DITHER_AMPLITUDE)
         # lockstep: every state wakes it (the plant's clock says what is current); realtime:
         # taken in blocks by a poll every publish_burst periods

@@ -40,8 +40,6 @@ inverse model's Dahl state keeps following the reference path.
 """
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from piezo_controllers.closed_loop import ControlStack
@@ -85,9 +83,8 @@ class FeedforwardNode(GraphNode):
         self._latest_amp = np.zeros(2)
         self._latest_amp_k = -1
         self._held_amp: tuple[int, np.ndarray] | None = None  # realtime: (j, A_eff,j) in use
-        # realtime: a restarted plant's line may start as late as the old one went quiet
-        self.window = StampWindow.for_period(
-            self.cfg.period, wall_clock=time.monotonic if self.cfg.mode == 'realtime' else None)
+        self.window = StampWindow.for_period(self.cfg.period,
+                                             realtime=self.cfg.mode == 'realtime')
         self._pub = self.topic_pub(tp.COMMAND)
         self._out = SampleBlock()  # commands computed, not yet published (one block)
         self._pending: list[tuple] = []  # periods taken, their commands not yet computed

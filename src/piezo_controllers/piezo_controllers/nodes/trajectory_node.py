@@ -22,8 +22,6 @@ it, i.e. ``lookahead`` periods after the plant's current one.
 """
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from piezo_controllers.parameters import (
@@ -58,9 +56,8 @@ class TrajectoryNode(GraphNode):
         self.published = -1  # last period whose reference is out
         self.paused = 0  # periods spent disabled: trajectory time = (k - paused) Ts
         self.hold: np.ndarray | None = None
-        # realtime: a restarted plant's line may start as late as the old one went quiet
-        self.window = StampWindow.for_period(
-            self.cfg.period, wall_clock=time.monotonic if self.cfg.mode == 'realtime' else None)
+        self.window = StampWindow.for_period(self.cfg.period,
+                                             realtime=self.cfg.mode == 'realtime')
         self._pub = self.topic_pub(tp.REFERENCE)
         # state is polled (every lookahead/4 periods, at least every period): the node only
         # has to stay ahead of the plant, not to wake for each of its samples

@@ -25,7 +25,6 @@ class Injector(GraphListener):
         self.min_k: dict[str, int] = {}  # a first message must be of this period or later
         self.last_cmd = (-1, 0.0)
         self._state_written: tuple[int, int] | None = None  # (top, source time [ns])
-        self._top_before = None
         self.listen(tp.STATE, self._on_state, on_info=self._on_state_info)
         subs = [(tp.REFERENCE, self._on_ref),
                 (tp.APPLIED_COMMAND, self._on_applied), (tp.COMMAND, self._on_cmd),
@@ -121,10 +120,9 @@ class Injector(GraphListener):
         """After each state message: if its samples moved the newest period, keep when the
         plant wrote it (our own hostile state messages do not move it)."""
         with self.lock:
-            top = self.state.top
-            if top is not None and top != self._top_before:
+            top, written = self.state.top, self._state_written
+            if top is not None and (written is None or top != written[0]):
                 self._state_written = (top, int(info['source_timestamp']))
-            self._top_before = top
 
     def tracking_error_periods(self, k0: int) -> list[tuple[int, float]]:
         """(period k, |r - y|) of the periods k >= k0 with both state and reference, in
