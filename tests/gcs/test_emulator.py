@@ -46,10 +46,10 @@ def _ok(d: EmulatedController, *lines: str) -> None:
         assert d.handle('ERR?', 't') == '0\n', line
 
 
-def _refused(d: EmulatedController, line: str, code: int) -> None:
-    assert d.handle(line, 't') is None, line
-    assert d.handle('ERR?', 't') == f'{code}\n', line
-    assert d.handle('ERR?', 't') == '0\n'
+def _refused(d: EmulatedController, line: str, code: int, client: str = 't') -> None:
+    assert d.handle(line, client) is None, line
+    assert d.handle('ERR?', client) == f'{code}\n', line
+    assert d.handle('ERR?', client) == '0\n'
 
 
 def _array(d: EmulatedController, line: str, columns: int) -> np.ndarray:
@@ -203,8 +203,15 @@ def test_faults_are_injected_into_other_clients_replies_only():
     assert d.respond('SVO? 1', 'other') == ('1=0\n', 0.0)
     d.handle('XFI ERROR 42', 'inj')
     assert d.handle('ERR?', 'other') == '42\n'
+    # the next WGO of another client is refused (not run), the one after runs
+    d.handle('XFI REFUSE 1 WGO 73', 'inj')
+    assert d.handle('WGO 1 0', 'inj') is None and d.handle('ERR?', 'inj') == '0\n'
+    assert d.handle('SVO? 1', 'other') == '1=0\n'     # another command: not refused
+    _refused(d, 'WGO 1 0', 73, 'other')
+    assert d.handle('WGO 1 0', 'other') is None and d.handle('ERR?', 'other') == '0\n'
     for bad, code in (('XFI', 1), ('XFI FOO 1', 1), ('XFI DELAY 1 100', 17),
-                      ('XFI GARBLE -1', 17)):
+                      ('XFI GARBLE -1', 17), ('XFI REFUSE 1 FOO 73', 17),
+                      ('XFI REFUSE 1 WGO 0', 17), ('XFI REFUSE 1 WGO', 1)):
         _refused(d, bad, code)
 
 

@@ -33,10 +33,11 @@ connection (counted, the reason in ``last_fault``) and the bridge connects again
 controller still streams (back within the write-ahead), the stream goes on; otherwise (it
 went to its safe state after the host went silent, or it restarted) the bridge reports its
 error code (``last_device_error``: number and meaning; ``device_error_codes``: every code
-so far, with its count) and starts a new stream at the current
-period. Periods the controller did not output as commanded are ``lost_periods`` (and
-deadline misses). A change of ``servo.enabled`` restarts the stream at the next block (the
-wave points change their unit); gains go to the controller (``SPA``) at the next block.
+so far, with its count) and starts a new stream after the current period and every period
+published (a fault during that start: the next block tries again). Periods the controller
+did not output as commanded are ``lost_periods`` (and deadline misses). A change of
+``servo.enabled`` restarts the stream at the next block (the wave points change their
+unit); gains go to the controller (``SPA``) at the next block.
 """
 from __future__ import annotations
 
@@ -65,8 +66,7 @@ FAULTS = (OSError, ConnectionError, GcsTimeout, ProtocolError, GcsError)
 """What drops the connection (and is counted)."""
 GATE_PERIOD = 0.01
 UNDERRUN = 210
-"""The controller's code for a wave point output before the host's write reached it (the
-bridge wrote it in time by its own count: the write came late to the controller)."""
+"""The controller's code for a wave point output before the host's write reached it."""
 
 
 class GcsBridgeNode(GraphNode):
@@ -103,18 +103,14 @@ class GcsBridgeNode(GraphNode):
         self._k_time = time.monotonic()  # when self.k was known
         self._announced = -1  # last period whose state is out
         self._published = -1  # last period whose recorder point is out
-        self.gate_open = False
-        self.started = False  # period 0 announced
-        self.streaming = False
-        self.finished = False
+        # period 0 announced; a stream running; none started yet (the first starts at 0)
+        self.gate_open = self.started = self.streaming = self.finished = False
+        self._first_stream = True
         self._gate_since: float | None = None
-        self._t_start = 0.0
-        self._retry_at = 0.0
+        self._t_start = self._retry_at = 0.0
         self._backoff = cfg.retry_min
-        self._new_gains = False
-        self._restream = False
-        self.last_fault = ''
-        self.last_device_error = ''
+        self._new_gains = self._restream = False
+        self.last_fault = self.last_device_error = ''
         self.device_codes: dict[int, int] = {}  # every error code the controller gave: count
         self.device = None  # DeviceInfo once connected
         self.write_lead = Histogram(limit=10.0, resolution=1e-3)  # s written ahead, per block
@@ -251,7 +247,9 @@ class GcsBridgeNode(GraphNode):
                 return
             self._take_inputs()
             if not self.streaming:
-                if self._complete_until(self.cfg.stream.write_ahead - 1) or \
+                if not self._first_stream:  # a new stream a fault or a reconnect left due
+                    self._start_stream(self._restart_period())
+                elif self._complete_until(self.cfg.stream.write_ahead - 1) or \
                         t0 - self._t_start >= self.cfg.start_lead:
                     self._start_stream(0)
                 return
@@ -293,17 +291,14 @@ class GcsBridgeNode(GraphNode):
             self.guard.hardware = hw
             self.guard.narrow_to(self.cfg.guard)
         self.get_logger().info(f'connected: {info.idn}, servo cycle {info.cycle_s * 1e6:g} us')
-        if self.streaming and self._still_streaming():
+        if self.started:
             self.counters['reconnects'] += 1
+        if self.streaming and self._still_streaming():
             self.get_logger().info(f'stream goes on from period {self.k}')
             return
-        if self.streaming:  # the controller stopped (safe state) or restarted
-            self.counters['reconnects'] += 1
-            self.streaming = False
-            self._take_inputs()  # what came meanwhile
-            self._start_stream(self._now_period() + 1)
-        elif self.started:  # connected again before the first stream started
-            self.counters['reconnects'] += 1
+        # the controller stopped (its safe state) or restarted: the next block starts a
+        # new stream (step), after the last period published
+        self.streaming = False
 
     def _still_streaming(self) -> bool:
         """After a reconnect: is the controller still outputting this stream's points?"""
@@ -328,10 +323,18 @@ class GcsBridgeNode(GraphNode):
         self._announced = 0
         self.started = True
         self._t_start = time.monotonic()
+        self._set_now(0)
         self.get_logger().info('period 0')
 
+    def _restart_period(self) -> int:
+        """A later stream's first period: after the controller's now and every period
+        published (one before would publish nothing until it passed them)."""
+        return max(self._now_period(), self._published) + 1
+
     def _start_stream(self, k0: int) -> None:
-        """Configure the controller and start a stream whose first point is period k0."""
+        """Configure the controller and start a stream whose first point is period k0 (a
+        fault on the way leaves the next block to start one: :meth:`_restart_period`)."""
+        self._first_stream = False
         if k0 > 0:  # periods between the last one recorded and this stream: not output
             lost = max(0, k0 - 1 - self._published)
             self.counters['lost_periods'] += lost
@@ -358,9 +361,9 @@ class GcsBridgeNode(GraphNode):
     def _block(self) -> None:
         if self._restream:  # servo on <-> off: the points' unit changes, a new stream
             self.stream.stop()
-            self._publish_recorded()
+            self._publish(*self.stream.recorded())
             self.streaming = False
-            self._start_stream(self._now_period() + 1)
+            self._start_stream(self._restart_period())
             return
         if self._new_gains:
             self.stream.set_gains(self._gains())
@@ -384,10 +387,10 @@ class GcsBridgeNode(GraphNode):
         self._device_error(code)
         if self.streaming and not self.stream.generators_running():
             self.get_logger().warning('the controller stopped streaming: a new stream')
-            self._publish_recorded()
+            self._publish(*self.stream.recorded())
             self.streaming = False
             self._take_inputs()
-            self._start_stream(self._now_period() + 1)
+            self._start_stream(self._restart_period())
 
     def _write_target(self, k: int) -> int:
         """The last period to write with the controller at k: every period whose inputs are
@@ -441,8 +444,7 @@ class GcsBridgeNode(GraphNode):
 
     def _write_until(self, k_last: int) -> None:
         """Write periods written + 1 .. k_last (the first points of a stream)."""
-        k0, base, ff = self._rows_until(k_last)
-        code = self.stream.write(k0, base, ff)
+        code = self.stream.write(*self._rows_until(k_last))
         if code:
             self._on_device_code(code)
 
@@ -491,9 +493,6 @@ class GcsBridgeNode(GraphNode):
             return last.copy()
         step = self.cfg.watchdog_ramp_slew * self.periods.period
         return np.sign(last) * np.maximum(np.abs(last) - step, 0.0)
-
-    def _publish_recorded(self) -> None:
-        self._publish(*self.stream.recorded())
 
     def _publish(self, k0: int, rows: np.ndarray) -> None:
         """state, applied_command and feedback_command of the recorder's rows from period

@@ -115,6 +115,7 @@ class EmulatedController(AxisCommands, WaveGenerators, DataRecorder, FaultInject
                              slow_replies=0, max_reply_us=0)
         self.error = 0
         self._fault: tuple[str, int, float, object] | None = None
+        self._refusal: tuple[str, int, int, object] | None = None  # XFI REFUSE
         # axes
         self.servo_on = [False, False]
         self.servo = [AxisPid(self.default_gains), AxisPid(self.default_gains)]
@@ -237,6 +238,7 @@ class EmulatedController(AxisCommands, WaveGenerators, DataRecorder, FaultInject
             raise GcsError(2, mnemonic)
         if mnemonic == 'XFI':
             return fn(args, client_id)
+        self._check_refusal(mnemonic, client_id)
         return fn(args)
 
     # ---------------------------------------------------------------- controller queries
