@@ -9,6 +9,11 @@ safe state meanwhile: the bridge reports its code and starts a new stream); the 
 killed and started again; a hostile command far beyond the output range. After each fault
 the stage streams again (state every period) and no voltage beyond the controller's range
 ever reached the wire (the emulator's own count).
+
+The graph runs at 200 Hz (the emulator's servo cycle 1 kHz, five cycles per period, as 5 kHz
+is to the default 1 kHz), so a busy 2-core machine keeps every process in real time: these
+tests judge how the bridge handles faults, not how fast a host is. At the default 1 kHz the
+same graph is measured by ``piezo-lab bench`` (``gcs.bridge``), against same-run floors.
 """
 import os
 import signal
@@ -27,14 +32,26 @@ from ros_helpers import (
 )
 
 from piezo_controllers.parameters import graph_values
+from piezo_gcs.stream import StreamConfig
 from piezo_lab.graph import BRIDGE, Graph, with_stage
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.packing import joint_state, sample_block
 from piezo_msgs_py.periods import Periods
 from piezo_msgs_py.realtime import StealMeter
+from piezo_stage_sim.model import stage_profile
 
 pytestmark = pytest.mark.ros
-PERIODS = Periods(1e-3)
+RATE = 200.0
+"""The graph's command rate [Hz]."""
+CYCLE_HZ = 1000.0
+"""The emulator's servo cycle [Hz]."""
+PERIODS = Periods(1.0 / RATE)
+WRITE_AHEAD = StreamConfig().write_ahead
+"""device.write_ahead [periods]: a period still without its inputs this long before its
+output is a miss."""
+REPLY_TIMEOUT = 1.0
+"""device.reply_timeout here [s]: longer than the inputs' lead (the trajectory's 120
+periods, 0.6 s), so a reply that does not come leaves the controller without points."""
 
 
 def _bridge(client) -> dict[str, str]:
@@ -50,12 +67,17 @@ STEAL = StealMeter()
 """CPU time the VM's host took since the graph started (restarted by the fixture)."""
 
 
-def _why(client, g=None) -> str:
+def _why(client, g=None, emu=None) -> str:
     """The bridge's last report in full (and its log's tail), for an assertion message, with
-    the CPU steal since the graph started: a real-time graph cannot keep its periods while
-    the machine is not there."""
+    the CPU steal since the graph started (a real-time graph cannot keep its periods while
+    the machine is not there) and the emulator's own counters (did it keep its cycle?)."""
     text = '\n'.join(f'{k}={v}' for k, v in _bridge(client).items())
     text += f'\nCPU steal since the graph started: {100 * STEAL.fraction():.1f} %'
+    if emu is not None:
+        try:
+            text += f'\nemulator: {emu.counters()}'
+        except OSError as exc:
+            text += f'\nemulator: no counters ({exc})'
     return text + ('\n' + g.log_tail(BRIDGE, 30) if g is not None else '')
 
 
@@ -77,26 +99,27 @@ def _fresh(client, timeout: float = 5.0) -> dict[str, str]:
     return _bridge(client)
 
 
-def _streams_again(client, timeout: float = 30.0) -> None:
-    """State flows every period again: 500 contiguous periods after now."""
+def _streams_again(client, timeout: float = 30.0, emu=None) -> None:
+    """State flows every period again: 2 s of contiguous periods after now."""
     with client.lock:
         start = len(client.messages['state'])
+    n = int(2 * RATE)
 
     def fresh():
         with client.lock:
             ks = [PERIODS.index(m.header.stamp) for m in client.messages['state'][start:]]
-        return len(ks) > 520 and ks[-500:] == list(range(ks[-500], ks[-500] + 500))
-    assert wait_for(fresh, timeout), _why(client)
+        return len(ks) > n + 20 and ks[-n:] == list(range(ks[-n], ks[-n] + n))
+    assert wait_for(fresh, timeout), _why(client, emu=emu)
 
 
 def _recovered(client, emu) -> None:
     """State every period again, and no voltage beyond the controller's range ever reached
     the wire (the emulator's own count, since its start)."""
-    _streams_again(client)
+    _streams_again(client, emu=emu)
     assert emu.counters()['out_of_limit_voltages'] == 0, emu.counters()
 
 
-def _tracking_error(client, periods: int = 1000) -> float:
+def _tracking_error(client, periods: int = int(2 * RATE)) -> float:
     """Median |reference - state| over the last ``periods`` periods with both [m] (a
     median: a write that reached a loaded controller late holds its output for a few periods,
     a transient the bridge counts in device_underruns, which an RMS would be all about)."""
@@ -111,17 +134,34 @@ def _tracking_error(client, periods: int = 1000) -> float:
     return float(np.median([abs(y[k] - r[k]) for k in ks]))
 
 
+def _simulated_error() -> float:
+    """The same median of the same experiment on the simulated stage at RATE, in-process
+    (``run_closed_loop``, no ROS), after 3 s: what the model itself tracks to at this rate."""
+    from dataclasses import replace
+
+    from piezo_controllers.closed_loop import run_closed_loop
+    from piezo_controllers.parameters import profile_controller
+    from piezo_controllers.trajectories import Sine
+    c = profile_controller('lab', 1.0 / RATE)
+    c = replace(c, dither=replace(c.dither, frequency=RATE / 4))
+    run = run_closed_loop(stage_profile('lab', command_period=1.0 / RATE), Sine(), c, 8.0)
+    return float(np.median(np.abs(run.r[:, 0] - run.y[:, 0])[int(3 * RATE):]))
+
+
 @pytest.fixture(scope='module')
 def lab():
     domain = next_domain()
-    emu = Emulator(None, '--profile', 'lab')
-    values = with_stage(graph_values('lab', 'realtime'), 'emulator', emu.port)
+    emu = Emulator(None, '--profile', 'lab', '--cycle-hz', f'{CYCLE_HZ:g}')
+    stage = stage_profile('lab', command_period=1.0 / RATE)
+    values = with_stage(graph_values('lab', 'realtime', stage=stage), 'emulator', emu.port)
     values.pop('gcs_emulator')  # started by the test, after the graph
+    values['inverse_dahl_feedforward']['dither.frequency'] = RATE / 4
     # the test hears period 0 too; the guard may use more than the controller's range: the
     # bridge must narrow it to VMI?/VMA? itself
     values[BRIDGE].update({'start_subscribers': 3, 'start.reference': 4,
                            'device.u_min': -1000.0, 'device.u_max': 1000.0,
-                           'safety.u_min': -1000.0, 'safety.u_max': 1000.0})
+                           'safety.u_min': -1000.0, 'safety.u_max': 1000.0,
+                           'device.reply_timeout': REPLY_TIMEOUT})
     client = RosClient(domain)
     for topic in (tp.DIAGNOSTICS, tp.STATE, tp.REFERENCE):
         client.listen(topic)
@@ -147,14 +187,17 @@ def test_controller_absent_at_start_is_retried_then_the_stage_streams(lab):
     assert _n(client, 'connect_failures') - n0 <= 4, 'no backoff'
     assert time.monotonic() - t0 < 10
     emu.start()
-    _streams_again(client, 60)
+    _streams_again(client, 60, emu)
     assert emu.counters()['out_of_limit_voltages'] == 0, emu.counters()
     assert wait_for(lambda: _bridge(client).get('streaming') == 'True', 5)  # 1 report / s
     d = _bridge(client)
     assert d['connected'] == 'True'
     assert d['guard_limits'].startswith('[-100, 100] V'), d['guard_limits']  # VMI?/VMA?
-    # lab plant, feedforward + the controller's servo (seen: a few nm; pfc alone is um off)
-    assert _tracking_error(client) < 20e-9
+    # lab plant, feedforward + the controller's servo, against the simulated stage's own
+    # error at this rate (seen: 93 against 83 nm at 200 Hz; bench, 1 kHz: 1.07x); pfc
+    # alone is um off
+    err, sim = _tracking_error(client), _simulated_error()
+    assert err < 1.5 * sim, (err, sim)
     # the inputs come ahead: over 2 s of the stream, fewer than 1 % of the periods miss one.
     # Judged where the machine was there: in a burst of CPU steal (the VM's host taking both
     # CPUs) nothing here runs and the periods after it miss their inputs whatever the code
@@ -164,9 +207,9 @@ def test_controller_absent_at_start_is_retried_then_the_stage_streams(lab):
     d2 = _fresh(client)
     misses = int(d2['input_misses']) - int(d['input_misses'])
     periods = int(d2['periods']) - int(d['periods'])
-    assert periods > 1000, _why(client, g)
+    assert periods > RATE, _why(client, g, emu)  # at least half of real time
     if window.fraction() < 0.01:
-        assert misses < 0.01 * periods, f'{misses} of {periods}\n' + _why(client, g)
+        assert misses < 0.01 * periods, f'{misses} of {periods}\n' + _why(client, g, emu)
     # the block timing it reports: blocks of 5 periods (5 ms), their gaps about that
     block_s = 5 * PERIODS.period
     assert 0.5 * block_s < float(d['block_gap_p50_us']) * 1e-6 < 2.0 * block_s, _why(client)
@@ -182,29 +225,31 @@ def test_controller_absent_at_start_is_retried_then_the_stage_streams(lab):
 def test_the_controller_holds_what_the_graph_sent_ahead_through_a_stall_of_the_bridge(lab):
     """The bridge writes each period as soon as its inputs are in (about the trajectory's
     lookahead ahead), not only device.write_ahead (30) periods before its output: stopped
-    for 40 ms, longer than the old fixed lead (at most 30 ms) but well within the inputs'
-    (about 75 ms), the bridge costs the controller no period."""
+    for 1.4 write-aheads, longer than the old fixed lead but within the inputs' (more than
+    two write-aheads), the bridge costs the controller no period."""
     g, emu, client = lab
-    _streams_again(client)
+    _streams_again(client, emu=emu)
     d0 = _fresh(client)
-    # the lead it keeps: well beyond the 30 periods a miss is judged at
-    assert float(d0['write_lead_p50_us']) > 60e3, _why(client, g)
+    # the lead it keeps: well beyond the write_ahead periods a miss is judged at
+    assert float(d0['write_lead_p50_us']) * 1e-6 > 2 * WRITE_AHEAD * PERIODS.period, \
+        _why(client, g, emu)
     under0 = emu.counters()['underrun_points']
     pid = next(p for p in g.procs if p.name == BRIDGE).popen.pid
+    stall = 1.4 * WRITE_AHEAD * PERIODS.period
     window = StealMeter()
     os.kill(pid, signal.SIGSTOP)
     t_stop = time.monotonic()
-    time.sleep(0.040)
+    time.sleep(stall)
     os.kill(pid, signal.SIGCONT)
     stopped = time.monotonic() - t_stop
-    _streams_again(client)
+    _streams_again(client, emu=emu)
     d1 = _fresh(client)
-    if stopped > 0.06 or window.fraction() >= 0.01:
+    if stopped > 1.5 * stall or window.fraction() >= 0.01:
         pytest.skip(f'the machine was not there: stopped {1e3 * stopped:.0f} ms, CPU steal '
                     f'{100 * window.fraction():.1f} %')
     assert emu.counters()['underrun_points'] == under0, (emu.counters(), _why(client, g))
-    assert d1['lost_periods'] == d0['lost_periods'], _why(client, g)
-    assert d1['streams'] == d0['streams'], _why(client, g)
+    assert d1['lost_periods'] == d0['lost_periods'], _why(client, g, emu)
+    assert d1['streams'] == d0['streams'], _why(client, g, emu)
 
 
 def test_controller_error_code_is_reported_with_its_meaning(lab):
@@ -215,12 +260,12 @@ def test_controller_error_code_is_reported_with_its_meaning(lab):
         c.send('XFI ERROR 17')
     # by its code and meaning, however many underruns (210, the newest code) come after it
     assert wait_for(lambda: '17: parameter out of range (x1)' in _bridge(client).get(
-        'device_error_codes', ''), 10), _why(client)
+        'device_error_codes', ''), 10), _why(client, emu=emu)
     _recovered(client, emu)
     # an error code alone does not stop a stream: a new one only where the controller went
     # to its safe state by itself (an underrun on a loaded machine)
     restarts = _n(client, 'streams') - streams
-    assert restarts <= emu.counters()['safe_states'] - safe_states, _why(client)
+    assert restarts <= emu.counters()['safe_states'] - safe_states, _why(client, emu=emu)
 
 
 def test_garbled_reply_drops_the_connection_and_the_stream_goes_on(lab):
@@ -229,17 +274,18 @@ def test_garbled_reply_drops_the_connection_and_the_stream_goes_on(lab):
     with emu.client() as c:
         c.send('XFI GARBLE 1')
     assert wait_for(lambda: _n(client, 'connection_faults') > faults, 10), _why(client)
-    assert 'ProtocolError' in _bridge(client)['last_fault']
+    assert 'ProtocolError' in _bridge(client)['last_fault'], _why(client, emu=emu)
     _recovered(client, emu)
 
 
 @pytest.mark.parametrize('fault, name', [('TRUNCATE 1', 'GcsTimeout'),
-                                         ('DELAY 1 2.0', 'GcsTimeout')])
+                                         (f'DELAY 1 {3 * REPLY_TIMEOUT:g}', 'GcsTimeout')])
 def test_silent_host_puts_the_controller_in_its_safe_state_and_the_bridge_resumes(lab, fault,
                                                                                   name):
-    """A truncated reply, or one slower than device.reply_timeout (0.5 s), leaves the bridge
-    waiting longer than its write-ahead: the controller runs out of points, goes to its safe
-    state (error 73 or the underrun 210), the bridge reports it and starts a new stream."""
+    """A truncated reply, or one slower than device.reply_timeout (:data:`REPLY_TIMEOUT`),
+    leaves the bridge waiting longer than the points it wrote ahead last: the controller runs
+    out of points, goes to its safe state (error 73 or the underrun 210), the bridge reports
+    it and starts a new stream."""
     _, emu, client = lab
     d = _fresh(client)
     assert d['connected'] == d['streaming'] == 'True', d  # the fault hits the stream
@@ -250,14 +296,40 @@ def test_silent_host_puts_the_controller_in_its_safe_state_and_the_bridge_resume
     # the fault's own signature first: a stream can also restart after an underrun of a
     # loaded machine (its code 210), which does not drop the connection
     assert wait_for(lambda: _n(client, 'connection_faults') > faults, 20), _why(client)
-    assert name in _bridge(client)['last_fault'], _why(client)
-    assert wait_for(lambda: _n(client, 'streams') > streams, 20), _why(client)
+    assert name in _bridge(client)['last_fault'], _why(client, emu=emu)
+    assert wait_for(lambda: _n(client, 'streams') > streams, 20), _why(client, emu=emu)
     d = _bridge(client)
     assert d['last_device_error'].split(':')[0] in ('73', '210'), d['last_device_error']
     after = emu.counters()
     assert after['safe_states'] > before['safe_states'], (before, after)
     assert int(d['lost_periods']) > 0
     _recovered(client, emu)
+
+
+def test_a_new_stream_refused_at_its_start_follows_the_periods_already_published(lab):
+    """The bridge stopped longer than its lead: the controller runs out of points and goes
+    to its safe state; the bridge starts a new stream, and that start's first command (WGO)
+    is refused. The next block starts a stream again, after every period already published
+    (before: at period 0, so the bridge published no state for as long as it took the new
+    stream to pass them, and took the graph's commands as more than 2 s ahead)."""
+    g, emu, client = lab
+    _streams_again(client, emu=emu)
+    safe_states = emu.counters()['safe_states']
+    with emu.client() as c:
+        c.send('XFI REFUSE 1 WGO 73')
+    pid = next(p for p in g.procs if p.name == BRIDGE).popen.pid
+    os.kill(pid, signal.SIGSTOP)
+    time.sleep(1.5)  # beyond the inputs' lead (0.6 s) and the controller's host timeout
+    with client.lock:
+        heard = PERIODS.index(client.messages['state'][-1].header.stamp)
+    os.kill(pid, signal.SIGCONT)
+    assert wait_for(lambda: 'WGO' in _bridge(client).get('last_fault', ''), 20), \
+        _why(client, g, emu)
+    assert emu.counters()['safe_states'] > safe_states, _why(client, g, emu)
+    _streams_again(client, 15.0, emu)
+    starts = [int(line.split('starts at period ')[1].split(',')[0])
+              for line in g.log_tail(BRIDGE, 400).splitlines() if 'starts at period' in line]
+    assert starts and starts[-1] > heard, (starts, heard)
 
 
 def test_controller_killed_and_started_again(lab):
@@ -268,7 +340,7 @@ def test_controller_killed_and_started_again(lab):
     emu.kill()
     assert wait_for(lambda: _bridge(client).get('connected') == 'False', 10)
     emu.start()
-    assert wait_for(lambda: _n(client, 'streams') > streams, 30), _why(client)
+    assert wait_for(lambda: _n(client, 'streams') > streams, 30), _why(client, emu=emu)
     _recovered(client, emu)
 
 
@@ -290,7 +362,8 @@ def test_a_command_beyond_the_output_range_never_reaches_the_wire(lab):
         pub.publish(sample_block(joint_state(PERIODS.stamp(j), effort=[500.0, -500.0])
                                  for j in range(k + 60, k + 140)))
         time.sleep(0.03)
-    assert wait_for(lambda: _n(client, 'guard_voltage_clips') > clips, 10), _why(client)
+    assert wait_for(lambda: _n(client, 'guard_voltage_clips') > clips, 10), \
+        _why(client, emu=emu)
     client.node.destroy_publisher(pub)
     _recovered(client, emu)
 

@@ -13,8 +13,10 @@ from piezo_gcs.stream import ControllerStream, StreamConfig
 TS = 1e-3
 
 
-@pytest.fixture(scope='module')
+@pytest.fixture
 def emulator():
+    """A fresh emulator per test: one test's stream (an underrun, an error code) must not
+    be the next one's."""
     emu = Emulator(None, '--profile', 'paper').start()
     yield emu
     assert emu.stop() == 0, emu.output()
@@ -39,10 +41,13 @@ def _run(stream: ControllerStream, target, seconds: float, block: float = 0.01):
 
 
 def test_a_stream_written_ahead_is_output_and_recorded_once_per_period(emulator):
-    """Closed loop on the controller's own servo: the ring (200 points) wraps many times, the
-    recorder has one row per period, and the position follows the targets written."""
+    """Closed loop on the controller's own servo: the ring (400 points) wraps several times,
+    the recorder has one row per period, and the position follows the targets written.
+    Written 150 periods (0.15 s) ahead: this process is not prioritised, and beside a
+    CPU-bound one the scheduler may hold it for tens of ms."""
     client = GcsClient('127.0.0.1', emulator.port, 1.0)
-    stream = ControllerStream(client, StreamConfig(period=TS, table_points=200, write_ahead=40))
+    stream = ControllerStream(client, StreamConfig(period=TS, table_points=400,
+                                                   write_ahead=150))
     info = stream.open()
     assert info.cycle_s > 0 and info.u_min[0] < 0 < info.u_max[0]
     stream.configure(closed_loop=True, gains=None)
@@ -52,7 +57,8 @@ def test_a_stream_written_ahead_is_output_and_recorded_once_per_period(emulator)
         t = k * TS
         return np.array([20e-6 * np.sin(2 * np.pi * 2 * t), 10e-6 * np.sin(2 * np.pi * t)])
 
-    stream.write(0, np.array([target(k) for k in range(41)]), np.zeros((41, 2)))
+    n0 = stream.cfg.write_ahead + 1
+    stream.write(0, np.array([target(k) for k in range(n0)]), np.zeros((n0, 2)))
     stream.start()
     rows = _run(stream, target, 1.5)
     ks = sorted(rows)
