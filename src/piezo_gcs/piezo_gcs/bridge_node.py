@@ -90,9 +90,10 @@ class GcsBridgeNode(GraphNode):
         self._state_pub = self.topic_pub(tp.STATE)
         self._applied_pub = self.topic_pub(tp.APPLIED_COMMAND)
         self._fb_pub = self.topic_pub(tp.FEEDBACK_COMMAND)
-        self._cmd_sub = self.polled_sub(tp.COMMAND, self._on_command)
+        # a stale duplicate (every period it spans written already) is dropped unparsed
+        self._cmd_sub = self.polled_sub(tp.COMMAND, self._on_command, skip=self._stale_input)
         self._ref_sub = self.polled_sub(tp.REFERENCE, self._on_reference,
-                                        skip=self._stale_reference)
+                                        skip=self._stale_input)
         self._ff: dict[int, np.ndarray] = {}
         self._ref: dict[int, np.ndarray] = {}
         self._u_ff = np.zeros(2)  # the last complete feedforward (held on a miss)
@@ -171,7 +172,7 @@ class GcsBridgeNode(GraphNode):
                 self._ref[k + m] = r[0]
         return True
 
-    def _stale_reference(self, stamp_ns: int, periods: int) -> bool:
+    def _stale_input(self, stamp_ns: int, periods: int) -> bool:
         k = self.periods.index_ns(stamp_ns)
         return self.streaming and k + periods - 1 <= self.stream.written
 

@@ -143,9 +143,10 @@ class DahlPlantNode(GraphNode):
         # realtime: the period step takes what came, as a DAC samples its input
         sub = (self.topic_sub if self.lockstep
                else lambda topic, cb, **kw: self.polled_sub(topic, cb, receive_time=True, **kw))
-        self._cmd_sub = sub(tp.COMMAND, self._on_commands, rows=True)
-        # references are consumed by three nodes: a stale duplicate is dropped unparsed
-        self._ref_sub = sub(tp.REFERENCE, self._on_reference, skip=self._stale_reference)
+        # a stale duplicate (every period it spans stepped already) is dropped unparsed: a
+        # flood of them costs the fast loop a take each, not a parse (10x as much)
+        self._cmd_sub = sub(tp.COMMAND, self._on_commands, rows=True, skip=self._stale_input)
+        self._ref_sub = sub(tp.REFERENCE, self._on_reference, skip=self._stale_input)
         self._amp_k = -1  # lockstep: the newest dither_amplitude period heard
         self._amp_sub = (self.topic_sub(tp.DITHER_AMPLITUDE, self._on_amplitudes, rows=True)
                          if self.lockstep else None)
@@ -246,9 +247,9 @@ class DahlPlantNode(GraphNode):
         """The monotonic time [s] of a DDS receive time ``rx_ns`` [ns, system clock]."""
         return rx_ns * 1e-9 + self._mono_offset
 
-    def _stale_reference(self, stamp_ns: int, periods: int) -> bool:
-        """A reference whose periods were all stepped already (recently: an old stamp is
-        judged, not dropped)."""
+    def _stale_input(self, stamp_ns: int, periods: int) -> bool:
+        """A command or reference whose periods were all stepped already (recently: an old
+        stamp is judged, not dropped)."""
         k = self.periods.index_ns(stamp_ns)
         return self.started and self.stage.k - self._ahead <= k and \
             k + periods - 1 < self.stage.k

@@ -64,10 +64,10 @@ def rss_mb(pid: int) -> float:
 
 def refused(inj: Injector, node: str, topic: str) -> int:
     """Messages on ``topic`` that ``node`` counted as refused (the plant's stale commands
-    too)."""
+    too: late, or for periods it stepped already, dropped unparsed as ``stale.command``)."""
     n = int(inj.value(node, f'refused.{topic}'))
     if node == 'dahl_plant' and topic == 'command':
-        n += int(inj.value(node, 'stale_commands'))
+        n += int(inj.value(node, 'stale_commands') + inj.value(node, 'stale.command'))
     return n
 
 
