@@ -178,6 +178,7 @@ def lab():
 
 def test_controller_absent_at_start_is_retried_then_the_stage_streams(lab):
     g, emu, client = lab
+    sim = _simulated_error()  # before the stream: its CPU must not fall in a window below
     assert wait_for(lambda: _n(client, 'connect_failures') >= 3, 30), _why(client)
     d = _bridge(client)
     assert d['connected'] == 'False' and 'connect' in d['last_fault']
@@ -196,7 +197,7 @@ def test_controller_absent_at_start_is_retried_then_the_stage_streams(lab):
     # lab plant, feedforward + the controller's servo, against the simulated stage's own
     # error at this rate (seen: 93 against 83 nm at 200 Hz; bench, 1 kHz: 1.07x); pfc
     # alone is um off
-    err, sim = _tracking_error(client), _simulated_error()
+    err = _tracking_error(client)
     assert err < 1.5 * sim, (err, sim)
     # the inputs come ahead: over 2 s of the stream, fewer than 1 % of the periods miss one.
     # Judged where the machine was there: in a burst of CPU steal (the VM's host taking both
@@ -315,9 +316,11 @@ def test_a_new_stream_refused_at_its_start_follows_the_periods_already_published
     g, emu, client = lab
     _streams_again(client, emu=emu)
     safe_states = emu.counters()['safe_states']
+    lost = int(_fresh(client)['lost_periods'])
     with emu.client() as c:
         c.send('XFI REFUSE 1 WGO 73')
     pid = next(p for p in g.procs if p.name == BRIDGE).popen.pid
+    t_stop = time.monotonic()
     os.kill(pid, signal.SIGSTOP)
     time.sleep(1.5)  # beyond the inputs' lead (0.6 s) and the controller's host timeout
     with client.lock:
@@ -330,6 +333,11 @@ def test_a_new_stream_refused_at_its_start_follows_the_periods_already_published
     starts = [int(line.split('starts at period ')[1].split(',')[0])
               for line in g.log_tail(BRIDGE, 400).splitlines() if 'starts at period' in line]
     assert starts and starts[-1] > heard, (starts, heard)
+    # the periods the stall cost, counted once (a refused start must not count them again):
+    # no more than the periods of wall time since the stop
+    d = _fresh(client)
+    assert 0 < int(d['lost_periods']) - lost <= (time.monotonic() - t_stop) * RATE, \
+        _why(client, g, emu)
 
 
 def test_controller_killed_and_started_again(lab):

@@ -186,8 +186,8 @@ class GcsBridgeNode(GraphNode):
                         f'({self._now_period()})')
             return False
         if topic == 'command' and self.streaming and k <= self.stream.written:
-            self.counters['stale_commands'] += 1  # written already (late): too late
-            return False
+            self.counters['stale_commands'] += 1  # a sample written already (a block's
+            return False  # whole, stale.command: dropped unparsed, _stale_input)
         return True
 
     def _now_period(self) -> int:
@@ -335,19 +335,18 @@ class GcsBridgeNode(GraphNode):
     def _start_stream(self, k0: int) -> None:
         """Configure the controller and start a stream whose first point is period k0 (a
         fault on the way leaves the next block to start one: :meth:`_restart_period`)."""
-        self._first_stream = False
         if k0 > 0:  # periods between the last one recorded and this stream: not output
             lost = max(0, k0 - 1 - self._published)
             self.counters['lost_periods'] += lost
             self.counters['deadline_misses'] += lost
-        closed = self.cfg.servo_enabled
-        self.stream.configure(closed, self._gains())
+        self._published = max(self._published, k0 - 1)  # counted once, whatever comes
+        self.stream.configure(self.cfg.servo_enabled, self._gains())
         self._new_gains = self._restream = False
         self.stream.prepare(k0)
-        self._published = max(self._published, k0 - 1)
         self.guard.reset(self.guard.last)
         self._write_until(k0 + self.cfg.stream.write_ahead)
         self.stream.start()
+        self._first_stream = False
         self.streaming = True
         self.counters['streams'] += 1
         self._set_now(k0)
@@ -364,7 +363,8 @@ class GcsBridgeNode(GraphNode):
             self.stream.stop()
             self._publish(*self.stream.recorded())
             self.streaming = False
-            self._start_stream(self._restart_period())
+            if not self.finished:
+                self._start_stream(self._restart_period())
             return
         if self._new_gains:
             self.stream.set_gains(self._gains())
@@ -384,9 +384,9 @@ class GcsBridgeNode(GraphNode):
 
     def _on_device_code(self, code: int) -> None:
         """An error code from the controller: reported; if its stream stopped (its safe
-        state, a stop), a new one starts at the next period."""
+        state, a stop) before max_steps, a new one starts (:meth:`_restart_period`)."""
         self._device_error(code)
-        if self.streaming and not self.stream.generators_running():
+        if self.streaming and not self.finished and not self.stream.generators_running():
             self.get_logger().warning('the controller stopped streaming: a new stream')
             self._publish(*self.stream.recorded())
             self.streaming = False
