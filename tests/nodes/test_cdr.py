@@ -105,6 +105,10 @@ def test_points_of_one_layout_are_written_and_read_in_one_call():
                         time_from_start=Duration(sec=ds, nanosec=dns)))
                 got = cdr.parse_trajectory(serialize_message(msg))
                 assert (got.arrays is not None) == (odd is None), (names, n, sizes)
+                # the last point's time_from_start without parsing (a stale check's span)
+                last = points[-1][-1][0] * 1_000_000_000 + points[-1][-1][1]
+                assert cdr.raw_last_offset_ns(serialize_message(msg)) == (
+                    last if odd is None else None), (names, n, sizes)
                 assert [(p.positions, p.velocities, p.accelerations, p.effort,
                          (p.time_from_start.sec, p.time_from_start.nanosec))
                         for p in got.points] == points

@@ -346,6 +346,27 @@ def raw_point_count(buf: bytes) -> int | None:
         return None
 
 
+def raw_last_offset_ns(buf: bytes) -> int | None:
+    """The last point's time_from_start [ns] of serialized JointTrajectory bytes, read in one
+    ``struct`` call without making the points (None unless CDR little endian, well formed,
+    with at least one point, every point of the first one's field sizes)."""
+    if bytes(buf[:2]) != b'\x00\x01':
+        return None
+    try:
+        r = _Reader(buf)
+        r.time()
+        r.string()
+        for _ in range(r.u32()):
+            r.string()
+        n = r.u32()
+    except struct.error:
+        return None
+    arrays = _point_arrays(buf, r.pos, n) if n else None
+    if arrays is None:
+        return None
+    return arrays.flat[-2] * 1_000_000_000 + arrays.flat[-1]
+
+
 def parse_trajectory(buf: bytes) -> Any:
     """A TrajectoryView of serialized JointTrajectory bytes (rclpy's message if not CDR_LE).
     Points of one layout are read as arrays in a few numpy calls (:func:`_point_arrays`),

@@ -186,8 +186,10 @@ class GraphNode(_node_base()):
         :mod:`piezo_msgs_py.cdr` (the callback gets a light view with the same fields; for a
         sample-block topic, a JointState view per sample, in order: :func:`cdr.samples_of`).
         ``skip(stamp_ns, periods)``, if given, sees the stamp and how many periods the message
-        spans (1; B for a reference of 2B + 1 points; n for a block of n samples) before
-        anything is parsed; when it returns True the message is dropped there and counted in
+        spans (1; B for a reference of 2B + 1 points; for a sample block, its last sample's
+        stamp and 1, however its samples are spaced; a block whose points differ in layout
+        is never skipped) before anything is parsed; when it returns True the message is
+        dropped there and counted in
         ``stale_inputs`` and ``stale.<topic>`` (a flood of stale duplicates then costs
         little more than the middleware's delivery). ``rows`` (a sample-block topic of
         ``validation.SAMPLE_CHECKS``): the callback gets the block's valid samples at once,
@@ -242,7 +244,7 @@ class GraphNode(_node_base()):
                      last_sample: bool = False, rows: bool = False):
         if skip is not None:
             self.counters.setdefault('stale_inputs', 0)
-        from .cdr import parse_trajectory, raw_point_count, samples_of
+        from .cdr import parse_trajectory, raw_last_offset_ns, raw_point_count, samples_of
         from .validation import check_sample_block, reference_periods, SAMPLE_CHECKS, sample_rows
         check = SAMPLE_CHECKS[topic.name] if rows else None
         parse = _parser(topic)
@@ -260,12 +262,12 @@ class GraphNode(_node_base()):
             if skip is not None:
                 ns = raw_stamp_ns(buf)
                 n = 1
-                if trajectory:
+                if samples:  # its last sample's stamp, one period: exact however spaced
+                    last = raw_last_offset_ns(buf)
+                    ns = None if ns is None or last is None else ns + last
+                elif trajectory:
                     points = raw_point_count(buf)
-                    if samples:
-                        n = points or 1
-                    else:
-                        n = reference_periods(points) if points else 1
+                    n = reference_periods(points) if points else 1
                 if ns is not None and skip(ns, n):
                     self.counters['stale_inputs'] += 1
                     self.counters[stale_key] = self.counters.get(stale_key, 0) + 1

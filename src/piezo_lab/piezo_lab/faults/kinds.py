@@ -67,9 +67,12 @@ def fault_bad(ctx: FaultContext, topic: str) -> dict:
 
 
 def _dropped(inj, node: str, topic: str) -> int:
-    """Messages ``node`` dropped without checking them: stale duplicates of ``topic`` and
-    inputs of any topic too old when taken (``expired_inputs``)."""
-    return int(inj.value(node, f'stale.{topic}') + inj.value(node, 'expired_inputs'))
+    """Messages ``node`` dropped without checking them: stale duplicates of ``topic`` (not
+    the plant's commands: :func:`checks.refused` counts those) and inputs of any topic too
+    old when taken (``expired_inputs``)."""
+    stale = 0.0 if (node, topic) == ('dahl_plant', 'command') else inj.value(
+        node, f'stale.{topic}')
+    return int(stale + inj.value(node, 'expired_inputs'))
 
 
 def fault_overvoltage(ctx: FaultContext) -> dict:
