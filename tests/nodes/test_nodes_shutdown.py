@@ -163,8 +163,10 @@ def test_piezo_lab_up_restart_brings_a_killed_node_back_and_says_so(tmp_path, ro
                             and 'restarting it in' in out.read_text(), 15), out.read_text()
             assert wait_for(lambda: 'inverse_dahl_feedforward restarted' in out.read_text(),
                             20), out.read_text()
-            new = _child_pid(p.pid, 'inverse_dahl_feedforward')
-            assert new is not None and new != old
+            # polled: a process in execve (every Python start re-executes itself once, the
+            # ROS wheels' .pth hook) shows an empty cmdline for that moment
+            assert wait_for(lambda: _child_pid(p.pid, 'inverse_dahl_feedforward')
+                            not in (None, old), 10), out.read_text()
             # the new process reports its own count (from 0), and it grows: it computes
             assert wait_for(lambda: 0 <= ff_periods() < before, 20), out.read_text()
             first = ff_periods()
