@@ -33,6 +33,7 @@ from ros_helpers import (
 
 from piezo_controllers.parameters import graph_values
 from piezo_gcs.stream import StreamConfig
+from piezo_lab.faults.config import LOOKAHEAD
 from piezo_lab.graph import BRIDGE, Graph, with_stage
 from piezo_msgs_py import topics as tp
 from piezo_msgs_py.packing import joint_state, sample_block
@@ -320,11 +321,15 @@ def test_a_new_stream_refused_at_its_start_follows_the_periods_already_published
     with emu.client() as c:
         c.send('XFI REFUSE 1 WGO 73')
     pid = next(p for p in g.procs if p.name == BRIDGE).popen.pid
+    cycles = emu.counters()['cycles']
     t_stop = time.monotonic()
     os.kill(pid, signal.SIGSTOP)
     time.sleep(1.5)  # beyond the inputs' lead (0.6 s) and the controller's host timeout
     with client.lock:
         heard = PERIODS.index(client.messages['state'][-1].header.stamp)
+    # the periods the controller output while the bridge stood (its own clock: a cycle it
+    # slipped is not output)
+    output = (emu.counters()['cycles'] - cycles) / (CYCLE_HZ / RATE)
     os.kill(pid, signal.SIGCONT)
     assert wait_for(lambda: 'WGO' in _bridge(client).get('last_fault', ''), 20), \
         _why(client, g, emu)
@@ -334,10 +339,15 @@ def test_a_new_stream_refused_at_its_start_follows_the_periods_already_published
               for line in g.log_tail(BRIDGE, 400).splitlines() if 'starts at period' in line]
     assert starts and starts[-1] > heard, (starts, heard)
     # the periods the stall cost, counted once (a refused start must not count them again):
-    # no more than the periods of wall time since the stop
+    # at least those the controller output past the points written before the stop (no more
+    # than LOOKAHEAD: no period is written before its reference is in; before: 20, the
+    # underrun to the safe state, or 0, a WGI? read before the stop; and not the reconnect's,
+    # from a now taken at the stopped generators' last point), at most the periods of wall
+    # time since the stop
     d = _fresh(client)
-    assert 0 < int(d['lost_periods']) - lost <= (time.monotonic() - t_stop) * RATE, \
-        _why(client, g, emu)
+    lost = int(d['lost_periods']) - lost
+    assert output - LOOKAHEAD - 2 <= lost <= (time.monotonic() - t_stop) * RATE, \
+        f'lost {lost}, output {output}\n' + _why(client, g, emu)
 
 
 def test_controller_killed_and_started_again(lab):

@@ -20,11 +20,10 @@ wire, never only the controller's. A period whose inputs are not queued when it 
 written (``device.write_ahead`` periods before its output) is an input miss (its
 feedforward held, the last target kept); after ``watchdog.timeout_periods`` of them the
 feedforward goes to its safe state (hold, or a ramp to 0 V; with the servo on the
-controller keeps the last target). State comes back a
-block or two after its period, a controller's data recorder being read in blocks: the
-graph's consumers work ahead (reference, feedforward), so that delay costs nothing. Written
-ahead as far as the inputs reach (about the trajectory's lookahead), the controller rides out
-a stall of the bridge process as long as that lead.
+controller keeps the last target). State comes back a block or two after its period (the
+recorder read in blocks): the graph's consumers work ahead, so that delay costs nothing.
+Written ahead as far as the inputs reach (about the trajectory's lookahead), the controller
+rides out a stall of the bridge process as long as that lead.
 
 Faults: a controller that does not answer at start is tried again with a doubling wait
 (``device.retry_min`` .. ``device.retry_max``); a lost connection, a reply slower than
@@ -36,8 +35,8 @@ error code (``last_device_error``: number and meaning; ``device_error_codes``: e
 so far, with its count) and starts a new stream after the current period and every period
 published (a fault during that start: the next block tries again). Periods the controller
 did not output as commanded are ``lost_periods`` (and deadline misses). A change of
-``servo.enabled`` restarts the stream at the next block (the wave points change their
-unit); gains go to the controller (``SPA``) at the next block.
+``servo.enabled`` restarts the stream at the next block (the points change their unit);
+gains go to the controller (``SPA``) at the next block.
 """
 from __future__ import annotations
 
@@ -122,10 +121,8 @@ class GcsBridgeNode(GraphNode):
         self._block_t0: float | None = None
         self._block_s = cfg.block_periods * cfg.period
         self._next = time.monotonic()
-        self.fast_loop = self
-        self.spin_tail = 0.0
-        self.realtime_setup = ''
-        self.executor_setup = ''
+        self.fast_loop, self.spin_tail = self, 0.0
+        self.realtime_setup = self.executor_setup = ''
         self._timer = self.create_timer(GATE_PERIOD, self._on_timer,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
@@ -209,10 +206,9 @@ class GcsBridgeNode(GraphNode):
         if not ready:
             self._gate_since = None
             return
-        now = time.monotonic()
         if self._gate_since is None:
-            self._gate_since = now
-        if now - self._gate_since >= self.cfg.start_delay:
+            self._gate_since = time.monotonic()
+        if time.monotonic() - self._gate_since >= self.cfg.start_delay:
             self.gate_open = True
             self._timer.cancel()
 
@@ -292,13 +288,11 @@ class GcsBridgeNode(GraphNode):
             self.guard.hardware = hw
             self.guard.narrow_to(self.cfg.guard)
         self.get_logger().info(f'connected: {info.idn}, servo cycle {info.cycle_s * 1e6:g} us')
-        if self.started:
-            self.counters['reconnects'] += 1
+        self.counters['reconnects'] += int(self.started)
         if self.streaming and self._still_streaming():
             self.get_logger().info(f'stream goes on from period {self.k}')
             return
-        # the controller stopped (its safe state) or restarted: the next block starts a
-        # new stream (step), after the last period published
+        # it stopped (its safe state) or restarted: the next block starts a new stream (step)
         self.streaming = False
 
     def _still_streaming(self) -> bool:
@@ -308,9 +302,8 @@ class GcsBridgeNode(GraphNode):
         k = self.stream.output_period()
         if k < self.k or self.client.error():
             return False
-        lost = max(0, k - self.stream.written)  # output before we could write them
-        if lost:
-            return False  # it underran: the points it output are not ours
+        if k > self.stream.written:
+            return False  # it underran (output before we wrote them): those are not ours
         self._set_now(k)
         self.stream.written = k  # rewrite everything not yet output
         return True
@@ -372,15 +365,25 @@ class GcsBridgeNode(GraphNode):
         k, recorded = self.stream.status()
         self._set_now(k)
         self.write_lead.add(max(0, self.stream.written - k) * self.periods.period)
-        if k > self.stream.written:  # it output points we had not written: an underrun
-            self.counters['lost_periods'] += k - self.stream.written
-            self.counters['deadline_misses'] += k - self.stream.written
-            self.stream.written = k
+        self._output_until(k)
         k0, base, ff = self._rows_until(self._write_target(k))
         code, k_rec, rows = self.stream.exchange(k0, base, ff, recorded)
         self._publish(k_rec, rows)
         if code:
             self._on_device_code(code)
+
+    def _output_until(self, k: int) -> None:
+        """The controller output periods up to k (``WGI?``, its recorder): any after the last
+        written were not ours (an underrun, then its safe state): lost, counted once. The
+        recorder runs on after a safe state, where WGI? stops: k is also the newest now."""
+        if k > self.k:
+            self._set_now(k)
+        if self.cfg.max_steps:
+            k = min(k, self.cfg.max_steps - 1)
+        if k > self.stream.written:
+            self.counters['lost_periods'] += k - self.stream.written
+            self.counters['deadline_misses'] += k - self.stream.written
+            self.stream.written = k
 
     def _on_device_code(self, code: int) -> None:
         """An error code from the controller: reported; if its stream stopped (its safe
@@ -462,8 +465,7 @@ class GcsBridgeNode(GraphNode):
             self._missing += 1
             self.counters['input_misses'] += 1
             self.counters['deadline_misses'] += 1
-            # as the plant says it: which input, and how far the queues reach (late inputs
-            # or none at all)
+            # as the plant says it: which input, how far the queues reach (late or none)
             self.get_logger().warning(
                 f'period {k}: {"command" if k not in self._ff else "reference"} not there '
                 f'when written (the controller at {self.k}; queued: {len(self._ff)} commands, '
@@ -482,8 +484,7 @@ class GcsBridgeNode(GraphNode):
             self._u_ff = u
         r = self._r_last if self._r_last is not None else np.zeros(2)
         travel = self.device.travel_um if self.device else ((-np.inf, np.inf),) * 2
-        lo = np.array([travel[0][0], travel[1][0]]) * 1e-6
-        hi = np.array([travel[0][1], travel[1][1]]) * 1e-6
+        lo, hi = (np.array([travel[0][j], travel[1][j]]) * 1e-6 for j in (0, 1))
         r_safe = np.clip(r, lo, hi)
         self.counters['target_clips'] += int(np.count_nonzero(r_safe != r))
         return self.guard.apply(u, self.periods.period), r_safe
@@ -498,6 +499,8 @@ class GcsBridgeNode(GraphNode):
     def _publish(self, k0: int, rows: np.ndarray) -> None:
         """state, applied_command and feedback_command of the recorder's rows from period
         k0 on, one sample block each."""
+        if len(rows):  # recorded past its points (WGI? read before a stall of this process)
+            self._output_until(k0 + len(rows) - 1)
         state, applied, fb = SampleBlock(), SampleBlock(), SampleBlock()
         blocks = ((state, self._state_pub), (applied, self._applied_pub),
                   (fb, self._fb_pub))
@@ -568,10 +571,9 @@ class GcsBridgeNode(GraphNode):
             # a later code (an underrun's 210) must not hide an earlier one
             extra['device_error_codes'] = '; '.join(
                 f'{error_text(c)} (x{n})' for c, n in sorted(self.device_codes.items()))
-        extra.update(self.write_lead.summary('write_lead'))
-        extra.update(self.block_time.summary('block_time'))
-        extra.update(self.block_gap.summary('block_gap'))
-        extra.update(self.client.reply_time.summary('reply_time'))
+        for name, h in (('write_lead', self.write_lead), ('block_time', self.block_time),
+                        ('block_gap', self.block_gap), ('reply_time', self.client.reply_time)):
+            extra.update(h.summary(name))
         if not self.client.connected:
             return 2, 'controller not connected', extra
         if self.watchdog_active:
